@@ -1,0 +1,216 @@
+"""The ``ppaftc`` command line.
+
+Exit codes: 0 success, 1 the run left the funnel or diverged, 2 bad input.
+A user mistake gets a one-line message on stderr, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from .controller import LAWS
+from .errors import ParameterError, ScenarioError
+
+EXIT_OK, EXIT_VIOLATION, EXIT_USAGE = 0, 1, 2
+
+
+class UsageError(Exception):
+    """A bad command-line value that argparse itself cannot catch."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line instead of usage + message
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def float_pair(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    try:
+        pair = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X1,X2 (two numbers), got {text!r}") from None
+    if len(pair) != 2 or not all(math.isfinite(p) for p in pair):
+        raise argparse.ArgumentTypeError(f"expected X1,X2 (two finite numbers), got {text!r}")
+    return pair  # type: ignore[return-value]
+
+
+def writable_file(text: str) -> Path:
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a directory, expected a file name")
+    if not path.parent.exists():
+        raise argparse.ArgumentTypeError(f"directory {path.parent} does not exist")
+    return path
+
+
+def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+    """--case N | --scenario FILE, shared by every command that runs a scenario."""
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--case", type=int, metavar="N",
+                     help="one of the paper's cases 1-7 (bundled scenario files)")
+    src.add_argument("--scenario", metavar="FILE", help="a scenario TOML file (docs/scenarios.md)")
+
+
+def load_selected_scenario(args: argparse.Namespace):
+    from .scenario import load_case, load_scenario
+    return load_case(args.case) if args.case is not None else load_scenario(args.scenario)
+
+
+def _progress_bar(enabled: bool, desc: str):
+    """A tqdm bar on stderr driven by fractions 0..1; None when disabled."""
+    if not enabled:
+        return None, lambda: None
+    from tqdm import tqdm
+    bar = tqdm(total=1000, desc=desc, unit="‰", file=sys.stderr, leave=False,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}")
+
+    def update(fraction: float) -> None:
+        target = int(1000 * min(max(fraction, 0.0), 1.0))
+        if target > bar.n:
+            bar.update(target - bar.n)
+    return update, bar.close
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .runner import run_scenario, scenario_report
+    scenario = load_selected_scenario(args)
+    extra = {}
+    if args.output_limit is not None:
+        extra["output_limit"] = args.output_limit
+    show = not args.no_progress and sys.stderr.isatty()
+    update, close = _progress_bar(show, f"simulate {scenario.name} at {args.fs:g} Hz")
+    try:
+        results = run_scenario(scenario, args.fs, args.law, x0=args.x0, duration_s=args.duration,
+                               controller_extra=extra, progress=update)
+    finally:
+        close()
+    report = scenario_report(scenario, results, args.fs, args.law, args.case)
+    if args.plot:
+        from .plotting import plot_runs
+        plot_runs(results, args.plot, f"{scenario.name}: {scenario.title} "
+                                      f"({args.law} law, {args.fs:g} Hz)")
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_summary(report)
+    return EXIT_OK if report["inside_funnel"] else EXIT_VIOLATION
+
+
+def _print_summary(report: dict) -> None:
+    def fmt(x, spec):
+        return "-" if x is None else format(x, spec)
+    print(f"{report['scenario']}  law={report['law']}  fs={report['fs_hz']:g} Hz")
+    print(f"{'run':<38} {'inside':>6} {'max mu|e|':>10} {'settle s':>9} "
+          f"{'steady|e|':>10} {'peak |v|':>10} {'rms v':>8}")
+    for r in report["runs"]:
+        status = "yes" if r["inside_funnel"] else "NO"
+        print(f"{r['label'][:38]:<38} {status:>6} {fmt(r['max_funnel_ratio'], '10.4f')} "
+              f"{fmt(r['settling_time_s'], '9.3f')} {fmt(r['steady_max_abs_error'], '10.2e')} "
+              f"{fmt(r['peak_command'], '10.3g')} {fmt(r['rms_command'], '8.3g')}")
+        if r["diverged_at_s"] is not None:
+            print(f"  diverged at t = {r['diverged_at_s']:.4f} s: the state left every "
+                  "physical range and the run was stopped there")
+    print(f"controller step: {report['step_us']:.1f} us on average")
+
+
+def cmd_figures(args: argparse.Namespace) -> int:
+    from .figures import make_figures
+    paths = make_figures(args.out, fs_hz=args.fs, show_progress=not args.no_progress)
+    for p in paths:
+        print(p)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="ppaftc",
+        description="Prescribed-performance adaptive fault-tolerant control (PPAFTC) of a DC "
+                    "motor with dead zone and actuator faults: discrete-time simulation, "
+                    "figures of the paper, and (where installed) firmware export and HIL.",
+        epilog="Exit codes: 0 success, 1 funnel violated or run diverged, 2 bad input.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser(
+        "simulate", help="run a case or scenario in the sampled-data loop",
+        description="Run the controller at a sample rate fs against the motor plant "
+                    "(zero-order hold, RK4 between samples) and report the funnel metrics. "
+                    "Multi-run cases report the worst run first, then each run.",
+        epilog="Example: ppaftc simulate --case 1 --fs 1000 --json")
+    add_scenario_arguments(p)
+    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
+                   help="controller sample rate in Hz (default 1000)")
+    p.add_argument("--x0", type=float_pair, metavar="X1,X2",
+                   help="initial plant state (angle rad, speed rad/s) for every run")
+    p.add_argument("--law", choices=LAWS, default="discrete",
+                   help="'discrete': the sample-aware law (default); 'literal': the paper's "
+                        "equations, forward Euler (diverges when sampled)")
+    p.add_argument("--duration", type=positive_float, metavar="S",
+                   help="simulated time in seconds (default: the scenario's)")
+    p.add_argument("--output-limit", type=positive_float, metavar="V",
+                   help="saturate the command to +-V (default: unlimited, as in the paper)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--plot", type=writable_file, metavar="FILE",
+                   help="save a plot of y, the error inside its funnel, and v (PNG, PDF, SVG)")
+    p.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+    p.set_defaults(handler=cmd_simulate)
+
+    p = sub.add_parser(
+        "figures", help="reproduce the paper's Figures 3-10",
+        description="Simulate the paper's cases and write Figures 3-10 as PNG files.")
+    p.add_argument("--out", type=Path, default=Path("docs/figures"), metavar="DIR",
+                   help="output directory (created if missing; default docs/figures)")
+    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
+                   help="controller sample rate in Hz (default 1000)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(handler=cmd_figures)
+
+    for register in _extension_registrars():
+        register(sub)
+    return parser
+
+
+def _extension_registrars():
+    """Subcommands of the other packages (firmware export, HIL, ...), when present."""
+    registrars = []
+    for module_name in ("firmware_model.cli", "hil.cli", "benchmarks.cli"):
+        try:
+            module = __import__(module_name, fromlist=["register"])
+        except ModuleNotFoundError as exc:
+            if exc.name and module_name.startswith(exc.name):
+                continue
+            raise
+        registrars.append(module.register)
+    return registrars
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except (ParameterError, ScenarioError, UsageError) as exc:
+        print(f"ppaftc {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"ppaftc {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""Funnel (prescribed-performance) functions of the paper, section 2.2.
+
+A funnel function mu(t) has mu(0) = 0, is positive and bounded with a bounded
+derivative, and reaches 1/epsilon by the settling time Ts.  The invariant the
+controller keeps is mu(t) * |e(t)| < 1, so the error bound is 1/mu(t).
+
+Two forms are offered:
+
+* ``"polynomial"`` (form A):  mu = (1/eps) * (1 - ((Ts - t)/Ts)**p) for t < Ts,
+  1/eps afterwards, p an integer >= 2.
+* ``"rational"`` (form B):    mu = t / (eps * ((1 - rho) t + rho Ts)), rho in (0, 1).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .errors import ParameterError
+
+FORMS = ("polynomial", "rational")
+
+
+@dataclass(frozen=True)
+class FunnelConfig:
+    """Parameters of one funnel function (validated on construction)."""
+
+    form: str = "rational"
+    epsilon: float = 0.05
+    settling_time_s: float = 4.0
+    p: int = 2
+    rho: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.form not in FORMS:
+            raise ParameterError(f"funnel.form must be one of {FORMS}, got {self.form!r}")
+        if not (0.0 < self.epsilon < 1.0) or not math.isfinite(self.epsilon):
+            raise ParameterError(f"funnel.epsilon must lie in (0, 1), got {self.epsilon}")
+        if not (self.settling_time_s > 0.0) or not math.isfinite(self.settling_time_s):
+            raise ParameterError(
+                f"funnel.settling_time_s must be positive, got {self.settling_time_s}")
+        if self.form == "polynomial":
+            if isinstance(self.p, bool) or int(self.p) != self.p or self.p < 2:
+                raise ParameterError(f"funnel.p must be an integer >= 2, got {self.p}")
+        if self.form == "rational" and not (0.0 < self.rho < 1.0):
+            raise ParameterError(f"funnel.rho must lie in (0, 1), got {self.rho}")
+
+    @property
+    def mu_max(self) -> float:
+        """Supremum of mu over t >= 0 (the tightest error bound is 1/mu_max)."""
+        if self.form == "polynomial":
+            return 1.0 / self.epsilon
+        return 1.0 / (self.epsilon * (1.0 - self.rho))
+
+
+def funnel(cfg: FunnelConfig, t: float) -> tuple[float, float, float]:
+    """Return (mu, mu', mu'') at time t >= 0."""
+    if t < 0.0:
+        t = 0.0
+    eps, ts = cfg.epsilon, cfg.settling_time_s
+    if cfg.form == "polynomial":
+        if t >= ts:
+            return 1.0 / eps, 0.0, 0.0
+        p = int(cfg.p)
+        r = (ts - t) / ts
+        mu = _one_minus_power(t / ts, p) / eps
+        dmu = p * r ** (p - 1) / (eps * ts)
+        ddmu = -p * (p - 1) * r ** (p - 2) / (eps * ts * ts)
+        return mu, dmu, ddmu
+    rho = cfg.rho
+    den = (1.0 - rho) * t + rho * ts
+    mu = t / (eps * den)
+    dmu = rho * ts / (eps * den * den)
+    ddmu = -2.0 * (1.0 - rho) * rho * ts / (eps * den ** 3)
+    return mu, dmu, ddmu
+
+
+def funnel_log_rate(cfg: FunnelConfig, t: float) -> float:
+    """mu'/mu, the relative rate at which the funnel closes.
+
+    It behaves like 1/t near t = 0 (mu(0) = 0), which is why the paper's
+    cancellation term (mu'/mu) e needs care once sampled.  Returns +inf at t = 0.
+    """
+    if t <= 0.0:
+        return math.inf
+    if cfg.form == "polynomial":
+        ts = cfg.settling_time_s
+        if t >= ts:
+            return 0.0
+        p = int(cfg.p)
+        r = (ts - t) / ts
+        return p * r ** (p - 1) / (ts * _one_minus_power(t / ts, p))
+    rho, ts = cfg.rho, cfg.settling_time_s
+    return rho * ts / (t * ((1.0 - rho) * t + rho * ts))
+
+
+def _one_minus_power(x: float, p: int) -> float:
+    """1 - (1 - x)**p without cancellation for small x (keeps mu > 0 for t > 0)."""
+    return -math.expm1(p * math.log1p(-x))

@@ -1,0 +1,198 @@
+"""Scenario files: the paper's seven cases and user scenarios, in TOML.
+
+Schema (docs/scenarios.md has the full reference)::
+
+    name = "case1"                # short identifier
+    title = "Two initial conditions"
+    duration_s = 20.0
+    [defaults]                    # applies to every run; same tables as a run
+    x0 = [0.5, 0.1]
+    [defaults.fault]              # any field of FaultConfig
+    onset_s = 0.0
+    [[run]]                       # one or more runs, each overriding defaults
+    label = "x0 = (0.5, 0.1)"
+    x0 = [0.5, 0.1]
+    [run.controller]              # any field of ControllerConfig except fs_hz/law
+    c1 = 15.0
+
+Tables a run (or ``defaults``) may hold: ``motor``, ``dead_zone``, ``fault``,
+``disturbance``, ``funnel``, ``reference``, ``controller``; keys: ``label``,
+``x0``, ``sensor_noise_std``.  Unknown keys are errors, so a typo never
+silently falls back to a default.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .controller import ControllerConfig
+from .errors import ParameterError, ScenarioError
+from .funnel import FunnelConfig
+from .plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig, PlantConfig
+from .reference import ReferenceConfig
+
+CASE_NUMBERS = tuple(range(1, 8))
+_TABLES = {
+    "motor": MotorConfig, "dead_zone": DeadZoneConfig, "fault": FaultConfig,
+    "disturbance": DisturbanceConfig, "funnel": FunnelConfig, "reference": ReferenceConfig,
+}
+_RUN_KEYS = {"label", "x0", "sensor_noise_std", "controller", *_TABLES}
+# Set by the command line, not by a scenario.
+_CONTROLLER_RESERVED = {"fs_hz", "law", "funnel", "p21"}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run of a scenario, fully resolved."""
+
+    label: str
+    x0: tuple[float, float]
+    plant: PlantConfig
+    funnel: FunnelConfig
+    reference: ReferenceConfig
+    controller_overrides: dict[str, Any]
+    sensor_noise_std: float = 0.0
+
+    def controller(self, fs_hz: float, law: str = "discrete", **extra: Any) -> ControllerConfig:
+        """The controller config of this run at sample rate fs_hz."""
+        kwargs = {**self.controller_overrides, **extra}
+        return ControllerConfig(fs_hz=fs_hz, law=law, funnel=self.funnel, **kwargs)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    title: str
+    duration_s: float
+    runs: tuple[RunSpec, ...]
+    source: str
+
+
+def case_path(number: int) -> Path:
+    if number not in CASE_NUMBERS:
+        raise ScenarioError(f"there is no case {number}; the paper has cases 1 to 7")
+    return Path(__file__).parent / "scenarios" / f"case{number}.toml"
+
+
+def load_case(number: int) -> Scenario:
+    return load_scenario(case_path(number))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"cannot read scenario file {path}: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return parse_scenario(data, source=str(path))
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
+    allowed = {"name", "title", "description", "duration_s", "defaults", "run", "notes"}
+    _no_unknown(data, allowed, source)
+    duration = data.get("duration_s", 20.0)
+    if not isinstance(duration, (int, float)) or not math.isfinite(duration) or duration <= 0:
+        raise ScenarioError(f"{source}: duration_s must be a positive number, got {duration!r}")
+    defaults = data.get("defaults", {})
+    if not isinstance(defaults, dict):
+        raise ScenarioError(f"{source}: [defaults] must be a table")
+    runs_raw = data.get("run", [{}])
+    if not isinstance(runs_raw, list) or not runs_raw:
+        raise ScenarioError(f"{source}: [[run]] must be a non-empty array of tables")
+    runs = []
+    for i, raw in enumerate(runs_raw):
+        if not isinstance(raw, dict):
+            raise ScenarioError(f"{source}: run {i + 1} must be a table")
+        merged = _merge(defaults, raw)
+        runs.append(_build_run(merged, f"{source}: run {i + 1}", i))
+    return Scenario(name=str(data.get("name", Path(source).stem)), title=str(data.get("title", "")),
+                    duration_s=float(duration), runs=tuple(runs), source=source)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _no_unknown(table: dict, allowed: set[str], where: str) -> None:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
+                            f"{', '.join(sorted(allowed))}")
+
+
+def _make(cls, table: Any, where: str):
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where}: must be a table")
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    _no_unknown(table, names, where)
+    kwargs = dict(table)
+    if cls is FaultConfig and "bias_steps" in kwargs:
+        steps = kwargs["bias_steps"]
+        if not isinstance(steps, list) or not all(isinstance(s, list) and len(s) == 2 for s in steps):
+            raise ScenarioError(f"{where}.bias_steps: must be a list of [time_s, height] pairs")
+        kwargs["bias_steps"] = tuple((float(a), float(b)) for a, b in steps)
+    try:
+        return cls(**kwargs)
+    except ParameterError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    except TypeError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+
+
+def _build_run(raw: dict, where: str, index: int) -> RunSpec:
+    _no_unknown(raw, _RUN_KEYS, where)
+    x0 = parse_pair(raw.get("x0", [0.5, 0.1]), f"{where}.x0")
+    tables = {name: _make(cls, raw.get(name, {}), f"{where}.{name}") for name, cls in _TABLES.items()}
+    ctrl = raw.get("controller", {})
+    if not isinstance(ctrl, dict):
+        raise ScenarioError(f"{where}.controller: must be a table")
+    reserved = sorted(set(ctrl) & _CONTROLLER_RESERVED)
+    if reserved:
+        raise ScenarioError(f"{where}.controller: {', '.join(reserved)} cannot be set here "
+                            "(use the [funnel] table and the --fs/--law options)")
+    ctrl = {k: tuple(v) if isinstance(v, list) else v for k, v in ctrl.items()}
+    noise = raw.get("sensor_noise_std", 0.0)
+    if not isinstance(noise, (int, float)) or not math.isfinite(noise) or noise < 0:
+        raise ScenarioError(f"{where}.sensor_noise_std: must be a number >= 0")
+    spec = RunSpec(
+        label=str(raw.get("label", f"run {index + 1}")), x0=x0,
+        plant=PlantConfig(motor=tables["motor"], dead_zone=tables["dead_zone"],
+                          fault=tables["fault"], disturbance=tables["disturbance"]),
+        funnel=tables["funnel"], reference=tables["reference"],
+        controller_overrides=ctrl, sensor_noise_std=float(noise))
+    try:  # validate the controller overrides now, so errors name the file
+        spec.controller(fs_hz=1000.0)
+    except ParameterError as exc:
+        raise ScenarioError(f"{where}.controller: {exc}") from None
+    except TypeError as exc:
+        raise ScenarioError(f"{where}.controller: {exc}") from None
+    return spec
+
+
+def parse_pair(value: Any, where: str) -> tuple[float, float]:
+    if isinstance(value, str):
+        value = value.split(",")
+    try:
+        pair = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{where}: expected two numbers, got {value!r}") from None
+    if len(pair) != 2 or not all(math.isfinite(v) for v in pair):
+        raise ScenarioError(f"{where}: expected two finite numbers, got {value!r}")
+    return pair  # type: ignore[return-value]

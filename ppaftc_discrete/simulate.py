@@ -1,0 +1,104 @@
+"""Sampled-data closed loop: controller step -> zero-order hold -> plant RK4.
+
+The controller samples y at t_k = k h, computes v_k, and v_k is held over
+[t_k, t_k + h) while the plant is integrated by RK4 on ``substeps`` equal
+sub-intervals.  The white-noise part of the disturbance is drawn once per
+period from a seeded generator, so a run is reproducible.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controller import ControllerConfig, controller_init, controller_step
+from .plant import PlantConfig, plant_step
+from .reference import ReferenceConfig, reference
+
+# A run is called diverged once |y| or |x2| passes this; the physics is meaningless by then.
+DIVERGENCE_LIMIT = 1e3
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Recorded signals of one run, one row per sample."""
+
+    t: np.ndarray
+    y: np.ndarray
+    x2: np.ndarray
+    yd: np.ndarray
+    mu: np.ndarray
+    v: np.ndarray
+    x1_hat: np.ndarray
+    x2_hat: np.ndarray
+    z1: np.ndarray
+    z2: np.ndarray
+    D1_hat: np.ndarray
+    xi_hat: np.ndarray
+    Xi_hat: np.ndarray
+    theta_hat: np.ndarray        # shape (n, 2)
+    saturated: np.ndarray
+    diverged_at_s: float | None  # None when the run finished normally
+    step_us: float               # mean wall time of one controller step
+
+    @property
+    def error(self) -> np.ndarray:
+        return self.y - self.yd
+
+
+def default_substeps(fs_hz: float, max_substep_s: float = 1e-4) -> int:
+    """Enough RK4 sub-steps to keep each below ``max_substep_s``."""
+    return max(1, math.ceil((1.0 / fs_hz) / max_substep_s - 1e-9))
+
+
+def simulate(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig,
+             x0: tuple[float, float], duration_s: float, substeps: int | None = None,
+             sensor_noise_std: float = 0.0, progress=None) -> Trace:
+    """Run the closed loop for ``duration_s`` and return its trace.
+
+    ``progress``, when given, is called with the fraction done (0..1) now and then.
+    """
+    h = ctrl.period_s
+    n = int(round(duration_s * ctrl.fs_hz)) + 1
+    substeps = substeps or default_substeps(ctrl.fs_hz)
+    rng = np.random.default_rng(plant.disturbance.seed)
+    noise = rng.normal(0.0, plant.disturbance.noise_std, n) if plant.disturbance.noise_std > 0 else np.zeros(n)
+    sensor = rng.normal(0.0, sensor_noise_std, n) if sensor_noise_std > 0 else np.zeros(n)
+    from .funnel import funnel
+
+    rec = np.full((n, 16), np.nan)
+    x1, x2 = float(x0[0]), float(x0[1])
+    st = controller_init(ctrl)
+    diverged_at = None
+    ctrl_time = 0.0
+    report_every = max(1, n // 100)
+    k = 0
+    for k in range(n):
+        t = k * h
+        r = reference(ref, t)
+        y_meas = x1 + sensor[k]
+        c0 = time.perf_counter()
+        v, st_next = controller_step(ctrl, st, y_meas, r)
+        ctrl_time += time.perf_counter() - c0
+        mu = funnel(ctrl.funnel, t)[0]
+        rec[k] = (t, x1, x2, r[0], mu, v, st.x1_hat, st.x2_hat, st_next.z1, st_next.z2,
+                  st.D1_hat, st.xi_hat, st.Xi_hat, st.theta1_hat, st.theta2_hat,
+                  1.0 if st_next.saturated else 0.0)
+        st = st_next
+        if not (math.isfinite(v) and abs(x1) < DIVERGENCE_LIMIT and abs(x2) < DIVERGENCE_LIMIT):
+            diverged_at = t
+            break
+        if k < n - 1:
+            x1, x2 = plant_step(plant, t, x1, x2, v, h, substeps, float(noise[k]))
+        if progress is not None and k % report_every == 0:
+            progress(k / n)
+    rec = rec[: k + 1]
+    if progress is not None:
+        progress(1.0)
+    return Trace(t=rec[:, 0], y=rec[:, 1], x2=rec[:, 2], yd=rec[:, 3], mu=rec[:, 4], v=rec[:, 5],
+                 x1_hat=rec[:, 6], x2_hat=rec[:, 7], z1=rec[:, 8], z2=rec[:, 9], D1_hat=rec[:, 10],
+                 xi_hat=rec[:, 11], Xi_hat=rec[:, 12], theta_hat=rec[:, 13:15],
+                 saturated=rec[:, 15] > 0.5, diverged_at_s=diverged_at,
+                 step_us=1e6 * ctrl_time / (k + 1))

@@ -1,0 +1,93 @@
+"""The command line: JSON keys, exit codes, one-line errors without tracebacks."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from ppaftc_discrete.cli import main
+
+REQUIRED_KEYS = {"inside_funnel", "max_funnel_ratio", "settling_time_s", "steady_max_abs_error",
+                 "peak_command", "rms_command", "fs_hz", "case", "law", "step_us"}
+
+
+def run_cli(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_simulate_json_has_the_documented_keys(capsys):
+    code, out, _ = run_cli(capsys, "simulate", "--case", "1", "--fs", "1000", "--duration", "2",
+                           "--json")
+    report = json.loads(out)
+    assert REQUIRED_KEYS <= set(report)
+    assert report["case"] == 1 and report["law"] == "discrete" and report["fs_hz"] == 1000
+    assert len(report["runs"]) == 2
+    assert code == (0 if report["inside_funnel"] else 1)
+    assert report["step_us"] > 0
+
+
+def test_x0_override_applies_to_every_run(capsys):
+    _, out, _ = run_cli(capsys, "simulate", "--case", "1", "--x0", "0.2,-0.3", "--duration", "1",
+                        "--json")
+    assert all(r["x0"] == [0.2, -0.3] for r in json.loads(out)["runs"])
+
+
+def test_table_output_and_plot(capsys, tmp_path):
+    plot = tmp_path / "run.png"
+    code, out, _ = run_cli(capsys, "simulate", "--case", "7", "--duration", "1", "--plot", str(plot))
+    assert "form A" in out and "inside" in out
+    assert plot.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["simulate", "--case", "9"], "there is no case 9"),
+    (["simulate", "--case", "1", "--fs", "-5"], "positive number"),
+    (["simulate", "--case", "1", "--fs", "abc"], "expected a number"),
+    (["simulate", "--case", "1", "--x0", "1,2,3"], "X1,X2"),
+    (["simulate", "--case", "1", "--law", "fast"], "invalid choice"),
+    (["simulate", "--scenario", "/nonexistent.toml"], "not found"),
+    (["simulate"], "required"),
+    (["simulate", "--case", "1", "--plot", "/nonexistent-dir/x.png"], "does not exist"),
+])
+def test_bad_input_gives_one_line_and_exit_2(capsys, argv, fragment):
+    with pytest.raises(SystemExit) as info:
+        code = main(argv)
+        raise SystemExit(code)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert fragment in err
+    assert len(err.strip().splitlines()) == 1
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("body, fragment", [
+    ("duration_s = 'long'\n", "duration_s"),
+    ("[[run]]\nx0 = [0.1]\n", "x0"),
+    ("[[run]]\ncontroler = { c1 = 3 }\n", "unknown key(s) controler"),
+    ("[[run]]\ncontroller = { c1 = 0.2 }\n", "c1 must exceed 1/2"),
+    ("[[run]]\nfunnel = { epsilon = 2.0 }\n", "epsilon"),
+    ("[[run]]\ndead_zone = { slope = -1 }\n", "slope"),
+    ("this is not toml = = \n", "not valid TOML"),
+])
+def test_bad_scenario_files_are_reported_in_one_line(tmp_path, body, fragment):
+    path = tmp_path / "bad.toml"
+    path.write_text(body)
+    proc = subprocess.run([sys.executable, "-m", "ppaftc_discrete.cli", "simulate", "--scenario",
+                           str(path)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert fragment in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in proc.stderr
+
+
+def test_help_explains_every_option():
+    proc = subprocess.run([sys.executable, "-m", "ppaftc_discrete.cli", "simulate", "--help"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0
+    for option in ("--case", "--scenario", "--fs", "--x0", "--law", "--json", "--plot"):
+        assert option in proc.stdout
+    assert "Exit codes" in subprocess.run(
+        [sys.executable, "-m", "ppaftc_discrete.cli", "--help"], capture_output=True, text=True,
+        timeout=60).stdout

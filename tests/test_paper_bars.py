@@ -1,0 +1,52 @@
+"""The bars of the core issue, checked through the CLI at 1 kHz and 10 kHz.
+
+These are the paper's own claims (convergence by 0.8 s, |e| <= 5e-3 in steady
+state) plus the funnel invariant mu(t_k)|e(t_k)| < 1 at every sample.
+"""
+import json
+
+import pytest
+
+from ppaftc_discrete.cli import main
+
+
+def simulate_json(capsys, *argv):
+    code = main(["simulate", "--json", "--no-progress", *argv])
+    report = json.loads(capsys.readouterr().out)
+    return code, report
+
+
+@pytest.mark.parametrize("fs", ["1000", "10000"])
+def test_case1_meets_the_papers_claims(capsys, fs):
+    code, report = simulate_json(capsys, "--case", "1", "--fs", fs)
+    assert code == 0
+    for run in report["runs"]:
+        assert run["inside_funnel"], run
+        assert run["settling_time_s"] <= 0.8, run
+        assert run["steady_max_abs_error"] <= 5e-3, run
+
+
+@pytest.mark.parametrize("fs", ["1000", "10000"])
+def test_case3_with_disturbances(capsys, fs):
+    code, report = simulate_json(capsys, "--case", "3", "--fs", fs)
+    disturbed = next(r for r in report["runs"] if r["label"] == "composite disturbance")
+    assert disturbed["inside_funnel"]
+    assert disturbed["steady_max_abs_error"] <= 5e-3
+    assert report["inside_funnel"] and code == 0
+
+
+@pytest.mark.parametrize("case", ["4", "5", "7"])
+@pytest.mark.parametrize("fs", ["1000", "10000"])
+def test_cases_4_5_7_stay_inside_the_funnel(capsys, case, fs):
+    code, report = simulate_json(capsys, "--case", case, "--fs", fs)
+    assert code == 0
+    assert all(r["inside_funnel"] for r in report["runs"]), report["runs"]
+
+
+def test_literal_law_diverges_with_a_clear_report(capsys):
+    code, report = simulate_json(capsys, "--case", "1", "--fs", "1000", "--law", "literal")
+    assert code == 1
+    assert report["law"] == "literal"
+    assert not report["inside_funnel"]
+    assert report["diverged"]
+    assert all(r["diverged_at_s"] is not None and r["diverged_at_s"] < 2.0 for r in report["runs"])
