@@ -11,6 +11,7 @@ import math
 import sys
 from pathlib import Path
 
+from .arithmetic import ARITHMETICS
 from .controller import LAWS
 from .errors import ParameterError, ScenarioError
 
@@ -85,7 +86,9 @@ def _progress_bar(enabled: bool, desc: str):
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from .arithmetic import get_arithmetic
     from .runner import run_scenario, scenario_report
+    arithmetic = get_arithmetic(args.arith)
     scenario = load_selected_scenario(args)
     extra = {}
     if args.output_limit is not None:
@@ -94,10 +97,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     update, close = _progress_bar(show, f"simulate {scenario.name} at {args.fs:g} Hz")
     try:
         results = run_scenario(scenario, args.fs, args.law, x0=args.x0, duration_s=args.duration,
-                               controller_extra=extra, progress=update)
+                               controller_extra=extra, progress=update, arithmetic=arithmetic)
     finally:
         close()
-    report = scenario_report(scenario, results, args.fs, args.law, args.case)
+    report = scenario_report(scenario, results, args.fs, args.law, args.case, args.arith)
     if args.plot:
         from .plotting import plot_runs
         plot_runs(results, args.plot, f"{scenario.name}: {scenario.title} "
@@ -111,8 +114,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def _print_summary(report: dict) -> None:
     def fmt(x, spec):
-        return "-" if x is None else format(x, spec)
-    print(f"{report['scenario']}  law={report['law']}  fs={report['fs_hz']:g} Hz")
+        width = int(spec.split(".")[0])
+        return "-".rjust(width) if x is None else format(x, spec)
+    print(f"{report['scenario']}  law={report['law']}  arith={report['arith']}  "
+          f"fs={report['fs_hz']:g} Hz")
     print(f"{'run':<38} {'inside':>6} {'max mu|e|':>10} {'settle s':>9} "
           f"{'steady|e|':>10} {'peak |v|':>10} {'rms v':>8}")
     for r in report["runs"]:
@@ -158,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--law", choices=LAWS, default="discrete",
                    help="'discrete': the sample-aware law (default); 'literal': the paper's "
                         "equations, forward Euler (diverges when sampled)")
+    p.add_argument("--arith", choices=ARITHMETICS, default="float",
+                   help="'float': the float64 reference (default); 'fixed': the integer "
+                        "firmware model")
     p.add_argument("--duration", type=positive_float, metavar="S",
                    help="simulated time in seconds (default: the scenario's)")
     p.add_argument("--output-limit", type=positive_float, metavar="V",

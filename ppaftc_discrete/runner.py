@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from .arithmetic import FLOAT, Arithmetic
 from .metrics import aggregate, run_metrics
 from .scenario import RunSpec, Scenario
 from .simulate import Trace, simulate
@@ -17,7 +18,8 @@ class RunResult:
 
 def run_scenario(scenario: Scenario, fs_hz: float, law: str = "discrete",
                  x0: tuple[float, float] | None = None, duration_s: float | None = None,
-                 controller_extra: dict | None = None, progress=None) -> list[RunResult]:
+                 controller_extra: dict | None = None, progress=None,
+                 arithmetic: Arithmetic = FLOAT) -> list[RunResult]:
     """Simulate each run; ``progress(fraction)`` is called over the whole scenario."""
     duration = duration_s or scenario.duration_s
     results = []
@@ -28,15 +30,16 @@ def run_scenario(scenario: Scenario, fs_hz: float, law: str = "discrete",
         ctrl = spec.controller(fs_hz, law, **(controller_extra or {}))
         sub = None if progress is None else (lambda f, i=i: progress((i + f) / n))
         trace = simulate(ctrl, spec.plant, spec.reference, spec.x0, duration,
-                         sensor_noise_std=spec.sensor_noise_std, progress=sub)
+                         sensor_noise_std=spec.sensor_noise_std, progress=sub,
+                         arithmetic=arithmetic)
         results.append(RunResult(spec, trace, run_metrics(trace, spec.funnel.epsilon, duration)))
     return results
 
 
 def scenario_report(scenario: Scenario, results: list[RunResult], fs_hz: float, law: str,
-                    case: int | None) -> dict:
+                    case: int | None, arith: str = "float") -> dict:
     """The JSON object of ``ppaftc simulate --json``: worst case first, then each run."""
-    report = {"case": case, "scenario": scenario.name, "fs_hz": fs_hz, "law": law}
+    report = {"case": case, "scenario": scenario.name, "fs_hz": fs_hz, "law": law, "arith": arith}
     report.update(aggregate([r.metrics for r in results]))
     report["runs"] = [{"label": r.spec.label, "x0": list(r.spec.x0), **r.metrics} for r in results]
     return report

@@ -13,7 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import ControllerConfig, controller_init, controller_step
+from .arithmetic import FLOAT, Arithmetic
+from .controller import ControllerConfig
+from .funnel import funnel
 from .plant import PlantConfig, plant_step
 from .reference import ReferenceConfig, reference
 
@@ -55,8 +57,11 @@ def default_substeps(fs_hz: float, max_substep_s: float = 1e-4) -> int:
 
 def simulate(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig,
              x0: tuple[float, float], duration_s: float, substeps: int | None = None,
-             sensor_noise_std: float = 0.0, progress=None) -> Trace:
+             sensor_noise_std: float = 0.0, progress=None,
+             arithmetic: Arithmetic = FLOAT) -> Trace:
     """Run the closed loop for ``duration_s`` and return its trace.
+
+    ``arithmetic`` picks the controller implementation (float64 or fixed point).
 
     ``progress``, when given, is called with the fraction done (0..1) now and then.
     """
@@ -66,11 +71,10 @@ def simulate(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig,
     rng = np.random.default_rng(plant.disturbance.seed)
     noise = rng.normal(0.0, plant.disturbance.noise_std, n) if plant.disturbance.noise_std > 0 else np.zeros(n)
     sensor = rng.normal(0.0, sensor_noise_std, n) if sensor_noise_std > 0 else np.zeros(n)
-    from .funnel import funnel
-
     rec = np.full((n, 16), np.nan)
     x1, x2 = float(x0[0]), float(x0[1])
-    st = controller_init(ctrl)
+    st = arithmetic.init(ctrl)
+    tel = arithmetic.telemetry(st)
     diverged_at = None
     ctrl_time = 0.0
     report_every = max(1, n // 100)
@@ -80,13 +84,14 @@ def simulate(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig,
         r = reference(ref, t)
         y_meas = x1 + sensor[k]
         c0 = time.perf_counter()
-        v, st_next = controller_step(ctrl, st, y_meas, r)
+        v, st_next = arithmetic.step(ctrl, st, y_meas, r)
         ctrl_time += time.perf_counter() - c0
         mu = funnel(ctrl.funnel, t)[0]
-        rec[k] = (t, x1, x2, r[0], mu, v, st.x1_hat, st.x2_hat, st_next.z1, st_next.z2,
-                  st.D1_hat, st.xi_hat, st.Xi_hat, st.theta1_hat, st.theta2_hat,
-                  1.0 if st_next.saturated else 0.0)
-        st = st_next
+        tel_next = arithmetic.telemetry(st_next)
+        rec[k] = (t, x1, x2, r[0], mu, v, tel.x1_hat, tel.x2_hat, tel_next.z1, tel_next.z2,
+                  tel.D1_hat, tel.xi_hat, tel.Xi_hat, tel.theta1_hat, tel.theta2_hat,
+                  1.0 if tel_next.saturated else 0.0)
+        st, tel = st_next, tel_next
         if not (math.isfinite(v) and abs(x1) < DIVERGENCE_LIMIT and abs(x2) < DIVERGENCE_LIMIT):
             diverged_at = t
             break

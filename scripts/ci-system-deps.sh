@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# System packages the tests use, from Debian (CI runs as root).  Each is
+# optional for a developer: the tests that need one skip without it.
+set -euo pipefail
+packages=()
+# (add Debian packages here, one per line, with the reason)
+if [ ${#packages[@]} -gt 0 ] && [ "$(id -u)" = 0 ]; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${packages[@]}"
+fi
