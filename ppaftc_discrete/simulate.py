@@ -55,22 +55,68 @@ def default_substeps(fs_hz: float, max_substep_s: float = 1e-4) -> int:
     return max(1, math.ceil((1.0 / fs_hz) / max_substep_s - 1e-9))
 
 
+@dataclass(frozen=True)
+class Quantiser:
+    """A value carried as a scaled integer: ``raw * resolution`` with raw in
+    [raw_min, raw_max].  Used by the simulation and by the CAN protocol alike,
+    so that both see exactly the same numbers."""
+
+    resolution: float
+    raw_min: int
+    raw_max: int
+
+
+def quantise(q: Quantiser | None, x: float) -> float:
+    """x rounded to the nearest step of ``q`` and clamped to its range (None: x).
+
+    Non-finite values pass through unchanged, so divergence is still detected."""
+    if q is None or not math.isfinite(x):
+        return x
+    raw = min(max(round(x / q.resolution), q.raw_min), q.raw_max)
+    return raw * q.resolution
+
+
+def sample_count(duration_s: float, fs_hz: float) -> int:
+    """Samples of a run: t = 0, h, ..., duration_s."""
+    return int(round(duration_s * fs_hz)) + 1
+
+
+def draw_noise(plant: PlantConfig, sensor_noise_std: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The per-period disturbance noise and sensor noise of a run, from the seeded
+    generator, in this order (a run is reproducible from its seed)."""
+    rng = np.random.default_rng(plant.disturbance.seed)
+    noise = rng.normal(0.0, plant.disturbance.noise_std, n) if plant.disturbance.noise_std > 0 else np.zeros(n)
+    sensor = rng.normal(0.0, sensor_noise_std, n) if sensor_noise_std > 0 else np.zeros(n)
+    return noise, sensor
+
+
+def measure(x1: float, sensor_noise: float, q: Quantiser | None = None) -> float:
+    """What the controller reads at a sample: angle plus sensor noise, quantised."""
+    return quantise(q, x1 + sensor_noise)
+
+
+def diverged(v: float, x1: float, x2: float) -> bool:
+    return not (math.isfinite(v) and abs(x1) < DIVERGENCE_LIMIT and abs(x2) < DIVERGENCE_LIMIT)
+
+
 def simulate(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig,
              x0: tuple[float, float], duration_s: float, substeps: int | None = None,
              sensor_noise_std: float = 0.0, progress=None,
-             arithmetic: Arithmetic = FLOAT) -> Trace:
+             arithmetic: Arithmetic = FLOAT, sensor_quantiser: Quantiser | None = None,
+             command_quantiser: Quantiser | None = None) -> Trace:
     """Run the closed loop for ``duration_s`` and return its trace.
 
     ``arithmetic`` picks the controller implementation (float64 or fixed point).
+    ``sensor_quantiser`` / ``command_quantiser`` (default None: exact) round y
+    before the controller and v before the plant, as a transport of scaled
+    integers (the CAN frames of ``hil``) does; the trace records the v the plant got.
 
     ``progress``, when given, is called with the fraction done (0..1) now and then.
     """
     h = ctrl.period_s
-    n = int(round(duration_s * ctrl.fs_hz)) + 1
+    n = sample_count(duration_s, ctrl.fs_hz)
     substeps = substeps or default_substeps(ctrl.fs_hz)
-    rng = np.random.default_rng(plant.disturbance.seed)
-    noise = rng.normal(0.0, plant.disturbance.noise_std, n) if plant.disturbance.noise_std > 0 else np.zeros(n)
-    sensor = rng.normal(0.0, sensor_noise_std, n) if sensor_noise_std > 0 else np.zeros(n)
+    noise, sensor = draw_noise(plant, sensor_noise_std, n)
     rec = np.full((n, 16), np.nan)
     x1, x2 = float(x0[0]), float(x0[1])
     st = arithmetic.init(ctrl)
@@ -82,17 +128,18 @@ def simulate(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig,
     for k in range(n):
         t = k * h
         r = reference(ref, t)
-        y_meas = x1 + sensor[k]
+        y_meas = measure(x1, float(sensor[k]), sensor_quantiser)
         c0 = time.perf_counter()
         v, st_next = arithmetic.step(ctrl, st, y_meas, r)
         ctrl_time += time.perf_counter() - c0
+        v = quantise(command_quantiser, v)
         mu = funnel(ctrl.funnel, t)[0]
         tel_next = arithmetic.telemetry(st_next)
         rec[k] = (t, x1, x2, r[0], mu, v, tel.x1_hat, tel.x2_hat, tel_next.z1, tel_next.z2,
                   tel.D1_hat, tel.xi_hat, tel.Xi_hat, tel.theta1_hat, tel.theta2_hat,
                   1.0 if tel_next.saturated else 0.0)
         st, tel = st_next, tel_next
-        if not (math.isfinite(v) and abs(x1) < DIVERGENCE_LIMIT and abs(x2) < DIVERGENCE_LIMIT):
+        if diverged(v, x1, x2):
             diverged_at = t
             break
         if k < n - 1:

@@ -1,0 +1,119 @@
+"""Which python-can bus the HIL processes use, and the loopback hub.
+
+Resolution, first match wins: the ``-i/--interface`` and ``-c/--channel``
+flags, then python-can's own configuration (``can.rc``, the ``CAN_INTERFACE``
+/ ``CAN_CHANNEL`` environment variables, ``~/can.conf`` / ``~/.canrc``), then
+the default: SocketCAN ``vcan0`` when that interface exists, otherwise the
+python-can-remote hub on 127.0.0.1 (docs/hil.md).
+"""
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from ppaftc_discrete.errors import ParameterError
+
+HUB_HOST = "127.0.0.1"
+HUB_DEFAULT_PORT = 54701      # python-can-remote's default port
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    interface: str
+    channel: str
+    options: dict = field(default_factory=dict)
+    # True when nothing was configured and the default hub is meant: the
+    # launcher then starts one of its own on a free port.
+    default_hub: bool = False
+
+    def describe(self) -> str:
+        return f"{self.interface} on {self.channel}"
+
+
+def hub_channel(port: int) -> str:
+    return f"ws://{HUB_HOST}:{port}/"
+
+
+def vcan_exists(name: str = "vcan0") -> bool:
+    return Path("/sys/class/net", name).exists()
+
+
+def resolve_bus(interface: str | None = None, channel: str | None = None) -> BusSpec:
+    given = {k: v for k, v in (("interface", interface), ("channel", channel)) if v}
+    try:
+        config = can.util.load_config(config=given)
+    except can.CanInterfaceNotImplementedError as exc:
+        if given.get("interface") or "Unknown interface type \"None\"" not in str(exc):
+            raise ParameterError(f"bus configuration: {exc}") from None
+        config = None
+    if config is None or config.get("interface") is None:
+        if channel:
+            raise ParameterError("a channel was given without an interface (-i)")
+        if vcan_exists():
+            return BusSpec("socketcan", "vcan0")
+        return BusSpec("remote", hub_channel(HUB_DEFAULT_PORT), default_hub=True)
+    options = {k: v for k, v in config.items() if k not in ("interface", "channel") and v is not None}
+    if config.get("channel") is None:
+        raise ParameterError(f"interface {config['interface']} needs a channel (-c)")
+    return BusSpec(str(config["interface"]), str(config["channel"]), options)
+
+
+def open_bus(spec: BusSpec) -> can.BusABC:
+    try:
+        return can.Bus(interface=spec.interface, channel=spec.channel, **spec.options)
+    except Exception as exc:  # every backend raises its own kind
+        hint = (" (start a hub: python -m hil.hub --port PORT, or let `ppaftc hil run` start one)"
+                if spec.interface == "remote" else "")
+        raise ParameterError(f"cannot open the CAN bus {spec.describe()}: {exc}{hint}") from None
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((HUB_HOST, 0))
+        return s.getsockname()[1]
+
+
+def hub_available() -> bool:
+    try:
+        import can_remote  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def start_hub(port: int | None = None, timeout_s: float = 15.0) -> tuple[subprocess.Popen, int]:
+    """A python-can-remote hub (a virtual bus shared by its clients) as a child
+    process bound to 127.0.0.1; returns once it accepts connections."""
+    if not hub_available():
+        raise ParameterError("python-can-remote is not installed (pip install python-can-remote)")
+    port = port or free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "hil.hub", "--port", str(port)],
+                            stdin=subprocess.DEVNULL)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise ParameterError(f"the CAN hub on port {port} exited at start (code {proc.returncode})")
+        try:
+            with socket.create_connection((HUB_HOST, port), timeout=0.2):
+                return proc, port
+        except OSError:
+            time.sleep(0.05)
+    stop_process(proc)
+    raise ParameterError(f"the CAN hub on port {port} did not start within {timeout_s:g} s")
+
+
+def stop_process(proc: subprocess.Popen, grace_s: float = 3.0) -> None:
+    """Terminate a child, then kill it if it does not end within ``grace_s``."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

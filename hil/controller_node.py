@@ -1,0 +1,190 @@
+"""The controller node: one controller step per sensor frame, one command back.
+
+Sensor frame k (sequence number k mod 2^16) gives y_k; the node computes
+v_k = step(y_k, y_d(k/fs)) and sends the Command frame with the same sequence
+number.  It keeps track of what it sees:
+
+* a sensor frame sent again for the period it already answered (the emulator
+  retries in lockstep) gets the same command again, without a new step;
+* older sequence numbers are stale and ignored; a jump forward counts the
+  missing frames as lost, and the next command carries the lost flag;
+* no sensor frame for ``watchdog_periods`` periods: its status says Stale.
+
+Both are reported in the CtrlStatus heartbeat (every ``status_period_s``).
+After a restart the node starts from ``init`` again at the emulator's current
+step (it learns the step from the sequence number and the EmuStatus frame).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+from ppaftc_discrete.arithmetic import Arithmetic
+from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.reference import ReferenceConfig, reference
+from ppaftc_discrete.simulate import quantise
+
+from . import protocol as P
+from .e2e import CounterState, check_counter, next_counter
+
+
+@dataclass(frozen=True)
+class ControllerNodeConfig:
+    watchdog_periods: int = 20
+    telemetry_every: int = 10        # periods between two telemetry bursts
+    status_period_s: float = 0.1     # wall time between two CtrlStatus frames
+    idle_timeout_s: float = 0.0      # > 0: end after this long without any frame
+
+
+@dataclass
+class ControllerCounts:
+    steps: int = 0
+    sent: int = 0
+    received: int = 0
+    rejected: dict = field(default_factory=lambda: dict.fromkeys(P.REJECT_REASONS, 0))
+    lost: int = 0                    # sensor frames never seen (sequence gaps)
+    stale: int = 0                   # sensor frames older than the last one answered
+    repeats: int = 0                 # sensor frames sent again: answered from the cache
+    resyncs: int = 0                 # counter resynchronisations (e.g. emulator restart)
+    step_time_s: float = 0.0
+
+    @property
+    def step_us(self) -> float:
+        return 1e6 * self.step_time_s / self.steps if self.steps else 0.0
+
+
+class _ControllerNode:
+    def __init__(self, cfg: ControllerNodeConfig, ctrl: ControllerConfig, ref: ReferenceConfig,
+                 arithmetic: Arithmetic, bus, proto: P.Protocol, log):
+        self.cfg, self.ctrl, self.ref, self.arith = cfg, ctrl, ref, arithmetic
+        self.bus, self.proto, self.log = bus, proto, log
+        self.counts = ControllerCounts()
+        self.rx = CounterState()
+        self.tx_counter = 0
+        self.state = None                # controller state; None until the first sensor frame
+        self.last_k: int | None = None
+        self.emulator_step = 0           # from EmuStatus: unwraps the 16-bit sequence number
+        self.last_command = None         # (k, v, flags) answered last
+        self.saturated = 0
+        self.lost_pending = False
+        self.last_sensor_wall = time.monotonic()
+
+    def send(self, msg) -> None:
+        self.bus.send(msg)
+        self.counts.sent += 1
+
+    def send_command(self, k: int, v: float, flags: int) -> None:
+        if not math.isfinite(v):
+            v, flags = 0.0, flags | P.COMMAND_INVALID
+        self.send(P.encode(self.proto, "Command", {
+            "Command_Counter": self.tx_counter, "Command_Flags": flags,
+            "Command_Seq": k % P.SEQ_MODULO, "Command_Voltage": v}))
+        self.tx_counter = next_counter(self.tx_counter)
+
+    def send_status(self) -> None:
+        c = self.counts
+        stale = time.monotonic() - self.last_sensor_wall > self.cfg.watchdog_periods * self.ctrl.period_s
+        state = P.CTRL_WAITING if self.state is None else (P.CTRL_STALE if stale else P.CTRL_RUNNING)
+        self.send(P.encode(self.proto, "CtrlStatus", {
+            "CtrlStatus_State": state, "CtrlStatus_Lost": min(c.lost, 65535),
+            "CtrlStatus_Stale": min(c.stale, 65535),
+            "CtrlStatus_Rejected": min(sum(c.rejected.values()), 65535),
+            "CtrlStatus_Resyncs": min(c.resyncs, 255)}))
+
+    def send_telemetry(self, k: int) -> None:
+        tel = self.arith.telemetry(self.state)
+        self.send(P.encode(self.proto, "TelemError", {
+            "TelemError_Seq": k % P.SEQ_MODULO, "TelemError_Z1": tel.z1,
+            "TelemError_SatCount": self.saturated}))
+        self.send(P.encode(self.proto, "TelemTheta", {
+            "TelemTheta_Theta1": tel.theta1_hat, "TelemTheta_Theta2": tel.theta2_hat,
+            "TelemTheta_D1": tel.D1_hat, "TelemTheta_XiBias": tel.Xi_hat}))
+        self.send(P.encode(self.proto, "TelemGain", {"TelemGain_Xi": tel.xi_hat,
+                                                     "TelemGain_Z2": tel.z2}))
+
+    def on_sensor(self, frame: P.Frame) -> None:
+        check = check_counter(self.rx, int(frame.signals["Sensor_Counter"]))
+        self.rx = check.state
+        if not check.accepted:
+            self.counts.rejected["counter"] += 1
+            if check.status.value == "wrong_sequence":
+                self.counts.resyncs += 1
+            return
+        self.last_sensor_wall = time.monotonic()
+        seq = int(frame.signals["Sensor_Seq"])
+        k = P.unwrap_seq(seq, self.last_k if self.last_k is not None else self.emulator_step)
+        if self.last_command is not None and k == self.last_command[0]:
+            self.counts.repeats += 1                 # a retry: same answer, no new step
+            _, v, flags = self.last_command
+            self.send_command(k, v, flags)
+            return
+        if self.last_k is not None and k < self.last_k:
+            self.counts.stale += 1
+            return
+        flags = 0
+        if self.state is None:
+            self.state = self.arith.init(self.ctrl)
+            flags |= P.COMMAND_RESTARTED
+            if k > 0:
+                self.log(f"starting at step {k} (t = {k * self.ctrl.period_s:.3f} s)")
+        elif k > self.last_k + 1:
+            self.counts.lost += k - self.last_k - 1
+            flags |= P.COMMAND_SENSOR_LOST
+        self.last_k = k
+        y = frame.signals["Sensor_Position"]
+        r = reference(self.ref, k * self.ctrl.period_s)
+        c0 = time.perf_counter()
+        v, self.state = self.arith.step(self.ctrl, self.state, y, r)
+        self.counts.step_time_s += time.perf_counter() - c0
+        self.counts.steps += 1
+        v = quantise(self.proto.voltage, v)
+        if self.arith.telemetry(self.state).saturated:
+            self.saturated += 1
+            flags |= P.COMMAND_SATURATED
+        self.last_command = (k, v, flags)
+        self.send_command(k, v, flags)
+        if self.counts.steps % self.cfg.telemetry_every == 0:
+            self.send_telemetry(k)
+
+    def run(self) -> ControllerCounts:
+        """Serve until the emulator says Done/Stopped, or until interrupted."""
+        next_status = 0.0
+        last_frame = time.monotonic()
+        try:
+            while True:
+                now = time.monotonic()
+                if now >= next_status:
+                    self.send_status()
+                    next_status = now + self.cfg.status_period_s
+                if self.cfg.idle_timeout_s and now - last_frame > self.cfg.idle_timeout_s:
+                    self.log(f"no frame for {self.cfg.idle_timeout_s:g} s: ending")
+                    break
+                msg = self.bus.recv(max(0.0, next_status - time.monotonic()))
+                if msg is None:
+                    continue
+                last_frame = time.monotonic()
+                self.counts.received += 1
+                frame = P.decode(self.proto, msg)
+                if isinstance(frame, str):
+                    self.counts.rejected[frame] += 1
+                elif frame.frame_id == P.SENSOR_ID:
+                    self.on_sensor(frame)
+                elif frame.frame_id == P.EMU_STATUS_ID:
+                    self.emulator_step = int(frame.signals["EmuStatus_Step"])
+                    if int(frame.signals["EmuStatus_State"]) in (P.EMU_DONE, P.EMU_STOPPED) \
+                            and self.state is not None:
+                        break
+        except KeyboardInterrupt:
+            self.log("interrupted")
+        try:
+            self.send_status()
+        except Exception:          # the bus may already be gone on Ctrl-C
+            pass
+        return self.counts
+
+
+def run_controller(cfg: ControllerNodeConfig, ctrl: ControllerConfig, ref: ReferenceConfig,
+                   arithmetic: Arithmetic, bus, proto: P.Protocol,
+                   log=lambda text: None) -> ControllerCounts:
+    return _ControllerNode(cfg, ctrl, ref, arithmetic, bus, proto, log).run()

@@ -1,0 +1,272 @@
+"""The plant emulator node: the DC motor of a scenario run, behind the CAN bus.
+
+Every period k it sends the measured position y_k (Sensor frame, sequence k)
+and waits for the command v_k (Command frame echoing k), then advances the
+plant over one period with v_k held, with exactly the calls of
+``ppaftc_discrete.simulate.simulate`` (same noise draws, same ``plant_step``).
+
+* lockstep: the next period starts as soon as v_k arrives; a sensor frame
+  that got no answer within ``retry_s`` is sent again (same k), so a lost
+  frame costs time, not accuracy.
+* real time: period k ends at t0 + (k+1)/fs on the wall clock; a command that
+  is not in by then is a deadline miss and the previous command is held.
+
+Watchdog: with no valid command for ``watchdog_periods`` periods (in lockstep:
+``watchdog_s`` of wall time), the emulator drives v = 0, sets the safe-state
+flag in every frame, logs it, and paces itself at fs until a controller
+answers again.  Bad frames are rejected, counted and otherwise ignored.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ppaftc_discrete.scenario import RunSpec
+from ppaftc_discrete.simulate import (default_substeps, diverged, draw_noise, measure,
+                                      sample_count)
+from ppaftc_discrete.plant import plant_step
+from ppaftc_discrete.errors import ParameterError
+
+from . import protocol as P
+from .e2e import CounterState, check_counter, next_counter
+
+MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    mode: str = "lockstep"
+    fs_hz: float = 1000.0
+    duration_s: float = 20.0
+    watchdog_periods: int = 20
+    # In lockstep a period has no wall-clock length; the watchdog waits at least
+    # this long, so that a scheduler stall on a busy machine does not trip it.
+    lockstep_watchdog_min_s: float = 0.2
+    retry_s: float = 0.01
+    start_timeout_s: float = 30.0
+    status_period_s: float = 0.1     # plant time between two EmuStatus frames
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ParameterError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.watchdog_periods < 1:
+            raise ParameterError("the watchdog needs at least 1 period")
+
+    @property
+    def watchdog_s(self) -> float:
+        periods = self.watchdog_periods / self.fs_hz
+        return max(periods, self.lockstep_watchdog_min_s) if self.mode == "lockstep" else periods
+
+
+@dataclass
+class EmulatorCounts:
+    sent: int = 0
+    received: int = 0
+    rejected: dict = field(default_factory=lambda: dict.fromkeys(P.REJECT_REASONS, 0))
+    stale_commands: int = 0          # valid, but for another period
+    retries: int = 0
+    deadline_misses: int = 0
+    watchdog_trips: int = 0
+
+
+@dataclass
+class EmulatorResult:
+    t: np.ndarray
+    y: np.ndarray
+    x2: np.ndarray
+    v: np.ndarray
+    safe: np.ndarray                 # the period ran in the safe state (v = 0)
+    command_flags: np.ndarray        # flags of the command applied (-1: none)
+    latency_s: np.ndarray            # sensor sent -> command received (NaN: none)
+    sent_wall_s: np.ndarray          # when the sensor frame of k was first sent
+    counts: EmulatorCounts
+    diverged_at_s: float | None
+    interrupted: bool
+    wall_s: float
+    events: list
+
+
+class _Emulator:
+    """The emulator's loop; its state is these attributes, its inputs the bus."""
+
+    def __init__(self, cfg: EmulatorConfig, spec: RunSpec, bus, proto: P.Protocol, log):
+        self.cfg, self.spec, self.bus, self.proto, self.log = cfg, spec, bus, proto, log
+        self.h = 1.0 / cfg.fs_hz
+        self.n = sample_count(cfg.duration_s, cfg.fs_hz)
+        self.counts = EmulatorCounts()
+        self.rx = CounterState()
+        self.tx_counter = 0
+        self.safe = False
+        self.k = 0
+        self.events: list = []
+
+    # --- frames -------------------------------------------------------------
+    def send(self, msg) -> None:
+        self.bus.send(msg)
+        self.counts.sent += 1
+
+    def send_sensor(self, y: float, flags: int) -> None:
+        self.send(P.encode(self.proto, "Sensor", {
+            "Sensor_Counter": self.tx_counter, "Sensor_Flags": flags,
+            "Sensor_Seq": self.k % P.SEQ_MODULO, "Sensor_Position": y}))
+        self.tx_counter = next_counter(self.tx_counter)
+
+    def send_status(self, state: int) -> None:
+        self.send(P.encode(self.proto, "EmuStatus", {
+            "EmuStatus_State": state, "EmuStatus_Step": self.k,
+            "EmuStatus_Rejected": min(sum(self.counts.rejected.values()), 65535),
+            "EmuStatus_WatchdogTrips": min(self.counts.watchdog_trips, 255)}))
+
+    def accept(self, msg):
+        """(v, flags, receive time) of a valid command for the current period, else None."""
+        if msg is None:
+            return None
+        self.counts.received += 1
+        frame = P.decode(self.proto, msg)
+        if isinstance(frame, str):
+            self.counts.rejected[frame] += 1
+            return None
+        if frame.frame_id != P.COMMAND_ID:
+            return None                     # status, telemetry, our own frames
+        check = check_counter(self.rx, int(frame.signals["Command_Counter"]))
+        self.rx = check.state
+        if not check.accepted:
+            self.counts.rejected["counter"] += 1
+            return None
+        if int(frame.signals["Command_Seq"]) != self.k % P.SEQ_MODULO:
+            self.counts.stale_commands += 1
+            return None
+        flags = int(frame.signals["Command_Flags"])
+        v = math.nan if flags & P.COMMAND_INVALID else frame.signals["Command_Voltage"]
+        return v, flags, time.perf_counter()
+
+    def wait_for_controller(self) -> None:
+        deadline = time.monotonic() + self.cfg.start_timeout_s
+        while time.monotonic() < deadline:
+            msg = self.bus.recv(0.05)
+            if msg is not None:
+                frame = P.decode(self.proto, msg)
+                if not isinstance(frame, str) and frame.frame_id == P.CTRL_STATUS_ID:
+                    return
+        raise TimeoutError(f"no controller on the bus within {self.cfg.start_timeout_s:g} s")
+
+    def wait_paced(self, deadline: float):
+        """Receive until the wall-clock deadline; the command of this period, if any."""
+        got = None
+        while True:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                return got
+            answer = self.accept(self.bus.recv(remaining))
+            if answer is not None and got is None:
+                got = answer
+
+    def wait_lockstep(self, resend):
+        """Receive until the command of this period arrives or the watchdog expires."""
+        start = time.perf_counter()
+        retry_at = start + self.cfg.retry_s
+        trip_at = start + self.cfg.watchdog_s
+        while True:
+            now = time.perf_counter()
+            if now >= trip_at:
+                return None
+            if now >= retry_at:
+                resend()
+                self.counts.retries += 1
+                retry_at = now + self.cfg.retry_s
+            answer = self.accept(self.bus.recv(max(0.0, min(retry_at, trip_at) - now)))
+            if answer is not None:
+                return answer
+
+    def event(self, text: str) -> None:
+        self.events.append(text)
+        self.log(text)
+
+    # --- the loop ------------------------------------------------------------
+    def run(self) -> EmulatorResult:
+        cfg, h, n = self.cfg, self.h, self.n
+        spec = self.spec
+        substeps = default_substeps(cfg.fs_hz)
+        noise, sensor = draw_noise(spec.plant, spec.sensor_noise_std, n)
+        y_rec, x2_rec, v_rec = (np.full(n, np.nan) for _ in range(3))
+        safe_rec = np.zeros(n, dtype=bool)
+        flags_rec = np.full(n, -1, dtype=np.int16)
+        latency, sent_wall = np.full(n, np.nan), np.full(n, np.nan)
+        status_every = max(1, round(cfg.status_period_s * cfg.fs_hz))
+        x1, x2 = float(spec.x0[0]), float(spec.x0[1])
+        diverged_at = None
+        interrupted = False
+        self.wait_for_controller()
+        wall0 = time.perf_counter()
+        pace_t0, pace_k0 = wall0, 0       # pacing origin (real time and safe state)
+        periods_without = 0
+        v_held = 0.0
+        k = 0
+        try:
+            for k in range(n):
+                self.k = k
+                t = k * h
+                y = measure(x1, float(sensor[k]), self.proto.position)
+                flags = (P.SENSOR_SAFE_STATE if self.safe else 0) | (
+                    P.SENSOR_LAST_SAMPLE if k == n - 1 else 0)
+                if k % status_every == 0:
+                    self.send_status(P.EMU_SAFE_STATE if self.safe else P.EMU_RUNNING)
+                sent_wall[k] = time.perf_counter()
+                self.send_sensor(y, flags)
+                if cfg.mode == "realtime" or self.safe:
+                    got = self.wait_paced(pace_t0 + (k - pace_k0 + 1) * h)
+                else:
+                    got = self.wait_lockstep(lambda: self.send_sensor(y, flags))
+                if got is not None:
+                    v, cmd_flags, received = got
+                    latency[k] = received - sent_wall[k]
+                    flags_rec[k] = cmd_flags
+                    periods_without = 0
+                    if self.safe:
+                        self.safe = False
+                        self.event(f"t = {t:.3f} s: valid commands again, leaving the safe state")
+                    v_held = v
+                else:
+                    periods_without += 1
+                    if cfg.mode == "realtime":
+                        self.counts.deadline_misses += 1
+                    trip = (cfg.mode == "lockstep" or periods_without >= cfg.watchdog_periods)
+                    if trip and not self.safe:
+                        self.safe = True
+                        self.counts.watchdog_trips += 1
+                        pace_t0, pace_k0 = time.perf_counter(), k + 1
+                        self.event(f"t = {t:.3f} s: WATCHDOG: no valid command for "
+                                   f"{periods_without} period(s); driving v = 0 (safe state)")
+                    v = 0.0 if self.safe else v_held
+                y_rec[k], x2_rec[k], v_rec[k], safe_rec[k] = x1, x2, v, self.safe
+                if diverged(v, x1, x2):
+                    diverged_at = t
+                    self.event(f"t = {t:.3f} s: plant stopped (diverged or invalid command)")
+                    break
+                if k < n - 1:
+                    x1, x2 = plant_step(spec.plant, t, x1, x2, v, h, substeps, float(noise[k]))
+        except KeyboardInterrupt:
+            interrupted = True
+            self.event(f"interrupted at t = {k * h:.3f} s")
+        final = P.EMU_STOPPED if (diverged_at is not None or interrupted) else P.EMU_DONE
+        try:
+            for _ in range(3):                # the end of the run, robust to a lost frame
+                self.send_status(final)
+        except Exception:                     # the bus may already be gone on Ctrl-C
+            pass
+        last = k + 1 if (diverged_at is not None or not interrupted) else k
+        cut = slice(0, last)
+        return EmulatorResult(
+            t=np.arange(last) * h, y=y_rec[cut], x2=x2_rec[cut], v=v_rec[cut], safe=safe_rec[cut],
+            command_flags=flags_rec[cut], latency_s=latency[cut], sent_wall_s=sent_wall[cut] - wall0,
+            counts=self.counts, diverged_at_s=diverged_at, interrupted=interrupted,
+            wall_s=time.perf_counter() - wall0, events=self.events)
+
+
+def run_emulator(cfg: EmulatorConfig, spec: RunSpec, bus, proto: P.Protocol,
+                 log=lambda text: None) -> EmulatorResult:
+    """Emulate one run of a scenario over ``bus``; returns what happened, period by period."""
+    return _Emulator(cfg, spec, bus, proto, log).run()

@@ -1,0 +1,153 @@
+"""The CAN protocol between the emulator and the controller, driven by ``ppaftc.dbc``.
+
+The DBC file is the source of truth: every frame is encoded and decoded by
+cantools from it.  This module adds what a DBC cannot say: the ID scheme
+(ODrive's ``node_id << 5 | cmd_id``), the E2E protection of the sensor and
+command frames (``e2e.py``), the flag bits, and the checks a receiver makes
+before it trusts a frame (docs/protocol.md).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+
+from ppaftc_discrete.simulate import Quantiser, quantise
+
+from .e2e import e2e_crc
+
+NODE_EMULATOR, NODE_CONTROLLER = 1, 2
+CMD_STATUS, CMD_SENSOR, CMD_COMMAND = 1, 2, 3
+CMD_TELEM_ERROR, CMD_TELEM_THETA, CMD_TELEM_GAIN = 4, 5, 6
+
+
+def frame_id(node_id: int, cmd_id: int) -> int:
+    """ODrive CAN Simple convention: 6-bit node ID above a 5-bit command ID."""
+    return node_id << 5 | cmd_id
+
+
+EMU_STATUS_ID = frame_id(NODE_EMULATOR, CMD_STATUS)
+SENSOR_ID = frame_id(NODE_EMULATOR, CMD_SENSOR)
+CTRL_STATUS_ID = frame_id(NODE_CONTROLLER, CMD_STATUS)
+COMMAND_ID = frame_id(NODE_CONTROLLER, CMD_COMMAND)
+TELEM_IDS = tuple(frame_id(NODE_CONTROLLER, c) for c in (CMD_TELEM_ERROR, CMD_TELEM_THETA,
+                                                         CMD_TELEM_GAIN))
+E2E_IDS = (SENSOR_ID, COMMAND_ID)
+SEQ_MODULO = 1 << 16
+
+# Sensor_Flags
+SENSOR_SAFE_STATE, SENSOR_LAST_SAMPLE, SENSOR_STOPPED = 1, 2, 4
+# Command_Flags
+COMMAND_SATURATED, COMMAND_SENSOR_LOST, COMMAND_RESTARTED, COMMAND_INVALID = 1, 2, 4, 8
+# EmuStatus_State / CtrlStatus_State
+EMU_RUNNING, EMU_SAFE_STATE, EMU_DONE, EMU_STOPPED = 1, 2, 3, 4
+CTRL_WAITING, CTRL_RUNNING, CTRL_STALE = 1, 2, 3
+
+# Why a receiver refused a frame (the keys of the rejected-frame counters).
+REJECT_REASONS = ("kind", "id", "dlc", "crc", "counter", "range")
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """The loaded DBC and what is derived from it; immutable, pass it explicitly."""
+
+    db: Any
+    position: Quantiser          # Sensor_Position
+    voltage: Quantiser           # Command_Voltage
+    path: str
+
+    def message(self, name: str):
+        return self.db.get_message_by_name(name)
+
+
+def default_dbc_path() -> Path:
+    return Path(str(resources.files("hil") / "ppaftc.dbc"))
+
+
+def signal_quantiser(signal) -> Quantiser:
+    """The scaled-integer grid of a DBC signal, limited to its [min|max] and its bits."""
+    lo_bits = -(1 << (signal.length - 1)) if signal.is_signed else 0
+    hi_bits = (1 << (signal.length - 1)) - 1 if signal.is_signed else (1 << signal.length) - 1
+    raw_min = max(lo_bits, math.ceil((signal.minimum - signal.offset) / signal.scale - 1e-9))
+    raw_max = min(hi_bits, math.floor((signal.maximum - signal.offset) / signal.scale + 1e-9))
+    return Quantiser(resolution=signal.scale, raw_min=raw_min, raw_max=raw_max)
+
+
+def load_protocol(path: str | Path | None = None) -> Protocol:
+    path = Path(path) if path is not None else default_dbc_path()
+    db = cantools.database.load_file(str(path))
+    sensor, command = db.get_message_by_name("Sensor"), db.get_message_by_name("Command")
+    return Protocol(db=db, position=signal_quantiser(sensor.get_signal_by_name("Sensor_Position")),
+                    voltage=signal_quantiser(command.get_signal_by_name("Command_Voltage")),
+                    path=str(path))
+
+
+def _fit(signal, value: float) -> float:
+    """A telemetry value made encodable: NaN -> 0, saturated to the signal's range."""
+    if isinstance(value, bool):
+        return int(value)
+    if signal.scale == 1 and signal.offset == 0:
+        return min(max(int(value), int(signal.minimum)), int(signal.maximum))
+    if math.isnan(value):
+        value = 0.0
+    value = min(max(value, signal.minimum), signal.maximum)
+    return quantise(signal_quantiser(signal), value)
+
+
+def encode(proto: Protocol, name: str, values: dict[str, float]) -> can.Message:
+    """A frame from signal values in real units (saturated to each signal's range);
+    the CRC of an E2E frame is computed here and need not be given."""
+    message = proto.message(name)
+    data = {}
+    for signal in message.signals:
+        value = values.get(signal.name, 0)
+        data[signal.name] = _fit(signal, value)
+    payload = bytearray(message.encode(data))
+    if message.frame_id in E2E_IDS:
+        payload[0] = e2e_crc(message.frame_id, payload[1:])
+    return can.Message(arbitration_id=message.frame_id, is_extended_id=False, data=payload)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A frame that passed every stateless check: known ID, DLC, CRC, ranges."""
+
+    name: str
+    frame_id: int
+    signals: dict[str, float]
+    timestamp: float
+
+
+def decode(proto: Protocol, msg: can.Message) -> Frame | str:
+    """The decoded frame, or the reason (one of REJECT_REASONS) it is refused.
+
+    The alive counter's sequence is checked by the receiver (``e2e.check_counter``);
+    here only its range."""
+    if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+        return "kind"
+    try:
+        message = proto.db.get_message_by_frame_id(msg.arbitration_id)
+    except KeyError:
+        return "id"
+    if msg.dlc != message.length or len(msg.data) != message.length:
+        return "dlc"
+    data = bytes(msg.data)
+    if message.frame_id in E2E_IDS and data[0] != e2e_crc(message.frame_id, data[1:]):
+        return "crc"
+    signals = message.decode(data, decode_choices=False, scaling=True)
+    for signal in message.signals:
+        value = signals[signal.name]
+        if not signal.minimum <= value <= signal.maximum:
+            return "counter" if signal.name.endswith("_Counter") else "range"
+    return Frame(message.name, message.frame_id, signals, msg.timestamp)
+
+
+def unwrap_seq(seq: int, near: int) -> int:
+    """The step number k with k = seq (mod 2^16) closest to ``near``."""
+    k = near + ((seq - near + SEQ_MODULO // 2) % SEQ_MODULO) - SEQ_MODULO // 2
+    return max(k, 0)
