@@ -1,0 +1,278 @@
+"""``ppaftc hil ...``: the two HIL processes, their launcher, and the log tools."""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+
+import can
+
+from ppaftc_discrete.arithmetic import ARITHMETICS
+from ppaftc_discrete.cli import (EXIT_OK, EXIT_USAGE, add_scenario_arguments,
+                                 load_selected_scenario, positive_float, writable_file)
+from ppaftc_discrete.controller import LAWS
+from ppaftc_discrete.errors import ParameterError
+
+from .emulator import MODES
+
+
+def percentage(text: str) -> float:
+    value = positive_or_zero(text)
+    if value > 100:
+        raise argparse.ArgumentTypeError(f"expected a percentage 0-100, got {text!r}")
+    return value
+
+
+def positive_or_zero(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("bus (as python-can's tools; else CAN_INTERFACE/CAN_CHANNEL, "
+                             "~/.canrc, then vcan0 or the loopback hub)")
+    g.add_argument("-i", "--interface", choices=sorted(can.VALID_INTERFACES), metavar="IFACE",
+                   help="python-can interface, e.g. socketcan, remote, udp_multicast, virtual")
+    g.add_argument("-c", "--channel", help="channel, e.g. vcan0, ws://127.0.0.1:54701/, 239.74.163.2")
+
+
+def add_fault_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("bus faults (applied to the frames each node sends)")
+    g.add_argument("--drop", type=percentage, default=0.0, metavar="PCT",
+                   help="drop this percentage of frames at random")
+    g.add_argument("--delay-ms", type=positive_or_zero, default=0.0, metavar="MS",
+                   help="delay every frame by this many milliseconds")
+    g.add_argument("--duplicate", type=percentage, default=0.0, metavar="PCT",
+                   help="send this percentage of frames twice")
+    g.add_argument("--corrupt", type=percentage, default=0.0, metavar="PCT",
+                   help="flip bits in one byte of this percentage of frames")
+    g.add_argument("--fault-seed", type=int, default=0, metavar="N",
+                   help="seed of the fault generator (default 0)")
+
+
+def add_node_arguments(p: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(p)
+    p.add_argument("--run", type=positive_int, default=1, metavar="I",
+                   help="which run of the scenario (1-based, default 1)")
+    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
+                   help="sample rate in Hz (default 1000)")
+    p.add_argument("--watchdog", type=positive_int, default=20, metavar="N",
+                   help="periods without a valid frame before the safe state (default 20)")
+    p.add_argument("--dbc", type=Path, help="the DBC file (default: the bundled hil/ppaftc.dbc)")
+    add_bus_arguments(p)
+    add_fault_arguments(p)
+
+
+def bus_faults(args):
+    from .faults import BusFaults
+    return BusFaults(drop=args.drop / 100, delay_s=args.delay_ms / 1000,
+                     duplicate=args.duplicate / 100, corrupt=args.corrupt / 100,
+                     seed=args.fault_seed)
+
+
+def _selected_run(args):
+    scenario = load_selected_scenario(args)
+    if args.run > len(scenario.runs):
+        raise ParameterError(f"{scenario.name} has {len(scenario.runs)} run(s), not {args.run}")
+    return scenario, scenario.runs[args.run - 1]
+
+
+def _open_node_bus(args, seed_offset: int):
+    from .bus import open_bus, resolve_bus
+    from .faults import FaultyBus
+    bus = open_bus(resolve_bus(args.interface, args.channel))
+    faults = bus_faults(args)
+    return FaultyBus(bus, faults, seed_offset) if faults.any else bus
+
+
+def _stderr_log(prefix: str):
+    return lambda text: print(f"{prefix}: {text}", file=sys.stderr, flush=True)
+
+
+def _interrupt_on_sigterm() -> None:
+    """SIGTERM ends a node like Ctrl-C does: its data is written first."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, handler)
+
+
+def cmd_emulator(args) -> int:
+    from .emulator import EmulatorConfig, run_emulator
+    from .nodes import save_emulator_result
+    from .protocol import load_protocol
+    scenario, spec = _selected_run(args)
+    cfg = EmulatorConfig(mode=args.mode, fs_hz=args.fs,
+                         duration_s=args.duration or scenario.duration_s,
+                         watchdog_periods=args.watchdog, start_timeout_s=args.start_timeout)
+    proto = load_protocol(args.dbc)
+    _interrupt_on_sigterm()
+    bus = _open_node_bus(args, 1)
+    log = _stderr_log("emulator")
+    try:
+        result = run_emulator(cfg, spec, bus, proto, log)
+    except TimeoutError as exc:
+        print(f"ppaftc hil emulator: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    finally:
+        bus.shutdown()
+    if args.trace:
+        save_emulator_result(result, args.trace)
+    c = result.counts
+    log(f"{len(result.t)} periods in {result.wall_s:.2f} s; rejected {sum(c.rejected.values())}, "
+        f"watchdog trips {c.watchdog_trips}, deadline misses {c.deadline_misses}")
+    return 130 if result.interrupted else EXIT_OK
+
+
+def cmd_controller(args) -> int:
+    import dataclasses
+    from ppaftc_discrete.arithmetic import get_arithmetic
+    from .controller_node import ControllerNodeConfig, run_controller
+    from .protocol import load_protocol
+    _, spec = _selected_run(args)
+    arithmetic = get_arithmetic(args.arith)
+    ctrl = spec.controller(args.fs, args.law)
+    proto = load_protocol(args.dbc)
+    _interrupt_on_sigterm()
+    bus = _open_node_bus(args, 2)
+    cfg = ControllerNodeConfig(watchdog_periods=args.watchdog, idle_timeout_s=args.idle_timeout)
+    try:
+        counts = run_controller(cfg, ctrl, spec.reference, arithmetic, bus, proto,
+                                _stderr_log("controller"))
+    finally:
+        bus.shutdown()
+    if args.stats:
+        stats = dataclasses.asdict(counts) | {"step_us": counts.step_us}
+        args.stats.write_text(json.dumps(stats))
+    return EXIT_OK
+
+
+def cmd_run(args) -> int:
+    from .launcher import run_launcher
+    return run_launcher(args)
+
+
+def cmd_decode(args) -> int:
+    from .logtools import print_decoded
+    return print_decoded(args.log, args.dbc, limit=args.limit)
+
+
+def cmd_plot(args) -> int:
+    from .logtools import plot_log
+    out = args.out or args.log.with_suffix(".png")
+    print(plot_log(args.log, out, args.dbc, fs_hz=args.fs))
+    return EXIT_OK
+
+
+def existing_file(text: str) -> Path:
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"no such file: {text}")
+    return path
+
+
+def register(subparsers) -> None:
+    hil = subparsers.add_parser(
+        "hil", help="hardware-in-the-loop over CAN: emulator, controller node, launcher, logs",
+        description="The motor emulator and the controller as two processes on a CAN bus "
+                    "(python-can). `ppaftc hil run` starts both; docs/hil.md explains the "
+                    "bus choices and docs/protocol.md the frames.")
+    sub = hil.add_subparsers(dest="hil_command", metavar="HILCOMMAND", parser_class=type(hil))
+    sub.required = True
+
+    p = sub.add_parser(
+        "run", help="start the emulator and the controller as two processes and report",
+        description="Start a CAN bus (unless one is configured), the controller node and the "
+                    "emulator as separate processes, record every frame, and report the "
+                    "funnel metrics of `ppaftc simulate --json` plus the bus statistics. "
+                    "Each run of a multi-run scenario is one session, one after the other.",
+        epilog="Exit codes: 0 inside the funnel, 1 funnel violated, 2 bad input, "
+               "130 interrupted (the log is kept). "
+               "Example: ppaftc hil run --case 1 --mode lockstep --out out")
+    add_scenario_arguments(p)
+    p.add_argument("--mode", choices=MODES, default="lockstep",
+                   help="lockstep: one period per command, as fast as the bus allows "
+                        "(default); realtime: paced by the wall clock at fs")
+    p.add_argument("--duration", type=positive_float, metavar="S",
+                   help="plant time in seconds (default: the scenario's)")
+    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
+                   help="sample rate in Hz (default 1000)")
+    p.add_argument("--law", choices=LAWS, default="discrete", help="controller law")
+    p.add_argument("--arith", choices=ARITHMETICS, default="float",
+                   help="controller arithmetic: float (default) or fixed")
+    p.add_argument("--watchdog", type=positive_int, default=20, metavar="N",
+                   help="periods without a valid command before the emulator drives zero")
+    p.add_argument("--out", type=Path, default=Path("out"), metavar="DIR",
+                   help="directory of the log, results and plot (default out/)")
+    p.add_argument("--log", type=writable_file, metavar="FILE",
+                   help="CAN log file, .asc or .blf (default DIR/hil-NAME.asc; a multi-run "
+                        "scenario gets one file per run, -runI before the suffix)")
+    p.add_argument("--json", action="store_true", help="print the results JSON instead of a table")
+    p.add_argument("--kill-controller-at", type=positive_float, metavar="S",
+                   help="process fault: SIGKILL the controller at this plant time")
+    p.add_argument("--restart-controller-after", type=positive_float, metavar="S",
+                   help="with --kill-controller-at: start a new controller S seconds "
+                        "(wall clock) after the kill")
+    p.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+    add_bus_arguments(p)
+    add_fault_arguments(p)
+    p.set_defaults(handler=cmd_run)
+
+    p = sub.add_parser("emulator", help="the plant emulator node (one run of a scenario)",
+                       description="Emulate one run of a scenario on the bus: send the sensor "
+                                   "frames, apply the commands, watchdog to v = 0.")
+    add_node_arguments(p)
+    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep or realtime")
+    p.add_argument("--duration", type=positive_float, metavar="S",
+                   help="plant time in seconds (default: the scenario's)")
+    p.add_argument("--start-timeout", type=positive_float, default=30.0, metavar="S",
+                   help="how long to wait for a controller heartbeat (default 30)")
+    p.add_argument("--trace", type=writable_file, metavar="FILE.npz",
+                   help="write the period-by-period record here")
+    p.set_defaults(handler=cmd_emulator)
+
+    p = sub.add_parser("controller", help="the controller node",
+                       description="Answer every sensor frame with a command; report lost and "
+                                   "stale frames in the heartbeat. Ends when the emulator "
+                                   "reports the end of the run.")
+    add_node_arguments(p)
+    p.add_argument("--law", choices=LAWS, default="discrete", help="controller law")
+    p.add_argument("--arith", choices=ARITHMETICS, default="float", help="float or fixed")
+    p.add_argument("--idle-timeout", type=positive_or_zero, default=0.0, metavar="S",
+                   help="end after S seconds without any frame (default 0: never)")
+    p.add_argument("--stats", type=writable_file, metavar="FILE.json",
+                   help="write the node's counters here on exit")
+    p.set_defaults(handler=cmd_controller)
+
+    p = sub.add_parser("decode", help="print the decoded signals of a CAN log",
+                       description="Decode every frame of a python-can log (.asc, .blf, ...) "
+                                   "with the project's DBC; bad frames are marked.")
+    p.add_argument("log", type=existing_file, metavar="LOG")
+    p.add_argument("--dbc", type=Path, help="DBC file (default: the bundled one)")
+    p.add_argument("--limit", type=positive_int, metavar="N", help="print at most N frames")
+    p.set_defaults(handler=cmd_decode)
+
+    p = sub.add_parser("plot", help="plot y, v and z1 from a CAN log",
+                       description="Plot the position, the command and the telemetry of a log.")
+    p.add_argument("log", type=existing_file, metavar="LOG")
+    p.add_argument("--out", type=writable_file, metavar="FILE", help="image (default LOG.png)")
+    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
+                   help="sample rate, to put the sequence numbers on a time axis")
+    p.add_argument("--dbc", type=Path, help="DBC file (default: the bundled one)")
+    p.set_defaults(handler=cmd_plot)

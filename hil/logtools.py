@@ -1,0 +1,79 @@
+"""``ppaftc hil decode LOG`` and ``ppaftc hil plot LOG``: read a python-can log
+with the project's DBC."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import numpy as np
+
+from . import protocol as P
+
+
+def decoded_frames(log: Path, dbc: Path | None = None):
+    """(message, Frame or the reason it is refused) for every frame of the log."""
+    proto = P.load_protocol(dbc)
+    with can.LogReader(str(log)) as reader:
+        for msg in reader:
+            yield msg, P.decode(proto, msg)
+
+
+def print_decoded(log: Path, dbc: Path | None = None, limit: int | None = None) -> int:
+    for count, (msg, frame) in enumerate(decoded_frames(log, dbc)):
+        if limit is not None and count >= limit:
+            break
+        if isinstance(frame, str):
+            print(f"{msg.timestamp:14.6f} {msg.arbitration_id:03X} REJECTED ({frame}) "
+                  f"{bytes(msg.data).hex(' ')}")
+            continue
+        signals = " ".join(f"{k.split('_', 1)[1]}={_fmt(v)}" for k, v in frame.signals.items())
+        print(f"{msg.timestamp:14.6f} {frame.frame_id:03X} {frame.name:<10} {signals}")
+    return 0
+
+
+def _fmt(value) -> str:
+    return f"{value:.6g}" if isinstance(value, float) else str(value)
+
+
+def log_series(log: Path, dbc: Path | None = None) -> dict[str, np.ndarray]:
+    """Step numbers and values of y (sensor), v (command) and z1 (telemetry)."""
+    series = {name: ([], []) for name in ("y", "v", "z1")}
+    keys = {"Sensor": ("y", "Sensor_Seq", "Sensor_Position"),
+            "Command": ("v", "Command_Seq", "Command_Voltage"),
+            "TelemError": ("z1", "TelemError_Seq", "TelemError_Z1")}
+    near = {name: 0 for name in series}
+    for _, frame in decoded_frames(log, dbc):
+        if isinstance(frame, str) or frame.name not in keys:
+            continue
+        name, seq_key, value_key = keys[frame.name]
+        k = P.unwrap_seq(int(frame.signals[seq_key]), near[name])
+        near[name] = k
+        series[name][0].append(k)
+        series[name][1].append(frame.signals[value_key])
+    return {name: (np.array(k), np.array(v)) for name, (k, v) in series.items()}
+
+
+def plot_log(log: Path, out: Path, dbc: Path | None = None, fs_hz: float = 1000.0) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    series = log_series(log, dbc)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    labels = {"y": "y [rad] (Sensor)", "v": "v [V] (Command)", "z1": "z1 = mu e (TelemError)"}
+    for ax, name in zip(axes, ("y", "v", "z1")):
+        k, values = series[name]
+        ax.plot(k / fs_hz, values, lw=0.8)
+        ax.set_ylabel(labels[name])
+        ax.grid(alpha=0.3)
+    k, v = series["v"]
+    late = v[k / fs_hz >= 0.1] if k.size else v
+    if late.size:
+        peak = float(np.max(np.abs(late))) or 1.0
+        axes[1].set_ylim(-1.1 * peak, 1.1 * peak)
+    axes[2].set_ylim(-1.05, 1.05)
+    axes[2].set_xlabel(f"sample time k / fs [s] (fs = {fs_hz:g} Hz)")
+    fig.suptitle(f"CAN log {Path(log).name}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)
