@@ -26,7 +26,7 @@ from ppaftc_discrete.reference import ReferenceConfig, reference
 from ppaftc_discrete.simulate import quantise
 
 from . import protocol as P
-from .e2e import CounterState, check_counter, next_counter
+from .e2e import CounterState, next_counter
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,7 @@ class ControllerCounts:
     received: int = 0
     rejected: dict = field(default_factory=lambda: dict.fromkeys(P.REJECT_REASONS, 0))
     lost: int = 0                    # sensor frames never seen (sequence gaps)
+    counter_lost: int = 0            # frames missing, from alive-counter gaps
     stale: int = 0                   # sensor frames older than the last one answered
     repeats: int = 0                 # sensor frames sent again: answered from the cache
     resyncs: int = 0                 # counter resynchronisations (e.g. emulator restart)
@@ -104,13 +105,6 @@ class _ControllerNode:
                                                      "TelemGain_Z2": tel.z2}))
 
     def on_sensor(self, frame: P.Frame) -> None:
-        check = check_counter(self.rx, int(frame.signals["Sensor_Counter"]))
-        self.rx = check.state
-        if not check.accepted:
-            self.counts.rejected["counter"] += 1
-            if check.status.value == "wrong_sequence":
-                self.counts.resyncs += 1
-            return
         self.last_sensor_wall = time.monotonic()
         seq = int(frame.signals["Sensor_Seq"])
         k = P.unwrap_seq(seq, self.last_k if self.last_k is not None else self.emulator_step)
@@ -165,7 +159,10 @@ class _ControllerNode:
                     continue
                 last_frame = time.monotonic()
                 self.counts.received += 1
-                frame = P.decode(self.proto, msg)
+                got = P.receive(self.proto, self.rx, msg, P.SENSOR_ID)
+                self.rx, frame = got.state, got.frame
+                self.counts.counter_lost += got.lost
+                self.counts.resyncs += got.resync
                 if isinstance(frame, str):
                     self.counts.rejected[frame] += 1
                 elif frame.frame_id == P.SENSOR_ID:

@@ -31,7 +31,7 @@ from ppaftc_discrete.plant import plant_step
 from ppaftc_discrete.errors import ParameterError
 
 from . import protocol as P
-from .e2e import CounterState, check_counter, next_counter
+from .e2e import CounterState, next_counter
 
 MODES = ("lockstep", "realtime")
 
@@ -66,6 +66,7 @@ class EmulatorCounts:
     sent: int = 0
     received: int = 0
     rejected: dict = field(default_factory=lambda: dict.fromkeys(P.REJECT_REASONS, 0))
+    counter_lost: int = 0            # commands missing, from alive-counter gaps
     stale_commands: int = 0          # valid, but for another period
     retries: int = 0
     deadline_misses: int = 0
@@ -125,17 +126,15 @@ class _Emulator:
         if msg is None:
             return None
         self.counts.received += 1
-        frame = P.decode(self.proto, msg)
+        got = P.receive(self.proto, self.rx, msg, P.COMMAND_ID)
+        self.rx = got.state
+        frame = got.frame
         if isinstance(frame, str):
             self.counts.rejected[frame] += 1
             return None
         if frame.frame_id != P.COMMAND_ID:
             return None                     # status, telemetry, our own frames
-        check = check_counter(self.rx, int(frame.signals["Command_Counter"]))
-        self.rx = check.state
-        if not check.accepted:
-            self.counts.rejected["counter"] += 1
-            return None
+        self.counts.counter_lost += got.lost
         if int(frame.signals["Command_Seq"]) != self.k % P.SEQ_MODULO:
             self.counts.stale_commands += 1
             return None
@@ -147,10 +146,13 @@ class _Emulator:
         deadline = time.monotonic() + self.cfg.start_timeout_s
         while time.monotonic() < deadline:
             msg = self.bus.recv(0.05)
-            if msg is not None:
-                frame = P.decode(self.proto, msg)
-                if not isinstance(frame, str) and frame.frame_id == P.CTRL_STATUS_ID:
-                    return
+            if msg is None:
+                continue
+            frame = P.decode(self.proto, msg)
+            if isinstance(frame, str):
+                self.counts.rejected[frame] += 1
+            elif frame.frame_id == P.CTRL_STATUS_ID:
+                return
         raise TimeoutError(f"no controller on the bus within {self.cfg.start_timeout_s:g} s")
 
     def wait_paced(self, deadline: float):

@@ -95,8 +95,11 @@ def bus_statistics(emu, controller_stats: list[dict], frames_logged: int) -> dic
         "frames_sent": {"emulator": c.sent, "controller": sum(s["sent"] for s in controller_stats)},
         "rejected": {"emulator": c.rejected, "controller": rejected_ctrl,
                      "total": sum(c.rejected.values()) + sum(rejected_ctrl.values())},
-        "lost": {"sensor_frames": sum(s["lost"] for s in controller_stats),
-                 "commands": int(np.count_nonzero(~np.isfinite(emu.latency_s)))},
+        # from the alive-counter gaps each receiver saw
+        "lost": {"sensor_frames": sum(s["counter_lost"] for s in controller_stats),
+                 "commands": c.counter_lost},
+        "sequence_gaps": sum(s["lost"] for s in controller_stats),
+        "periods_without_command": int(np.count_nonzero(~np.isfinite(emu.latency_s))),
         "retries": c.retries,
         "stale": {"commands": c.stale_commands,
                   "sensor_frames": sum(s["stale"] for s in controller_stats)},
@@ -119,6 +122,7 @@ def _aggregate_bus(per_run: list[dict]) -> dict:
         "rejected": sum(r["rejected"]["total"] for r in per_run),
         "lost": {"sensor_frames": sum(r["lost"]["sensor_frames"] for r in per_run),
                  "commands": sum(r["lost"]["commands"] for r in per_run)},
+        "periods_without_command": total("periods_without_command"),
         "retries": total("retries"),
         "latency_us": {k: (max(r["latency_us"][k] for r in per_run)
                            if all(r["latency_us"][k] is not None for r in per_run) else None)
@@ -270,7 +274,8 @@ def _print_summary(report: dict, results_path: Path, plot_path: Path) -> None:
         print(f"{r['label']}: inside funnel {inside}, max mu|e| {r['max_funnel_ratio']:.4f}, "
               f"{b['periods']} periods at {b['periods_per_s']} periods/s")
         print(f"  frames {b['frames']}, rejected {b['rejected']['total']}, lost sensor "
-              f"{b['lost']['sensor_frames']}, periods without command {b['lost']['commands']}, "
+              f"{b['lost']['sensor_frames']}, lost commands {b['lost']['commands']}, "
+              f"periods without command {b['periods_without_command']}, "
               f"retries {b['retries']}, deadline misses {b['deadline_misses']}, "
               f"watchdog trips {b['watchdog_trips']}")
         lat = b["latency_us"]

@@ -19,7 +19,7 @@ import cantools
 
 from ppaftc_discrete.simulate import Quantiser, quantise
 
-from .e2e import e2e_crc
+from .e2e import CounterState, CounterStatus, check_counter, e2e_crc
 
 NODE_EMULATOR, NODE_CONTROLLER = 1, 2
 CMD_STATUS, CMD_SENSOR, CMD_COMMAND = 1, 2, 3
@@ -151,3 +151,29 @@ def unwrap_seq(seq: int, near: int) -> int:
     """The step number k with k = seq (mod 2^16) closest to ``near``."""
     k = near + ((seq - near + SEQ_MODULO // 2) % SEQ_MODULO) - SEQ_MODULO // 2
     return max(k, 0)
+
+
+@dataclass(frozen=True)
+class Received:
+    """What a receiver makes of one frame of the E2E stream it listens to."""
+
+    frame: Frame | str           # the frame, or why it was refused
+    state: CounterState          # the receiver's counter state after it
+    lost: int = 0                # frames missing before it (alive-counter gap)
+    resync: bool = False         # the counter jumped: refused, the next one counts
+
+
+def receive(proto: Protocol, state: CounterState, msg: can.Message, e2e_id: int) -> Received:
+    """Stateless checks, then the alive counter of the ``e2e_id`` stream.
+
+    Frames of other IDs are decoded but leave the counter state alone (a node
+    on udp_multicast also hears its own frames)."""
+    frame = decode(proto, msg)
+    if isinstance(frame, str) or frame.frame_id != e2e_id:
+        return Received(frame, state)
+    counter_name = f"{frame.name}_Counter"
+    check = check_counter(state, int(frame.signals[counter_name]))
+    if not check.accepted:
+        return Received("counter", check.state,
+                        resync=check.status is CounterStatus.WRONG_SEQUENCE)
+    return Received(frame, check.state, lost=check.lost)

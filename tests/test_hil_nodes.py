@@ -1,0 +1,217 @@
+"""The emulator and the controller node in one process over python-can's
+``virtual`` bus (reliable): lockstep exactness, faults, watchdog, counters."""
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from hil import protocol as P
+from hil.controller_node import ControllerNodeConfig, run_controller
+from hil.e2e import e2e_crc
+from hil.emulator import EmulatorConfig, run_emulator
+from hil.faults import BusFaults, FaultyBus
+from ppaftc_discrete.arithmetic import FLOAT
+from ppaftc_discrete.scenario import load_case
+from ppaftc_discrete.simulate import simulate
+
+PROTO = P.load_protocol()
+FS = 1000.0
+
+
+@pytest.fixture
+def buses(request):
+    channel = f"hil-test-{request.node.name}-{time.monotonic_ns()}"
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    ctrl_bus = can.Bus(interface="virtual", channel=channel)
+    yield emu_bus, ctrl_bus
+    emu_bus.shutdown()
+    ctrl_bus.shutdown()
+
+
+def run_pair(emu_bus, ctrl_bus, spec, cfg, ctrl_wrap=lambda b: b, emu_wrap=lambda b: b):
+    ctrl = spec.controller(FS)
+    out = {}
+    node = threading.Thread(target=lambda: out.update(counts=run_controller(
+        ControllerNodeConfig(), ctrl, spec.reference, FLOAT, ctrl_wrap(ctrl_bus), PROTO)),
+        daemon=True)
+    node.start()
+    result = run_emulator(cfg, spec, emu_wrap(emu_bus), PROTO)
+    node.join(5.0)
+    assert not node.is_alive(), "the controller node did not end with the run"
+    return result, out["counts"]
+
+
+def reference_trace(spec, duration):
+    return simulate(spec.controller(FS), spec.plant, spec.reference, spec.x0, duration,
+                    sensor_noise_std=spec.sensor_noise_std, sensor_quantiser=PROTO.position,
+                    command_quantiser=PROTO.voltage)
+
+
+def test_simulate_without_quantisers_is_unchanged():
+    spec = load_case(1).runs[0]
+    a = simulate(spec.controller(FS), spec.plant, spec.reference, spec.x0, 0.5)
+    b = simulate(spec.controller(FS), spec.plant, spec.reference, spec.x0, 0.5,
+                 sensor_quantiser=None, command_quantiser=None)
+    assert np.array_equal(a.y, b.y) and np.array_equal(a.v, b.v)
+    q = reference_trace(spec, 0.5)
+    assert not np.array_equal(a.v, q.v)          # the quantisers do act
+    assert np.max(np.abs(a.y - q.y)) < 1e-4
+
+
+def test_lockstep_matches_simulate_bit_exactly(buses):
+    spec = load_case(1).runs[1]
+    result, counts = run_pair(*buses, spec, EmulatorConfig(fs_hz=FS, duration_s=2.0))
+    trace = reference_trace(spec, 2.0)
+    assert np.array_equal(result.y, trace.y)
+    assert np.array_equal(result.v, trace.v)
+    assert counts.steps == len(trace.t) and counts.lost == 0
+    assert sum(result.counts.rejected.values()) == 0
+
+
+def test_lockstep_with_lost_and_duplicated_frames_stays_exact(buses):
+    """Lockstep retries a sensor frame that got no answer: loss costs time only."""
+    spec = load_case(1).runs[0]
+    faults = BusFaults(drop=0.05, duplicate=0.05, seed=3)
+    result, counts = run_pair(*buses, spec, EmulatorConfig(fs_hz=FS, duration_s=1.0, retry_s=0.002),
+                              ctrl_wrap=lambda b: FaultyBus(b, faults, 2),
+                              emu_wrap=lambda b: FaultyBus(b, faults, 1))
+    trace = reference_trace(spec, 1.0)
+    assert np.array_equal(result.y, trace.y)
+    assert result.counts.retries > 0 and counts.repeats > 0
+    assert result.counts.rejected["counter"] > 0          # the duplicated commands
+    assert result.counts.watchdog_trips == 0
+
+
+class InjectBadFrames:
+    """Sends, after every 50th frame of its owner, one malformed frame (cycling kinds)."""
+
+    KINDS = ("crc", "dlc", "id", "range", "repeated", "counter15")
+
+    def __init__(self, bus):
+        self.bus, self.sent, self.last_command = bus, 0, None
+        self.injected = dict.fromkeys(self.KINDS, 0)
+
+    def _bad(self, kind, msg):
+        raw = bytearray(msg.data)
+        if kind == "crc":
+            raw[5] ^= 0x5A
+        elif kind == "dlc":
+            raw = raw[:6]
+        elif kind == "id":
+            return can.Message(arbitration_id=0x7F0, is_extended_id=False, data=raw)
+        elif kind == "range":
+            raw[4:8] = (PROTO.voltage.raw_max + 1).to_bytes(4, "little", signed=True)
+            raw[0] = e2e_crc(msg.arbitration_id, raw[1:])
+        elif kind == "counter15":
+            raw[1] |= 0x0F
+            raw[0] = e2e_crc(msg.arbitration_id, raw[1:])
+        return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, data=raw)
+
+    def send(self, msg, timeout=None):
+        self.bus.send(msg, timeout)
+        if msg.arbitration_id != P.COMMAND_ID:
+            return
+        self.sent += 1
+        if self.sent % 50 == 0:
+            kind = self.KINDS[(self.sent // 50) % len(self.KINDS)]
+            self.bus.send(self._bad(kind, msg), timeout)
+            self.injected[kind] += 1
+
+    def recv(self, timeout=None):
+        return self.bus.recv(timeout)
+
+
+def test_bad_frames_are_rejected_counted_and_change_nothing(buses):
+    spec = load_case(1).runs[0]
+    injector = {}
+
+    def wrap(bus):
+        injector["i"] = InjectBadFrames(bus)
+        return injector["i"]
+    result, _ = run_pair(*buses, spec, EmulatorConfig(fs_hz=FS, duration_s=1.5), ctrl_wrap=wrap)
+    injected = injector["i"].injected
+    assert sum(injected.values()) >= 25
+    rejected = result.counts.rejected
+    assert rejected["crc"] == injected["crc"]
+    assert rejected["dlc"] == injected["dlc"]
+    assert rejected["id"] == injected["id"]
+    assert rejected["range"] == injected["range"]
+    assert rejected["counter"] == injected["repeated"] + injected["counter15"]
+    trace = reference_trace(spec, 1.5)
+    assert np.array_equal(result.y, trace.y) and np.array_equal(result.v, trace.v)
+
+
+class GoesSilent:
+    """A controller bus that stops sending after ``n`` commands (a dead controller)."""
+
+    def __init__(self, bus, n):
+        self.bus, self.n, self.commands = bus, n, 0
+
+    def send(self, msg, timeout=None):
+        if msg.arbitration_id == P.COMMAND_ID:
+            self.commands += 1
+        if self.commands <= self.n:
+            self.bus.send(msg, timeout)
+
+    def recv(self, timeout=None):
+        return self.bus.recv(timeout)
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_watchdog_drives_zero_when_the_controller_stops(buses, mode):
+    spec = load_case(1).runs[0]
+    cfg = EmulatorConfig(mode=mode, fs_hz=FS, duration_s=0.8, watchdog_periods=20)
+    emu_bus, ctrl_bus = buses
+    ctrl = spec.controller(FS)
+    node_cfg = ControllerNodeConfig(idle_timeout_s=0.5)
+    node = threading.Thread(target=lambda: run_controller(
+        node_cfg, ctrl, spec.reference, FLOAT, GoesSilent(ctrl_bus, 300), PROTO), daemon=True)
+    node.start()
+    result = run_emulator(cfg, spec, emu_bus, PROTO)
+    node.join(5.0)
+    assert not node.is_alive()
+    commanded = np.flatnonzero(result.command_flags >= 0)
+    last = commanded[-1]
+    assert last == 299
+    assert result.counts.watchdog_trips == 1
+    assert np.all(result.v[last + 1 + cfg.watchdog_periods:] == 0.0)
+    assert np.all(result.safe[last + 1 + cfg.watchdog_periods:])
+    first_zero = last + 1 if mode == "lockstep" else last + cfg.watchdog_periods
+    assert result.safe[first_zero] and not result.safe[last]
+    # the safe state begins within the watchdog time of the last command (+ scheduling slack)
+    since = result.sent_wall_s[first_zero + 1] - result.sent_wall_s[last]
+    assert since <= cfg.watchdog_s + 0.05
+    assert any("WATCHDOG" in e for e in result.events)
+
+
+def test_controller_reports_lost_stale_and_repeated_sensor_frames(buses):
+    emu_bus, ctrl_bus = buses
+    spec = load_case(1).runs[0]
+    out = {}
+    node = threading.Thread(target=lambda: out.update(c=run_controller(
+        ControllerNodeConfig(), spec.controller(FS), spec.reference, FLOAT, ctrl_bus, PROTO)))
+    node.start()
+    counter = 0
+    answers = []
+    for seq in (0, 1, 4, 2, 4, 5):           # 2 and 3 lost, then 2 late, then 4 again
+        emu_bus.send(P.encode(PROTO, "Sensor", {"Sensor_Seq": seq, "Sensor_Counter": counter,
+                                                "Sensor_Position": 0.4}))
+        counter += 1
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            msg = emu_bus.recv(0.5)
+            frame = None if msg is None else P.decode(PROTO, msg)
+            if isinstance(frame, P.Frame) and frame.name == "Command":
+                answers.append((int(frame.signals["Command_Seq"]),
+                                int(frame.signals["Command_Flags"])))
+                break
+            if seq == 2 and msg is None:
+                break                         # a stale frame gets no answer
+    emu_bus.send(P.encode(PROTO, "EmuStatus", {"EmuStatus_State": P.EMU_DONE, "EmuStatus_Step": 5}))
+    node.join(5.0)
+    c = out["c"]
+    assert [a[0] for a in answers] == [0, 1, 4, 4, 5]
+    assert answers[0][1] & P.COMMAND_RESTARTED and answers[2][1] & P.COMMAND_SENSOR_LOST
+    assert (c.lost, c.stale, c.repeats, c.steps) == (2, 1, 1, 4)
