@@ -1,0 +1,187 @@
+"""Two-process HIL over the python-can-remote hub on 127.0.0.1: lockstep is
+bit-exact, frame loss, a killed and a restarted controller, Ctrl-C, outside
+loggers.  Skipped when python-can-remote is not installed."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cantools
+import can
+import numpy as np
+import pytest
+
+from hil import protocol as P
+from hil.bus import hub_available, hub_channel, start_hub, stop_process
+from hil.nodes import load_emulator_result
+from ppaftc_discrete.scenario import load_case
+from ppaftc_discrete.simulate import simulate
+
+pytestmark = pytest.mark.skipif(not hub_available(),
+                                reason="python-can-remote (the loopback hub) is not installed")
+PROTO = P.load_protocol()
+CLI = [sys.executable, "-m", "ppaftc_discrete.cli", "hil"]
+ONE_RUN = """name = "one"
+title = "case 1, first initial condition"
+duration_s = 20.0
+[[run]]
+label = "x0 = (0.5, 0.1)"
+x0 = [0.5, 0.1]
+"""
+
+
+@pytest.fixture(scope="module")
+def hub():
+    proc, port = start_hub()
+    yield ["-i", "remote", "-c", hub_channel(port)]
+    stop_process(proc)
+
+
+@pytest.fixture
+def one_run(tmp_path):
+    path = tmp_path / "one.toml"
+    path.write_text(ONE_RUN)
+    return str(path)
+
+
+def hil(*argv, timeout=120):
+    return subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=timeout)
+
+
+def log_frames(path):
+    db = cantools.database.load_file(str(P.default_dbc_path()))
+    with can.LogReader(str(path)) as reader:
+        msgs = list(reader)
+    return [(m.timestamp, db.get_message_by_frame_id(m.arbitration_id).name,
+             db.decode_message(m.arbitration_id, m.data, decode_choices=False)) for m in msgs]
+
+
+def test_two_process_lockstep_reproduces_simulate_bit_exactly(hub, tmp_path):
+    """Case 1, both runs, the whole 20 s: the same y and v at every step."""
+    for run in (1, 2):
+        spec = load_case(1).runs[run - 1]
+        trace_file = tmp_path / f"emu{run}.npz"
+        ctrl = subprocess.Popen([*CLI, "controller", "--case", "1", "--run", str(run), *hub])
+        emu = hil("emulator", "--case", "1", "--run", str(run), *hub, "--trace", str(trace_file))
+        assert emu.returncode == 0, emu.stderr
+        assert ctrl.wait(10) == 0
+        result = load_emulator_result(trace_file)
+        trace = simulate(spec.controller(1000.0), spec.plant, spec.reference, spec.x0, 20.0,
+                         sensor_quantiser=PROTO.position, command_quantiser=PROTO.voltage)
+        assert len(result.y) == len(trace.y) == 20001
+        assert np.array_equal(result.y, trace.y), f"run {run}: y differs"
+        assert np.array_equal(result.v, trace.v), f"run {run}: v differs"
+        assert result.counts.watchdog_trips == 0
+
+
+def test_launcher_with_5_percent_frame_loss_reports_it(hub, tmp_path):
+    out = tmp_path / "out"
+    r = hil("run", "--case", "1", "--mode", "realtime", "--duration", "3", "--drop", "5",
+            "--json", "--out", str(out), *hub)
+    assert r.returncode in (0, 1), r.stderr
+    report = json.loads(r.stdout)
+    assert r.returncode == (0 if report["inside_funnel"] else 1)
+    bus = report["bus"]
+    lost = bus["lost"]["sensor_frames"] + bus["lost"]["commands"]
+    assert lost > 0 and bus["deadline_misses"] > 0
+    assert {"p50", "p99", "max"} <= set(bus["latency_us"])
+    for key in ("inside_funnel", "max_funnel_ratio", "settling_time_s", "peak_command", "runs"):
+        assert key in report
+    assert (out / "hil-case1.png").stat().st_size > 10_000
+    assert (out / "hil-case1.json").exists()
+
+
+def test_killed_controller_makes_the_emulator_drive_zero(hub, tmp_path, one_run):
+    log = tmp_path / "kill.asc"
+    r = hil("run", "--scenario", one_run, "--duration", "2", "--kill-controller-at", "0.5",
+            "--log", str(log), "--json", "--out", str(tmp_path), *hub)
+    report = json.loads(r.stdout)
+    bus = report["runs"][0]["bus"]
+    assert bus["watchdog_trips"] == 1 and bus["safe_state_periods"] > 0
+    frames = log_frames(log)
+    sensor = [(t, s) for t, name, s in frames if name == "Sensor"]
+    commands = [(t, s) for t, name, s in frames if name == "Command"]
+    seqs = sorted({int(s["Sensor_Seq"]) for _, s in sensor})
+    assert seqs == list(range(2001)), "the log has a sensor frame for every period"
+    last_cmd_t, last_cmd = commands[-1]
+    safe = [(t, s) for t, s in sensor if int(s["Sensor_Flags"]) & P.SENSOR_SAFE_STATE]
+    first_safe_t, first_safe = safe[0]
+    assert int(first_safe["Sensor_Seq"]) == int(last_cmd["Command_Seq"]) + 2
+    # the emulator is in its safe state within the watchdog time (0.2 s in lockstep)
+    assert first_safe_t - last_cmd_t <= 0.2 + 0.1
+    assert all(int(s["Sensor_Flags"]) & P.SENSOR_SAFE_STATE for t, s in sensor if t > first_safe_t)
+    done = [s for _, name, s in frames if name == "EmuStatus" and s["EmuStatus_State"] == P.EMU_DONE]
+    assert done, "the log ends with the emulator's Done status"
+
+
+def test_restarted_controller_resynchronises(hub, tmp_path, one_run):
+    log = tmp_path / "restart.asc"
+    r = hil("run", "--scenario", one_run, "--duration", "2", "--kill-controller-at", "0.5",
+            "--restart-controller-after", "0.2", "--log", str(log), "--json",
+            "--out", str(tmp_path), *hub)
+    report = json.loads(r.stdout)
+    events = report["runs"][0]["bus"]["events"]
+    assert any("WATCHDOG" in e for e in events)
+    assert any("leaving the safe state" in e for e in events)
+    commands = [s for _, name, s in log_frames(log) if name == "Command"]
+    restarted = [c for c in commands if int(c["Command_Flags"]) & P.COMMAND_RESTARTED]
+    assert len(restarted) == 2                      # the first and the restarted controller
+    assert int(commands[-1]["Command_Seq"]) == 2000  # it answered to the end
+
+
+def test_ctrl_c_ends_both_processes_and_keeps_the_log(hub, tmp_path, one_run):
+    log = tmp_path / "sigint.asc"
+    launcher = subprocess.Popen([*CLI, "run", "--scenario", one_run, "--mode", "realtime",
+                                 "--log", str(log), "--out", str(tmp_path), *hub],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 20_000):
+        time.sleep(0.2)
+    children = subprocess.run(["pgrep", "-P", str(launcher.pid)], capture_output=True,
+                              text=True).stdout.split()
+    assert len(children) == 2, "controller and emulator are running"
+    launcher.send_signal(signal.SIGINT)
+    _, err = launcher.communicate(timeout=20)
+    assert launcher.returncode == 130, err
+    assert "log is kept" in err
+    for pid in children:
+        assert not Path(f"/proc/{pid}").exists() or \
+            Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
+    frames = log_frames(log)
+    assert sum(1 for _, name, _ in frames if name == "Sensor") > 100
+
+
+def test_python_can_logger_records_a_session_from_outside(hub, tmp_path, one_run):
+    ext = tmp_path / "outside.asc"
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", *hub, "-f", str(ext)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(1.5)
+    r = hil("run", "--scenario", one_run, "--duration", "0.5", "--out", str(tmp_path), *hub)
+    assert r.returncode == 0, r.stderr
+    time.sleep(0.3)
+    logger.send_signal(signal.SIGINT)
+    logger.wait(10)
+    frames = log_frames(ext)
+    names = {name for _, name, _ in frames}
+    assert {"Sensor", "Command", "EmuStatus", "CtrlStatus", "TelemError"} <= names
+    assert sum(1 for _, name, _ in frames if name == "Command") == 501
+    decoded = hil("decode", str(ext), "--limit", "5")
+    assert decoded.returncode == 0 and "Sensor" in decoded.stdout
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["run", "--case", "9"], "there is no case 9"),
+    (["run", "--case", "1", "--drop", "150"], "percentage"),
+    (["run", "--case", "1", "--log", "x.txt"], ".asc or .blf"),
+    (["run", "--case", "1", "--restart-controller-after", "1"], "needs --kill-controller-at"),
+    (["run", "--case", "1", "-i", "remote", "-c", "ws://127.0.0.1:9/"], "cannot open the CAN bus"),
+    (["decode", "/nonexistent.asc"], "no such file"),
+    (["emulator", "--case", "1", "--run", "3"], "has 2 run(s)"),
+])
+def test_bad_input_exits_2_with_one_line(argv, fragment, tmp_path):
+    r = hil(*argv, "--out", str(tmp_path)) if argv[0] == "run" else hil(*argv)
+    assert r.returncode == 2, r.stderr
+    assert fragment in r.stderr and "Traceback" not in r.stderr
