@@ -38,6 +38,7 @@ from .errors import ParameterError
 from .funnel import FunnelConfig, funnel, funnel_log_rate
 
 LAWS = ("discrete", "literal")
+MODES = ("literal", "discrete", "continuous")
 THETA_LAWS = ("corrected", "paper")
 
 
@@ -237,8 +238,13 @@ def _alpha1(cfg: ControllerConfig, e: float, mu: float, rate: float, D1: float,
 
 
 def _literal_delta1(cfg: ControllerConfig, e: float, mu: float, dmu: float, ddmu: float,
-                    D1: float, D1_rate: float, dyd: float, ddyd: float) -> float:
-    """Known part Delta1 of alpha1' for the literal law, by the chain rule."""
+                    D1: float, D1_rate: float, dyd: float, ddyd: float,
+                    rate_capped: bool = False) -> float:
+    """Known part Delta1 of alpha1' in continuous time, by the chain rule.
+
+    With ``rate_capped`` the cancellation rate is the constant startup_rate_max,
+    so the mu and mu' derivatives of mu'/mu drop out.
+    """
     if mu <= 0.0:
         return ddyd
     z_lim = 1.0 - cfg.barrier_guard
@@ -250,12 +256,15 @@ def _literal_delta1(cfg: ControllerConfig, e: float, mu: float, dmu: float, ddmu
     chi = 1.0 / one_minus
     s = mu * mu * e * chi
     sech2 = _sech2(s / cfg.m)
-    rate = dmu / mu
+    rate = cfg.startup_rate_max if rate_capped else dmu / mu
     ds_de = mu * mu * (1.0 + z1 * z1) * chi * chi
     ds_dmu = 2.0 * mu * e * chi * chi
     dA_de = -cfg.c1 * (1.0 - 3.0 * z1 * z1) - rate - D1 * sech2 * ds_de / cfg.m
-    dA_dmu = 2.0 * cfg.c1 * mu * e ** 3 + dmu * e / (mu * mu) - D1 * sech2 * ds_dmu / cfg.m
-    dA_ddmu = -e / mu
+    dA_dmu = 2.0 * cfg.c1 * mu * e ** 3 - D1 * sech2 * ds_dmu / cfg.m
+    dA_ddmu = 0.0
+    if not rate_capped:
+        dA_dmu += dmu * e / (mu * mu)
+        dA_ddmu = -e / mu
     dA_dD1 = -math.tanh(s / cfg.m)
     return dA_de * (-dyd) + dA_dmu * dmu + dA_ddmu * ddmu + dA_dD1 * D1_rate + ddyd
 
@@ -273,29 +282,36 @@ class LawOutput:
 
 
 def evaluate_law(cfg: ControllerConfig, t: float, y: float, ref: tuple[float, float, float],
-                 est: tuple[float, ...], *, discrete: bool, h: float,
+                 est: tuple[float, ...], *, mode: str, h: float,
                  prev: tuple[float, float, float] | None = None) -> LawOutput:
     """The control law at time t for estimates ``est`` (ordered as in LawOutput.rates).
 
-    ``discrete`` selects the sample-aware law for period h; ``prev`` holds the
-    previous sample's (D1_hat, y_d, y_d') for its Delta1, None at the first
-    sample.  With ``discrete=False`` this is the paper's continuous-time law,
-    used by both the literal step (forward Euler) and the solve_ivp reference;
-    h then only sets where mu'/mu is read at t = 0.
+    ``mode`` is one of MODES:
+
+    * ``"literal"``: the paper's continuous-time law; the sampled literal step
+      integrates it by forward Euler (h only sets where mu'/mu is read at t = 0);
+    * ``"discrete"``: the sample-aware law for period h; ``prev`` holds the
+      previous sample's (D1_hat, y_d, y_d') for its Delta1, None at the first sample;
+    * ``"continuous"``: the limit of "discrete" as h -> 0, i.e. the literal
+      law plus the two bounds that do not depend on h (start-up cap of mu'/mu,
+      rate limits of the adaptive laws).  The solve_ivp reference integrates it.
     """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}")
+    discrete = mode == "discrete"
+    bounded = mode != "literal"
     x1_hat, x2_hat, theta1_hat, theta2_hat, D1_hat, xi_hat, Xi_hat = est
     yd, dyd, ddyd = ref
     mu, dmu, ddmu = funnel(cfg.funnel, t)
     e = y - yd
 
     # Step 1: virtual control alpha1 and the D1 bound estimate (31), (33).
-    if discrete:
-        rate = min(funnel_log_rate(cfg.funnel, t), cfg.startup_rate_max)
-        width = max(cfg.m, h * D1_hat * mu * mu / cfg.kappa_outer)
-    else:
-        # mu'/mu is infinite at t = 0; the literal law reads it at the first sample time.
-        rate = funnel_log_rate(cfg.funnel, max(t, h))
-        width = cfg.m
+    # mu'/mu is infinite at t = 0; the literal law reads it at the first sample time.
+    rate = funnel_log_rate(cfg.funnel, max(t, h))
+    rate_capped = bounded and rate > cfg.startup_rate_max
+    if rate_capped:
+        rate = cfg.startup_rate_max
+    width = max(cfg.m, h * D1_hat * mu * mu / cfg.kappa_outer) if discrete else cfg.m
     alpha1, dalpha_dx1, s, th = _alpha1(cfg, e, mu, rate, D1_hat, width, dyd)
     D1_rate = cfg.gamma12 * s * th - cfg.sigma12 * cfg.gamma12 * D1_hat
 
@@ -311,7 +327,7 @@ def evaluate_law(cfg: ControllerConfig, t: float, y: float, ref: tuple[float, fl
             alpha_prev = _alpha1(cfg, y - prev_yd, mu_p, rate_p, prev_D1, width_p, prev_dyd)[0]
             delta1 = (alpha1 - alpha_prev) / h
     else:
-        delta1 = _literal_delta1(cfg, e, mu, dmu, ddmu, D1_hat, D1_rate, dyd, ddyd)
+        delta1 = _literal_delta1(cfg, e, mu, dmu, ddmu, D1_hat, D1_rate, dyd, ddyd, rate_capped)
 
     # Step 2: z2, beta (50), the smooth-sign law (52).
     phi_a = x2_hat
@@ -337,7 +353,7 @@ def evaluate_law(cfg: ControllerConfig, t: float, y: float, ref: tuple[float, fl
     theta_gain = 2.0 * cfg.gamma0 * cfg.p21 * innovation
     theta1_rate = theta_gain * phi_a - cfg.sigma0 * theta1_hat
     theta2_rate = theta_gain * phi_b - cfg.sigma0 * theta2_hat
-    if discrete:
+    if bounded:
         lim = cfg.adapt_rate_max
         D1_rate = _clamp(D1_rate, -lim, lim)
         xi_rate = _clamp(xi_rate, -lim, lim)
@@ -360,7 +376,7 @@ def controller_step(cfg: ControllerConfig, st: ControllerState, y: float,
     h = 1.0 / cfg.fs_hz
     est = (st.x1_hat, st.x2_hat, st.theta1_hat, st.theta2_hat, st.D1_hat, st.xi_hat, st.Xi_hat)
     prev = None if st.k == 0 else (st.prev_D1_hat, st.prev_yd, st.prev_dyd)
-    out = evaluate_law(cfg, st.k * h, y, ref, est, discrete=cfg.law == "discrete", h=h, prev=prev)
+    out = evaluate_law(cfg, st.k * h, y, ref, est, mode=cfg.law, h=h, prev=prev)
     r = out.rates
     tb = cfg.theta_bound
     nxt = ControllerState(

@@ -105,7 +105,7 @@ def test_discrete_law_never_overcorrects_z2_in_one_sample(fs, x1h, x2h, y, t, xi
     h = 1.0 / fs
     ref = reference(ReferenceConfig(), t)
     out = evaluate_law(cfg, t, y, ref, (x1h, x2h, -1.0, -1.0, D1, xi, 1.0),
-                       discrete=True, h=h, prev=(D1, ref[0], ref[1]))
+                       mode="discrete", h=h, prev=(D1, ref[0], ref[1]))
     bound = cfg.kappa_inner * abs(out.z2) / (h * cfg.input_gain_nominal)
     assert math.isfinite(out.v)
     assert abs(out.v) <= bound * (1 + 1e-9) + 1e-12
