@@ -29,6 +29,9 @@ def run_metrics(trace: Trace, epsilon: float, duration_s: float) -> dict:
         "iae": _num(np.sum(np.abs(e[np.isfinite(e)])) * h),
         "peak_command": _num(np.abs(v).max()) if v.size else None,
         "rms_command": _num(math.sqrt(float(np.mean(v * v)))) if v.size else None,
+        # the start-up transient dominates peak_command; this is the peak from t >= 5 s
+        "steady_peak_command": (_num(np.abs(trace.v[steady]).max())
+                                if completed and steady.any() else None),
         "saturated_samples": int(np.count_nonzero(trace.saturated)),
         "diverged_at_s": trace.diverged_at_s,
         "completed_s": float(trace.t[-1]) if completed else trace.diverged_at_s,
@@ -51,6 +54,7 @@ def aggregate(runs: list[dict]) -> dict:
         "iae": worst("iae"),
         "peak_command": worst("peak_command"),
         "rms_command": worst("rms_command"),
+        "steady_peak_command": worst("steady_peak_command"),
         "saturated_samples": sum(r["saturated_samples"] for r in runs),
         "diverged": any(r["diverged_at_s"] is not None for r in runs),
         "step_us": round(sum(r["step_us"] for r in runs) / len(runs), 3),
