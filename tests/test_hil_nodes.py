@@ -174,12 +174,16 @@ def test_watchdog_drives_zero_when_the_controller_stops(buses, mode):
     assert not node.is_alive()
     commanded = np.flatnonzero(result.command_flags >= 0)
     last = commanded[-1]
-    assert last == 299
+    # 300 commands were sent; in real time a late one is a deadline miss, not applied
+    assert last == 299 if mode == "lockstep" else 280 <= last <= 299
     assert result.counts.watchdog_trips == 1
-    assert np.all(result.v[last + 1 + cfg.watchdog_periods:] == 0.0)
-    assert np.all(result.safe[last + 1 + cfg.watchdog_periods:])
-    first_zero = last + 1 if mode == "lockstep" else last + cfg.watchdog_periods
-    assert result.safe[first_zero] and not result.safe[last]
+    first_zero = int(np.flatnonzero(result.safe)[0])
+    assert first_zero > last
+    assert np.all(result.safe[first_zero:]) and np.all(result.v[first_zero:] == 0.0)
+    if mode == "lockstep":
+        assert first_zero == last + 1
+    else:   # N periods without a valid command, counted from the last one
+        assert first_zero - last <= cfg.watchdog_periods
     # the safe state begins within the watchdog time of the last command (+ scheduling slack)
     since = result.sent_wall_s[first_zero + 1] - result.sent_wall_s[last]
     assert since <= cfg.watchdog_s + 0.05
