@@ -46,6 +46,7 @@ class ControllerCounts:
     lost: int = 0                    # sensor frames never seen (sequence gaps)
     counter_lost: int = 0            # frames missing, from alive-counter gaps
     stale: int = 0                   # sensor frames older than the last one answered
+    skipped: int = 0                 # older sensor frames passed over for a newer one
     repeats: int = 0                 # sensor frames sent again: answered from the cache
     resyncs: int = 0                 # counter resynchronisations (e.g. emulator restart)
     step_time_s: float = 0.0
@@ -70,6 +71,7 @@ class _ControllerNode:
         self.saturated = 0
         self.lost_pending = False
         self.last_sensor_wall = time.monotonic()
+        self.finished = False
 
     def send(self, msg) -> None:
         self.bus.send(msg)
@@ -141,6 +143,23 @@ class _ControllerNode:
         if self.counts.steps % self.cfg.telemetry_every == 0:
             self.send_telemetry(k)
 
+    def handle(self, msg) -> P.Frame | None:
+        """Count and act on one frame; a valid sensor frame is returned for a step."""
+        self.counts.received += 1
+        got = P.receive(self.proto, self.rx, msg, P.SENSOR_ID)
+        self.rx, frame = got.state, got.frame
+        self.counts.counter_lost += got.lost
+        self.counts.resyncs += got.resync
+        if isinstance(frame, str):
+            self.counts.rejected[frame] += 1
+        elif frame.frame_id == P.SENSOR_ID:
+            return frame
+        elif frame.frame_id == P.EMU_STATUS_ID:
+            self.emulator_step = int(frame.signals["EmuStatus_Step"])
+            ended = int(frame.signals["EmuStatus_State"]) in (P.EMU_DONE, P.EMU_STOPPED)
+            self.finished = ended and self.state is not None
+        return None
+
     def run(self) -> ControllerCounts:
         """Serve until the emulator says Done/Stopped, or until interrupted."""
         next_status = 0.0
@@ -158,20 +177,18 @@ class _ControllerNode:
                 if msg is None:
                     continue
                 last_frame = time.monotonic()
-                self.counts.received += 1
-                got = P.receive(self.proto, self.rx, msg, P.SENSOR_ID)
-                self.rx, frame = got.state, got.frame
-                self.counts.counter_lost += got.lost
-                self.counts.resyncs += got.resync
-                if isinstance(frame, str):
-                    self.counts.rejected[frame] += 1
-                elif frame.frame_id == P.SENSOR_ID:
-                    self.on_sensor(frame)
-                elif frame.frame_id == P.EMU_STATUS_ID:
-                    self.emulator_step = int(frame.signals["EmuStatus_Step"])
-                    if int(frame.signals["EmuStatus_State"]) in (P.EMU_DONE, P.EMU_STOPPED) \
-                            and self.state is not None:
-                        break
+                sensor = self.handle(msg)
+                if sensor is not None:
+                    # Frames already waiting: only the newest sensor frame is worth
+                    # a step (the others are history by now), so a late node catches up.
+                    while (more := self.bus.recv(0.0)) is not None:
+                        newer = self.handle(more)
+                        if newer is not None:
+                            self.counts.skipped += 1
+                            sensor = newer
+                    self.on_sensor(sensor)
+                if self.finished:
+                    break
         except KeyboardInterrupt:
             self.log("interrupted")
         try:

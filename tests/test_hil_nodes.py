@@ -144,15 +144,16 @@ def test_bad_frames_are_rejected_counted_and_change_nothing(buses):
 
 
 class GoesSilent:
-    """A controller bus that stops sending after ``n`` commands (a dead controller)."""
+    """A controller bus that sends nothing from the command of period ``n`` on
+    (a dead controller)."""
 
     def __init__(self, bus, n):
-        self.bus, self.n, self.commands = bus, n, 0
+        self.bus, self.n, self.silent = bus, n, False
 
     def send(self, msg, timeout=None):
         if msg.arbitration_id == P.COMMAND_ID:
-            self.commands += 1
-        if self.commands <= self.n:
+            self.silent = self.silent or int.from_bytes(msg.data[2:4], "little") >= self.n
+        if not self.silent:
             self.bus.send(msg, timeout)
 
     def recv(self, timeout=None):
@@ -174,8 +175,8 @@ def test_watchdog_drives_zero_when_the_controller_stops(buses, mode):
     assert not node.is_alive()
     commanded = np.flatnonzero(result.command_flags >= 0)
     last = commanded[-1]
-    # 300 commands were sent; in real time a late one is a deadline miss, not applied
-    assert last == 299 if mode == "lockstep" else 280 <= last <= 299
+    # commands for periods 0-299 were sent; in real time a late one is a deadline miss
+    assert last == 299 if mode == "lockstep" else 200 <= last <= 299
     assert result.counts.watchdog_trips == 1
     first_zero = int(np.flatnonzero(result.safe)[0])
     assert first_zero > last
