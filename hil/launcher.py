@@ -98,7 +98,9 @@ def bus_statistics(emu, controller_stats: list[dict], frames_logged: int) -> dic
         # from the alive-counter gaps each receiver saw
         "lost": {"sensor_frames": sum(s["counter_lost"] for s in controller_stats),
                  "commands": c.counter_lost},
+        # sensor frames the controller never stepped on: lost, or passed over for a newer one
         "sequence_gaps": sum(s["lost"] for s in controller_stats),
+        "skipped_sensor_frames": sum(s["skipped"] for s in controller_stats),
         "periods_without_command": int(np.count_nonzero(~np.isfinite(emu.latency_s))),
         "retries": c.retries,
         "stale": {"commands": c.stale_commands,

@@ -4,6 +4,7 @@
 set -euo pipefail
 packages=()
 # (add Debian packages here, one per line, with the reason)
+packages+=(iproute2)   # hil: `ip` sets up loopback multicast in a private netns (udp_multicast test)
 if [ ${#packages[@]} -gt 0 ] && [ "$(id -u)" = 0 ]; then
     apt-get update -qq
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${packages[@]}"

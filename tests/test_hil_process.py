@@ -185,3 +185,34 @@ def test_bad_input_exits_2_with_one_line(argv, fragment, tmp_path):
     r = hil(*argv, "--out", str(tmp_path)) if argv[0] == "run" else hil(*argv)
     assert r.returncode == 2, r.stderr
     assert fragment in r.stderr and "Traceback" not in r.stderr
+
+
+NAMESPACE = ("ip link set lo up && ip link set lo multicast on && "
+             "ip route add 224.0.0.0/4 dev lo")
+
+
+def _namespace_available():
+    import shutil
+    if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("ip"):
+        return False
+    return subprocess.run(["unshare", "-n", "sh", "-c", NAMESPACE],
+                          capture_output=True).returncode == 0
+
+
+@pytest.mark.skipif(not _namespace_available(),
+                    reason="needs root, unshare and ip (iproute2) for a private network namespace")
+def test_udp_multicast_in_a_private_namespace_is_bit_exact(tmp_path):
+    """udp_multicast may reorder or lose frames; lockstep retries keep it exact."""
+    trace = tmp_path / "emu.npz"
+    bus = "-i udp_multicast -c 239.74.163.2"
+    node = " ".join(CLI)
+    script = (f"{NAMESPACE} && ({node} controller --case 1 --run 1 {bus} & "
+              f"{node} emulator --case 1 --run 1 {bus} --duration 2 --trace {trace}; wait)")
+    r = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    spec = load_case(1).runs[0]
+    result = load_emulator_result(trace)
+    ref = simulate(spec.controller(1000.0), spec.plant, spec.reference, spec.x0, 2.0,
+                   sensor_quantiser=PROTO.position, command_quantiser=PROTO.voltage)
+    assert np.array_equal(result.y, ref.y) and np.array_equal(result.v, ref.v)
