@@ -35,7 +35,8 @@ NAMESPACE_SETUP = ("ip link set lo up; ip link set lo multicast on; "
 
 
 def run_pair(bus_args: list[str], mode: str, duration_s: float) -> dict:
-    """One emulator + controller session; the emulator's figures."""
+    """One emulator + controller session; the emulator's figures.  ``bus_args``
+    may carry ``--rt-priority N`` too."""
     with tempfile.TemporaryDirectory() as tmp:
         trace = Path(tmp) / "emu.npz"
         ctrl = subprocess.Popen([*CLI, "controller", "--case", "1", "--run", "1", *bus_args])
@@ -66,12 +67,12 @@ def measure(bus_args: list[str], lockstep_s: float, realtime_s: float) -> dict:
     return out
 
 
-def udp_in_namespace(lockstep_s: float, realtime_s: float) -> dict | None:
+def udp_in_namespace(lockstep_s: float, realtime_s: float, priority: list[str]) -> dict | None:
     """Runs this module inside ``unshare -n`` (root only): multicast stays in it."""
     if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
         return None
     inner = (f"{NAMESPACE_SETUP}; exec {sys.executable} -m benchmarks.hil --inner-udp "
-             f"--lockstep-s {lockstep_s} --realtime-s {realtime_s}")
+             f"--lockstep-s {lockstep_s} --realtime-s {realtime_s} {' '.join(priority)}")
     r = subprocess.run(["unshare", "-n", "sh", "-c", inner], capture_output=True, text=True)
     if r.returncode != 0:
         print(f"udp_multicast in a namespace failed: {r.stderr.strip()[-300:]}", file=sys.stderr)
@@ -79,20 +80,21 @@ def udp_in_namespace(lockstep_s: float, realtime_s: float) -> dict | None:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def run_all(lockstep_s: float, realtime_s: float) -> dict:
+def run_all(lockstep_s: float, realtime_s: float, rt_priority: int | None = None) -> dict:
     results = {}
+    priority = ["--rt-priority", str(rt_priority)] if rt_priority else []
     if hub_available():
-        hub, port = start_hub()
+        hub, port = start_hub(rt_priority=rt_priority)
         try:
-            results["remote hub (127.0.0.1)"] = measure(["-i", "remote", "-c", hub_channel(port)],
-                                                        lockstep_s, realtime_s)
+            results["remote hub (127.0.0.1)"] = measure(
+                ["-i", "remote", "-c", hub_channel(port), *priority], lockstep_s, realtime_s)
         finally:
             stop_process(hub)
-    udp = udp_in_namespace(lockstep_s, realtime_s)
+    udp = udp_in_namespace(lockstep_s, realtime_s, priority)
     if udp is not None:
         results["udp_multicast (private netns)"] = udp
     if vcan_exists():
-        results["socketcan vcan0"] = measure(["-i", "socketcan", "-c", "vcan0"],
+        results["socketcan vcan0"] = measure(["-i", "socketcan", "-c", "vcan0", *priority],
                                              lockstep_s, realtime_s)
     return results
 
@@ -116,13 +118,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lockstep-s", type=float, default=5.0, help="plant seconds in lockstep")
     p.add_argument("--realtime-s", type=float, default=20.0,
                    help="seconds in real time at 1 kHz (0: skip)")
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="run the nodes and the hub at SCHED_FIFO priority N (root)")
     p.add_argument("--inner-udp", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    priority = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
     if args.inner_udp:   # inside the namespace: one JSON line for the caller
-        print(json.dumps(measure(["-i", "udp_multicast", "-c", UDP_GROUP],
+        print(json.dumps(measure(["-i", "udp_multicast", "-c", UDP_GROUP, *priority],
                                  args.lockstep_s, args.realtime_s)))
         return 0
-    results = run_all(args.lockstep_s, args.realtime_s)
+    print(f"load average before: {os.getloadavg()[0]:.2f}; SCHED_FIFO priority: "
+          f"{args.rt_priority or 'none'}")
+    results = run_all(args.lockstep_s, args.realtime_s, args.rt_priority)
     print(f"{'transport':<32} {'lockstep periods/s':>18} {'RT p50 us':>10} {'RT p99 us':>10} "
           f"{'RT max us':>10} {'RT misses':>10}")
     for transport, r in results.items():

@@ -87,14 +87,17 @@ def hub_available() -> bool:
     return True
 
 
-def start_hub(port: int | None = None, timeout_s: float = 15.0) -> tuple[subprocess.Popen, int]:
+def start_hub(port: int | None = None, timeout_s: float = 15.0,
+              rt_priority: int | None = None) -> tuple[subprocess.Popen, int]:
     """A python-can-remote hub (a virtual bus shared by its clients) as a child
     process bound to 127.0.0.1; returns once it accepts connections."""
     if not hub_available():
         raise ParameterError("python-can-remote is not installed (pip install python-can-remote)")
     port = port or free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "hil.hub", "--port", str(port)],
-                            stdin=subprocess.DEVNULL)
+    argv = [sys.executable, "-m", "hil.hub", "--port", str(port)]
+    if rt_priority:
+        argv += ["--rt-priority", str(rt_priority)]
+    proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:

@@ -18,6 +18,20 @@ from ppaftc_discrete.errors import ParameterError
 from .emulator import MODES
 
 
+def _parse(text: str, convert, kind: str):
+    try:
+        return convert(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}") from None
+
+
+def positive_or_zero(text: str) -> float:
+    value = _parse(text, float, "a number")
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
 def percentage(text: str) -> float:
     value = positive_or_zero(text)
     if value > 100:
@@ -25,21 +39,8 @@ def percentage(text: str) -> float:
     return value
 
 
-def positive_or_zero(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value >= 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
-
-
 def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    value = _parse(text, int, "an integer")
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
     return value
@@ -51,6 +52,18 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("-i", "--interface", choices=sorted(can.VALID_INTERFACES), metavar="IFACE",
                    help="python-can interface, e.g. socketcan, remote, udp_multicast, virtual")
     g.add_argument("-c", "--channel", help="channel, e.g. vcan0, ws://127.0.0.1:54701/, 239.74.163.2")
+
+
+def add_priority_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rt-priority", type=positive_int, metavar="N",
+                   help="run at SCHED_FIFO priority N (1-99; root or CAP_SYS_NICE), "
+                        "for real time on a busy machine")
+
+
+def _apply_priority(args) -> None:
+    if args.rt_priority:
+        from .nodes import set_realtime_priority
+        set_realtime_priority(args.rt_priority)
 
 
 def add_fault_arguments(p: argparse.ArgumentParser) -> None:
@@ -76,6 +89,7 @@ def add_node_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--watchdog", type=positive_int, default=20, metavar="N",
                    help="periods without a valid frame before the safe state (default 20)")
     p.add_argument("--dbc", type=Path, help="the DBC file (default: the bundled hil/ppaftc.dbc)")
+    add_priority_argument(p)
     add_bus_arguments(p)
     add_fault_arguments(p)
 
@@ -122,6 +136,7 @@ def cmd_emulator(args) -> int:
                          duration_s=args.duration or scenario.duration_s,
                          watchdog_periods=args.watchdog, start_timeout_s=args.start_timeout)
     proto = load_protocol(args.dbc)
+    _apply_priority(args)
     _interrupt_on_sigterm()
     bus = _open_node_bus(args, 1)
     log = _stderr_log("emulator")
@@ -149,6 +164,7 @@ def cmd_controller(args) -> int:
     arithmetic = get_arithmetic(args.arith)
     ctrl = spec.controller(args.fs, args.law)
     proto = load_protocol(args.dbc)
+    _apply_priority(args)
     _interrupt_on_sigterm()
     bus = _open_node_bus(args, 2)
     cfg = ControllerNodeConfig(watchdog_periods=args.watchdog, idle_timeout_s=args.idle_timeout)
@@ -230,6 +246,7 @@ def register(subparsers) -> None:
                    help="with --kill-controller-at: start a new controller S seconds "
                         "(wall clock) after the kill")
     p.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+    add_priority_argument(p)
     add_bus_arguments(p)
     add_fault_arguments(p)
     p.set_defaults(handler=cmd_run)

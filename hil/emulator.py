@@ -45,7 +45,7 @@ class EmulatorConfig:
     # In lockstep a period has no wall-clock length; the watchdog waits at least
     # this long, so that a scheduler stall on a busy machine does not trip it.
     lockstep_watchdog_min_s: float = 0.2
-    retry_s: float = 0.01
+    retry_s: float = 0.005
     start_timeout_s: float = 30.0
     status_period_s: float = 0.1     # plant time between two EmuStatus frames
 

@@ -19,7 +19,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hil.hub", description=__doc__.split("\n\n")[0])
     parser.add_argument("--port", type=int, default=HUB_DEFAULT_PORT,
                         help=f"TCP port on {HUB_HOST} (default {HUB_DEFAULT_PORT})")
+    parser.add_argument("--rt-priority", type=int, metavar="N",
+                        help="run at SCHED_FIFO priority N (root or CAP_SYS_NICE)")
     args = parser.parse_args(argv)
+    if args.rt_priority:
+        from ppaftc_discrete.errors import ParameterError
+        from .nodes import set_realtime_priority
+        try:
+            set_realtime_priority(args.rt_priority)
+        except ParameterError as exc:
+            parser.exit(2, f"{parser.prog}: error: {exc}\n")
     from can_remote import RemoteServer
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("can_remote").setLevel(logging.WARNING)

@@ -10,6 +10,7 @@ and both nodes' counters when the run ends.
 from __future__ import annotations
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -24,6 +25,7 @@ import numpy as np
 
 from ppaftc_discrete.cli import (EXIT_OK, EXIT_USAGE, EXIT_VIOLATION, _progress_bar,
                                  load_selected_scenario)
+from ppaftc_discrete.arithmetic import get_arithmetic
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.metrics import run_metrics
 from ppaftc_discrete.runner import RunResult, scenario_report
@@ -65,6 +67,8 @@ def _node_argv(args, command: str, run_index: int, bus: BusSpec) -> list[str]:
     argv += ["--case", str(args.case)] if args.case is not None else ["--scenario", args.scenario]
     argv += ["--run", str(run_index + 1), "--fs", repr(args.fs), "--watchdog", str(args.watchdog),
              "-i", bus.interface, "-c", bus.channel]
+    if args.rt_priority:
+        argv += ["--rt-priority", str(args.rt_priority)]
     argv += ["--drop", repr(args.drop), "--delay-ms", repr(args.delay_ms),
              "--duplicate", repr(args.duplicate), "--corrupt", repr(args.corrupt),
              "--fault-seed", str(args.fault_seed)]
@@ -209,6 +213,10 @@ class _Session:
 
 def run_launcher(args) -> int:
     scenario = load_selected_scenario(args)
+    get_arithmetic(args.arith)          # fail here, not in the child, if it is missing
+    if args.rt_priority:                # likewise for the scheduling priority
+        from .nodes import set_realtime_priority
+        set_realtime_priority(args.rt_priority)
     if args.restart_controller_after is not None and args.kill_controller_at is None:
         raise ParameterError("--restart-controller-after needs --kill-controller-at")
     if args.log is not None and args.log.suffix.lower() not in (".asc", ".blf"):
@@ -221,7 +229,7 @@ def run_launcher(args) -> int:
     results, bus_stats = [], []
     try:
         if bus.default_hub:
-            hub, port = start_hub()
+            hub, port = start_hub(rt_priority=args.rt_priority)
             bus = BusSpec("remote", hub_channel(port))
         with tempfile.TemporaryDirectory(prefix="ppaftc-hil-") as tmp:
             for i, spec in enumerate(scenario.runs):
@@ -254,6 +262,7 @@ def run_launcher(args) -> int:
     report["bus"] = _aggregate_bus(bus_stats)
     for run, stats in zip(report["runs"], bus_stats):
         run["bus"] = stats
+    report = _json_safe(report)
     results_path = args.out / f"hil-{scenario.name}.json"
     results_path.write_text(json.dumps(report, indent=2))
     plot_path = args.out / f"hil-{scenario.name}.png"
@@ -265,6 +274,17 @@ def run_launcher(args) -> int:
     else:
         _print_summary(report, results_path, plot_path)
     return EXIT_OK if report["inside_funnel"] else EXIT_VIOLATION
+
+
+def _json_safe(value):
+    """NaN (e.g. the step time of a controller killed before it could report) -> null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def _print_summary(report: dict, results_path: Path, plot_path: Path) -> None:

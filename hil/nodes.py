@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,8 @@ from ppaftc_discrete.funnel import funnel
 from ppaftc_discrete.reference import reference
 from ppaftc_discrete.scenario import RunSpec
 from ppaftc_discrete.simulate import Trace
+
+from ppaftc_discrete.errors import ParameterError
 
 from .emulator import EmulatorCounts, EmulatorResult
 
@@ -48,3 +51,16 @@ def emulator_trace(result: EmulatorResult, spec: RunSpec, step_us: float) -> Tra
                  x2_hat=nan, z1=nan, z2=nan, D1_hat=nan, xi_hat=nan, Xi_hat=nan,
                  theta_hat=np.full((n, 2), np.nan), saturated=saturated,
                  diverged_at_s=result.diverged_at_s, step_us=step_us)
+
+
+def set_realtime_priority(priority: int) -> None:
+    """SCHED_FIFO at ``priority`` (1-99) for this process and the threads it starts
+    from now on: the scheduler then runs it before ordinary processes, which is
+    what a real-time node needs on a busy machine.  Needs root or CAP_SYS_NICE."""
+    if not 1 <= priority <= 99:
+        raise ParameterError(f"the real-time priority must be 1-99, got {priority}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as exc:
+        raise ParameterError(f"cannot set SCHED_FIFO priority {priority} "
+                             f"(needs root or CAP_SYS_NICE): {exc}") from None
