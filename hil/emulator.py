@@ -155,16 +155,16 @@ class _Emulator:
                 return
         raise TimeoutError(f"no controller on the bus within {self.cfg.start_timeout_s:g} s")
 
-    def wait_paced(self, deadline: float):
-        """Receive until the wall-clock deadline; the command of this period, if any."""
-        got = None
+    def wait_paced(self, deadline: float, until_command: bool = True):
+        """Receive until the command of this period arrives (or, with
+        ``until_command`` False, until the deadline); the command, or None."""
         while True:
             remaining = deadline - time.perf_counter()
             if remaining <= 0:
-                return got
+                return None
             answer = self.accept(self.bus.recv(remaining))
-            if answer is not None and got is None:
-                got = answer
+            if answer is not None and until_command:
+                return answer
 
     def wait_lockstep(self, resend):
         """Receive until the command of this period arrives or the watchdog expires."""
@@ -218,8 +218,10 @@ class _Emulator:
                     self.send_status(P.EMU_SAFE_STATE if self.safe else P.EMU_RUNNING)
                 sent_wall[k] = time.perf_counter()
                 self.send_sensor(y, flags)
-                if cfg.mode == "realtime" or self.safe:
-                    got = self.wait_paced(pace_t0 + (k - pace_k0 + 1) * h)
+                paced = cfg.mode == "realtime" or self.safe
+                period_end = pace_t0 + (k - pace_k0 + 1) * h
+                if paced:
+                    got = self.wait_paced(period_end)
                 else:
                     got = self.wait_lockstep(lambda: self.send_sensor(y, flags))
                 if got is not None:
@@ -250,6 +252,10 @@ class _Emulator:
                     break
                 if k < n - 1:
                     x1, x2 = plant_step(spec.plant, t, x1, x2, v, h, substeps, float(noise[k]))
+                if paced and got is not None:
+                    # the plant is ready early: idle until the period ends, so that
+                    # the next sensor frame leaves on the tick
+                    self.wait_paced(period_end, until_command=False)
         except KeyboardInterrupt:
             interrupted = True
             self.event(f"interrupted at t = {k * h:.3f} s")
