@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from ppaftc_discrete.cli import (EXIT_OK, EXIT_USAGE, EXIT_VIOLATION, _progress_bar,
+from ppaftc_discrete.cli import (EXIT_OK, EXIT_VIOLATION, _progress_bar,
                                  load_selected_scenario)
 from ppaftc_discrete.arithmetic import get_arithmetic
 from ppaftc_discrete.errors import ParameterError

@@ -132,6 +132,19 @@ def test_restarted_controller_resynchronises(hub, tmp_path, one_run):
     assert int(commands[-1]["Command_Seq"]) == 2000  # it answered to the end
 
 
+def child_pids(parent: int) -> list[str]:
+    """PIDs whose parent is ``parent`` (from /proc; no procps needed)."""
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == parent:
+            pids.append(stat.parent.name)
+    return pids
+
+
 def test_ctrl_c_ends_both_processes_and_keeps_the_log(hub, tmp_path, one_run):
     log = tmp_path / "sigint.asc"
     launcher = subprocess.Popen([*CLI, "run", "--scenario", one_run, "--mode", "realtime",
@@ -140,8 +153,7 @@ def test_ctrl_c_ends_both_processes_and_keeps_the_log(hub, tmp_path, one_run):
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 20_000):
         time.sleep(0.2)
-    children = subprocess.run(["pgrep", "-P", str(launcher.pid)], capture_output=True,
-                              text=True).stdout.split()
+    children = child_pids(launcher.pid)
     assert len(children) == 2, "controller and emulator are running"
     launcher.send_signal(signal.SIGINT)
     _, err = launcher.communicate(timeout=20)
@@ -167,7 +179,8 @@ def test_python_can_logger_records_a_session_from_outside(hub, tmp_path, one_run
     frames = log_frames(ext)
     names = {name for _, name, _ in frames}
     assert {"Sensor", "Command", "EmuStatus", "CtrlStatus", "TelemError"} <= names
-    assert sum(1 for _, name, _ in frames if name == "Command") == 501
+    # every period answered (a lockstep retry may add a repeated answer)
+    assert {int(s["Command_Seq"]) for _, name, s in frames if name == "Command"} == set(range(501))
     decoded = hil("decode", str(ext), "--limit", "5")
     assert decoded.returncode == 0 and "Sensor" in decoded.stdout
     plotted = hil("plot", str(ext), "--out", str(tmp_path / "log.png"))
