@@ -242,8 +242,10 @@ class _Emulator:
                         self.safe = True
                         self.counts.watchdog_trips += 1
                         pace_t0, pace_k0 = time.perf_counter(), k + 1
-                        self.event(f"t = {t:.3f} s: WATCHDOG: no valid command for "
-                                   f"{periods_without} period(s); driving v = 0 (safe state)")
+                        silence = (f"within {cfg.watchdog_s:g} s" if cfg.mode == "lockstep"
+                                   else f"for {periods_without} periods")
+                        self.event(f"t = {t:.3f} s: WATCHDOG: no valid command {silence}; "
+                                   "driving v = 0 (safe state)")
                     v = 0.0 if self.safe else v_held
                 y_rec[k], x2_rec[k], v_rec[k], safe_rec[k] = x1, x2, v, self.safe
                 if diverged(v, x1, x2):
