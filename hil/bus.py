@@ -8,6 +8,7 @@ python-can-remote hub on 127.0.0.1 (docs/hil.md).
 """
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
@@ -73,6 +74,34 @@ def open_bus(spec: BusSpec) -> can.BusABC:
         raise ParameterError(f"cannot open the CAN bus {spec.describe()}: {exc}{hint}") from None
 
 
+def spawn_child(argv: list[str]) -> subprocess.Popen:
+    """A child of the launcher in its own session: a terminal's Ctrl-C then
+    reaches only the launcher, which stops its children in order (and keeps
+    what they recorded)."""
+    return subprocess.Popen(argv, stdin=subprocess.DEVNULL, start_new_session=True)
+
+
+def bus_errors() -> tuple[type, ...]:
+    """What a bus raises when it goes away under a node (hub gone, link down)."""
+    errors: list[type] = [can.CanError, OSError]
+    try:
+        from can_remote.websocket import WebsocketClosed
+        errors.append(WebsocketClosed)
+    except ImportError:
+        pass
+    return tuple(errors)
+
+
+def close_bus(bus) -> None:
+    """Shut a bus down; one whose other end is already gone has nothing to close."""
+    try:
+        bus.shutdown()
+    except bus_errors():
+        inner = getattr(bus, "bus", bus)          # a FaultyBus wraps the real one
+        if isinstance(inner, can.BusABC):
+            can.BusABC.shutdown(inner)            # mark it closed: no second try at exit
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((HUB_HOST, 0))
@@ -94,10 +123,10 @@ def start_hub(port: int | None = None, timeout_s: float = 15.0,
     if not hub_available():
         raise ParameterError("python-can-remote is not installed (pip install python-can-remote)")
     port = port or free_port()
-    argv = [sys.executable, "-m", "hil.hub", "--port", str(port)]
+    argv = [sys.executable, "-m", "hil.hub", "--port", str(port), "--parent", str(os.getpid())]
     if rt_priority:
         argv += ["--rt-priority", str(rt_priority)]
-    proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
+    proc = spawn_child(argv)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:

@@ -15,6 +15,7 @@ from ppaftc_discrete.cli import (EXIT_OK, EXIT_USAGE, add_scenario_arguments,
 from ppaftc_discrete.controller import LAWS
 from ppaftc_discrete.errors import ParameterError
 
+from .bus import close_bus
 from .emulator import MODES
 
 
@@ -146,7 +147,7 @@ def cmd_emulator(args) -> int:
         print(f"ppaftc hil emulator: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     finally:
-        bus.shutdown()
+        close_bus(bus)
     if args.trace:
         save_emulator_result(result, args.trace)
     c = result.counts
@@ -172,7 +173,7 @@ def cmd_controller(args) -> int:
         counts = run_controller(cfg, ctrl, spec.reference, arithmetic, bus, proto,
                                 _stderr_log("controller"))
     finally:
-        bus.shutdown()
+        close_bus(bus)
     if args.stats:
         stats = dataclasses.asdict(counts) | {"step_us": counts.step_us}
         args.stats.write_text(json.dumps(stats))

@@ -26,6 +26,7 @@ from ppaftc_discrete.reference import ReferenceConfig, reference
 from ppaftc_discrete.simulate import quantise
 
 from . import protocol as P
+from .bus import bus_errors
 from .e2e import CounterState, next_counter
 
 
@@ -191,6 +192,8 @@ class _ControllerNode:
                     break
         except KeyboardInterrupt:
             self.log("interrupted")
+        except bus_errors() as exc:
+            self.log(f"the bus failed ({type(exc).__name__}: {exc}); ending")
         try:
             self.send_status()
         except Exception:          # the bus may already be gone on Ctrl-C

@@ -31,6 +31,7 @@ from ppaftc_discrete.plant import plant_step
 from ppaftc_discrete.errors import ParameterError
 
 from . import protocol as P
+from .bus import bus_errors
 from .e2e import CounterState, next_counter
 
 MODES = ("lockstep", "realtime")
@@ -261,6 +262,9 @@ class _Emulator:
         except KeyboardInterrupt:
             interrupted = True
             self.event(f"interrupted at t = {k * h:.3f} s")
+        except bus_errors() as exc:
+            interrupted = True
+            self.event(f"the bus failed at t = {k * h:.3f} s ({type(exc).__name__}: {exc})")
         final = P.EMU_STOPPED if (diverged_at is not None or interrupted) else P.EMU_DONE
         try:
             for _ in range(3):                # the end of the run, robust to a lost frame

@@ -9,10 +9,20 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
+import threading
+import time
 
 from .bus import HUB_DEFAULT_PORT, HUB_HOST
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A hub left behind by a killed launcher would serve an empty bus forever."""
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -21,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"TCP port on {HUB_HOST} (default {HUB_DEFAULT_PORT})")
     parser.add_argument("--rt-priority", type=int, metavar="N",
                         help="run at SCHED_FIFO priority N (root or CAP_SYS_NICE)")
+    parser.add_argument("--parent", type=int, metavar="PID",
+                        help="end when process PID (the launcher) is gone")
     args = parser.parse_args(argv)
     if args.rt_priority:
         from ppaftc_discrete.errors import ParameterError
@@ -32,8 +44,16 @@ def main(argv: list[str] | None = None) -> int:
     from can_remote import RemoteServer
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("can_remote").setLevel(logging.WARNING)
+    # A client that vanishes (a killed node) is routine on a test bus: one line, no traceback.
+    log = logging.getLogger("hil.hub")
+    threading.excepthook = lambda a: log.warning("hub thread ended: %s: %s",
+                                                 a.exc_type.__name__, a.exc_value)
+    RemoteServer.handle_error = lambda self, request, address: log.warning(
+        "client %s:%s gone: %s", *address, sys.exc_info()[1])
     server = RemoteServer(HUB_HOST, args.port, channel="hub", bustype="virtual")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    if args.parent:
+        threading.Thread(target=_exit_with_parent, args=(args.parent,), daemon=True).start()
     try:
         server.serve_forever()
     except (KeyboardInterrupt, SystemExit):

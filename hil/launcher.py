@@ -31,10 +31,14 @@ from ppaftc_discrete.runner import RunResult, scenario_report
 from ppaftc_discrete.simulate import sample_count
 
 from . import protocol as P
-from .bus import BusSpec, hub_channel, open_bus, resolve_bus, start_hub, stop_process
+from .bus import (BusSpec, close_bus, hub_channel, open_bus, resolve_bus, spawn_child, start_hub,
+                  stop_process)
 from .nodes import emulator_trace, load_emulator_result
 
 EXIT_INTERRUPTED = 130
+# A controller that hears nothing this long ends by itself (e.g. its launcher
+# was killed); far longer than any start-up of the emulator.
+CONTROLLER_IDLE_S = 15.0
 
 
 class _Recorder(can.Listener):
@@ -152,8 +156,9 @@ class _Session:
 
     def start_controller(self, stats: Path) -> subprocess.Popen:
         argv = _node_argv(self.args, "controller", self.i, self.bus) + [
-            "--law", self.args.law, "--arith", self.args.arith, "--stats", str(stats)]
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
+            "--law", self.args.law, "--arith", self.args.arith, "--stats", str(stats),
+            "--idle-timeout", str(CONTROLLER_IDLE_S)]
+        proc = spawn_child(argv)
         self.procs.append(proc)
         return proc
 
@@ -166,10 +171,10 @@ class _Session:
         interrupted = False
         try:
             controller = self.start_controller(self.files.controller_stats[0])
-            emulator = subprocess.Popen(
+            emulator = spawn_child(
                 _node_argv(args, "emulator", self.i, self.bus) + [
                     "--mode", args.mode, "--duration", repr(self.duration),
-                    "--trace", str(self.files.trace)], stdin=subprocess.DEVNULL)
+                    "--trace", str(self.files.trace)])
             self.procs.append(emulator)
             killed_at = None
             while emulator.poll() is None:
@@ -205,7 +210,7 @@ class _Session:
                     stop_process(proc)
             time.sleep(0.1)             # the last frames still in flight
             notifier.stop()
-            listen_bus.shutdown()
+            close_bus(listen_bus)
             writer.stop()
         return interrupted, emulator.returncode, recorder.frames
 
