@@ -95,13 +95,6 @@ def add_node_arguments(p: argparse.ArgumentParser) -> None:
     add_fault_arguments(p)
 
 
-def bus_faults(args):
-    from .faults import BusFaults
-    return BusFaults(drop=args.drop / 100, delay_s=args.delay_ms / 1000,
-                     duplicate=args.duplicate / 100, corrupt=args.corrupt / 100,
-                     seed=args.fault_seed)
-
-
 def _selected_run(args):
     scenario = load_selected_scenario(args)
     if args.run > len(scenario.runs):
@@ -111,9 +104,9 @@ def _selected_run(args):
 
 def _open_node_bus(args, seed_offset: int):
     from .bus import open_bus, resolve_bus
-    from .faults import FaultyBus
+    from .faults import FaultyBus, faults_from_args
+    faults = faults_from_args(args)     # checked before the bus is opened
     bus = open_bus(resolve_bus(args.interface, args.channel))
-    faults = bus_faults(args)
     return FaultyBus(bus, faults, seed_offset) if faults.any else bus
 
 

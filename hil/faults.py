@@ -32,6 +32,13 @@ class BusFaults:
         return bool(self.drop or self.delay_s or self.duplicate or self.corrupt)
 
 
+def faults_from_args(args) -> BusFaults:
+    """The bus faults of the command line (percentages and milliseconds)."""
+    return BusFaults(drop=args.drop / 100, delay_s=args.delay_ms / 1000,
+                     duplicate=args.duplicate / 100, corrupt=args.corrupt / 100,
+                     seed=args.fault_seed)
+
+
 def corrupt_frame(msg: can.Message, rng: random.Random) -> can.Message:
     """A copy with one byte XORed with a nonzero mask: a burst of at most 8 bits,
     which CRC-8 always detects."""

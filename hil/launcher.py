@@ -31,6 +31,7 @@ from ppaftc_discrete.runner import RunResult, scenario_report
 from ppaftc_discrete.simulate import sample_count
 
 from . import protocol as P
+from .faults import faults_from_args
 from .bus import (BusSpec, close_bus, hub_channel, open_bus, resolve_bus, spawn_child, start_hub,
                   stop_process)
 from .nodes import emulator_trace, load_emulator_result
@@ -217,7 +218,8 @@ class _Session:
 
 def run_launcher(args) -> int:
     scenario = load_selected_scenario(args)
-    get_arithmetic(args.arith)          # fail here, not in the child, if it is missing
+    get_arithmetic(args.arith)          # fail here, not in the children, if it is missing
+    faults_from_args(args)              # likewise for the fault options
     if args.rt_priority:                # likewise for the scheduling priority
         from .nodes import set_realtime_priority
         set_realtime_priority(args.rt_priority)
