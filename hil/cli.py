@@ -81,18 +81,38 @@ def add_fault_arguments(p: argparse.ArgumentParser) -> None:
                    help="seed of the fault generator (default 0)")
 
 
+def add_common_arguments(p: argparse.ArgumentParser) -> None:
+    """What the launcher and both nodes share: rate, watchdog, priority, bus, faults."""
+    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
+                   help="sample rate in Hz (default 1000)")
+    p.add_argument("--watchdog", type=positive_int, default=20, metavar="N",
+                   help="periods without a valid command before the emulator drives zero "
+                        "(default 20)")
+    add_priority_argument(p)
+    add_bus_arguments(p)
+    add_fault_arguments(p)
+
+
+def add_mode_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mode", choices=MODES, default="lockstep",
+                   help="lockstep: one period per command, as fast as the bus allows "
+                        "(default); realtime: paced by the wall clock at fs")
+    p.add_argument("--duration", type=positive_float, metavar="S",
+                   help="plant time in seconds (default: the scenario's)")
+
+
+def add_controller_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--law", choices=LAWS, default="discrete", help="controller law")
+    p.add_argument("--arith", choices=ARITHMETICS, default="float",
+                   help="controller arithmetic: float (default) or fixed")
+
+
 def add_node_arguments(p: argparse.ArgumentParser) -> None:
     add_scenario_arguments(p)
     p.add_argument("--run", type=positive_int, default=1, metavar="I",
                    help="which run of the scenario (1-based, default 1)")
-    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
-                   help="sample rate in Hz (default 1000)")
-    p.add_argument("--watchdog", type=positive_int, default=20, metavar="N",
-                   help="periods without a valid frame before the safe state (default 20)")
     p.add_argument("--dbc", type=Path, help="the DBC file (default: the bundled hil/ppaftc.dbc)")
-    add_priority_argument(p)
-    add_bus_arguments(p)
-    add_fault_arguments(p)
+    add_common_arguments(p)
 
 
 def _selected_run(args):
@@ -216,18 +236,8 @@ def register(subparsers) -> None:
                "130 interrupted (the log is kept). "
                "Example: ppaftc hil run --case 1 --mode lockstep --out out")
     add_scenario_arguments(p)
-    p.add_argument("--mode", choices=MODES, default="lockstep",
-                   help="lockstep: one period per command, as fast as the bus allows "
-                        "(default); realtime: paced by the wall clock at fs")
-    p.add_argument("--duration", type=positive_float, metavar="S",
-                   help="plant time in seconds (default: the scenario's)")
-    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
-                   help="sample rate in Hz (default 1000)")
-    p.add_argument("--law", choices=LAWS, default="discrete", help="controller law")
-    p.add_argument("--arith", choices=ARITHMETICS, default="float",
-                   help="controller arithmetic: float (default) or fixed")
-    p.add_argument("--watchdog", type=positive_int, default=20, metavar="N",
-                   help="periods without a valid command before the emulator drives zero")
+    add_mode_arguments(p)
+    add_controller_arguments(p)
     p.add_argument("--out", type=Path, default=Path("out"), metavar="DIR",
                    help="directory of the log, results and plot (default out/)")
     p.add_argument("--log", type=writable_file, metavar="FILE",
@@ -240,18 +250,14 @@ def register(subparsers) -> None:
                    help="with --kill-controller-at: start a new controller S seconds "
                         "(wall clock) after the kill")
     p.add_argument("--no-progress", action="store_true", help="never show a progress bar")
-    add_priority_argument(p)
-    add_bus_arguments(p)
-    add_fault_arguments(p)
+    add_common_arguments(p)
     p.set_defaults(handler=cmd_run)
 
     p = sub.add_parser("emulator", help="the plant emulator node (one run of a scenario)",
                        description="Emulate one run of a scenario on the bus: send the sensor "
                                    "frames, apply the commands, watchdog to v = 0.")
     add_node_arguments(p)
-    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep or realtime")
-    p.add_argument("--duration", type=positive_float, metavar="S",
-                   help="plant time in seconds (default: the scenario's)")
+    add_mode_arguments(p)
     p.add_argument("--start-timeout", type=positive_float, default=30.0, metavar="S",
                    help="how long to wait for a controller heartbeat (default 30)")
     p.add_argument("--trace", type=writable_file, metavar="FILE.npz",
@@ -263,8 +269,7 @@ def register(subparsers) -> None:
                                    "stale frames in the heartbeat. Ends when the emulator "
                                    "reports the end of the run.")
     add_node_arguments(p)
-    p.add_argument("--law", choices=LAWS, default="discrete", help="controller law")
-    p.add_argument("--arith", choices=ARITHMETICS, default="float", help="float or fixed")
+    add_controller_arguments(p)
     p.add_argument("--idle-timeout", type=positive_or_zero, default=0.0, metavar="S",
                    help="end after S seconds without any frame (default 0: never)")
     p.add_argument("--stats", type=writable_file, metavar="FILE.json",
