@@ -70,7 +70,11 @@ def plot_log(log: Path, out: Path, dbc: Path | None = None, fs_hz: float = 1000.
     if late.size:
         peak = float(np.max(np.abs(late))) or 1.0
         axes[1].set_ylim(-1.1 * peak, 1.1 * peak)
-    axes[2].set_ylim(-1.05, 1.05)
+    z1 = series["z1"][1]
+    reach = max(1.0, float(np.max(np.abs(z1)))) if z1.size else 1.0
+    axes[2].set_ylim(-1.05 * reach, 1.05 * reach)       # |z1| < 1 is the funnel
+    for bound in (-1.0, 1.0):
+        axes[2].axhline(bound, color="k", ls="--", lw=0.6)
     axes[2].set_xlabel(f"sample time k / fs [s] (fs = {fs_hz:g} Hz)")
     fig.suptitle(f"CAN log {Path(log).name}", fontsize=10)
     fig.tight_layout()

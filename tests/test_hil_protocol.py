@@ -5,7 +5,7 @@ import math
 import can
 import cantools
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from hil import protocol as P
 from hil.e2e import CounterState, CounterStatus, check_counter, crc8, e2e_crc, next_counter
@@ -85,6 +85,11 @@ frames = st.one_of(
               st.floats(-60000, 60000).map(lambda v: quantise(PROTO.voltage, v))))
 
 
+# each example takes microseconds: many more than the profile's default
+MANY = settings(max_examples=max(300, settings.default.max_examples))
+
+
+@MANY
 @given(frames)
 def test_valid_frames_are_accepted_exactly(item):
     name, msg, value = item
@@ -100,6 +105,7 @@ def _with_crc(frame_id, data):
     return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
+@MANY
 @given(frames, st.data())
 def test_every_malformed_frame_is_rejected(item, data):
     _, msg, _ = item
