@@ -53,6 +53,16 @@ def log_series(log: Path, dbc: Path | None = None) -> dict[str, np.ndarray]:
     return {name: (np.array(k), np.array(v)) for name, (k, v) in series.items()}
 
 
+def _with_gaps(k: np.ndarray, values: np.ndarray):
+    """NaN where frames are missing, so that an outage shows as a gap, not a line."""
+    if k.size < 3:
+        return k, values
+    step = np.median(np.diff(k))          # 1 for y and v, the telemetry interval for z1
+    breaks = np.flatnonzero(np.diff(k) > 2 * step) + 1
+    return (np.insert(k.astype(float), breaks, np.nan),
+            np.insert(values.astype(float), breaks, np.nan))
+
+
 def plot_log(log: Path, out: Path, dbc: Path | None = None, fs_hz: float = 1000.0) -> Path:
     import matplotlib
     matplotlib.use("Agg")
@@ -61,7 +71,7 @@ def plot_log(log: Path, out: Path, dbc: Path | None = None, fs_hz: float = 1000.
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     labels = {"y": "y [rad] (Sensor)", "v": "v [V] (Command)", "z1": "z1 = mu e (TelemError)"}
     for ax, name in zip(axes, ("y", "v", "z1")):
-        k, values = series[name]
+        k, values = _with_gaps(*series[name])
         ax.plot(k / fs_hz, values, lw=0.8)
         ax.set_ylabel(labels[name])
         ax.grid(alpha=0.3)
