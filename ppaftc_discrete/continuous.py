@@ -21,24 +21,15 @@ from .controller import ControllerConfig, evaluate_law
 from .funnel import funnel
 from .plant import PlantConfig, plant_derivative
 from .reference import ReferenceConfig, reference
+from .simulate import Signals
 
 
 @dataclass(frozen=True)
-class ContinuousResult:
-    t: np.ndarray
-    y: np.ndarray
-    x2: np.ndarray
-    yd: np.ndarray
-    mu: np.ndarray
-    v: np.ndarray
+class ContinuousResult(Signals):
     estimates: np.ndarray     # (n, 7): x1_hat, x2_hat, theta1, theta2, D1, xi, Xi
     success: bool
     message: str
     nfev: int
-
-    @property
-    def error(self) -> np.ndarray:
-        return self.y - self.yd
 
 
 def closed_loop_rhs(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig):

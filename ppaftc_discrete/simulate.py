@@ -24,8 +24,8 @@ DIVERGENCE_LIMIT = 1e3
 
 
 @dataclass(frozen=True)
-class Trace:
-    """Recorded signals of one run, one row per sample."""
+class Signals:
+    """What every closed-loop result holds, one row per sample time t."""
 
     t: np.ndarray
     y: np.ndarray
@@ -33,6 +33,16 @@ class Trace:
     yd: np.ndarray
     mu: np.ndarray
     v: np.ndarray
+
+    @property
+    def error(self) -> np.ndarray:
+        return self.y - self.yd
+
+
+@dataclass(frozen=True)
+class Trace(Signals):
+    """Recorded signals of one sampled-data run."""
+
     x1_hat: np.ndarray
     x2_hat: np.ndarray
     z1: np.ndarray
@@ -44,10 +54,6 @@ class Trace:
     saturated: np.ndarray
     diverged_at_s: float | None  # None when the run finished normally
     step_us: float               # mean wall time of one controller step
-
-    @property
-    def error(self) -> np.ndarray:
-        return self.y - self.yd
 
 
 def default_substeps(fs_hz: float, max_substep_s: float = 1e-4) -> int:
