@@ -15,12 +15,16 @@ import numpy as np
 
 from .arithmetic import FLOAT, Arithmetic
 from .controller import ControllerConfig
+from .errors import ParameterError
 from .funnel import funnel
 from .plant import PlantConfig, plant_step
 from .reference import ReferenceConfig, reference
 
 # A run is called diverged once |y| or |x2| passes this; the physics is meaningless by then.
 DIVERGENCE_LIMIT = 1e3
+# Refuse runs whose recording or integration would not fit a workstation (hours, many GB).
+MAX_SAMPLES = 20_000_000
+MAX_PLANT_SUBSTEPS = 500_000_000
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,13 @@ def simulate(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig,
     h = ctrl.period_s
     n = int(round(duration_s * ctrl.fs_hz)) + 1
     substeps = substeps or default_substeps(ctrl.fs_hz)
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ParameterError(f"duration must be a positive number of seconds, got {duration_s}")
+    if n > MAX_SAMPLES or n * substeps > MAX_PLANT_SUBSTEPS:
+        raise ParameterError(
+            f"{duration_s:g} s at {ctrl.fs_hz:g} Hz is {n:,} samples of {substeps} plant "
+            f"sub-steps each; the limit is {MAX_SAMPLES:,} samples and "
+            f"{MAX_PLANT_SUBSTEPS:,} sub-steps: shorten the run or change the rate")
     rng = np.random.default_rng(plant.disturbance.seed)
     noise = rng.normal(0.0, plant.disturbance.noise_std, n) if plant.disturbance.noise_std > 0 else np.zeros(n)
     sensor = rng.normal(0.0, sensor_noise_std, n) if sensor_noise_std > 0 else np.zeros(n)

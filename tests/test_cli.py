@@ -91,3 +91,10 @@ def test_help_explains_every_option():
     assert "Exit codes" in subprocess.run(
         [sys.executable, "-m", "ppaftc_discrete.cli", "--help"], capture_output=True, text=True,
         timeout=60).stdout
+
+
+@pytest.mark.parametrize("argv", [["--duration", "1e9"], ["--fs", "0.01", "--duration", "1e6"], ["--fs", "1e12"]])
+def test_runs_too_large_for_a_workstation_are_refused(capsys, argv):
+    code = main(["simulate", "--case", "1", *argv])
+    err = capsys.readouterr().err
+    assert code == 2 and "limit" in err and len(err.strip().splitlines()) == 1
