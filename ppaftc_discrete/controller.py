@@ -10,18 +10,22 @@ and is omitted).  Two laws share this code:
 
 * ``law="literal"``: equations (13), (24), (31)-(33), (50), (52), (55) with
   forward-Euler updates.  It diverges when sampled (docs/discrete-law.md).
-* ``law="discrete"``: the same equations with three sample-aware bounds, each
-  of which vanishes as the sample period h -> 0:
+* ``law="discrete"``: the same equations with five changes
+  (docs/discrete-law.md section 3).  Three depend on the sample period h and
+  vanish as h -> 0:
 
-  1. the start-up cancellation mu'/mu is capped at ``kappa_startup / h``;
-  2. the tanh width of the D1 term grows so that its slope in e stays below
+  1. the tanh width of the D1 term grows so that its slope in e stays below
      ``kappa_outer / h``;
-  3. the smoothing width eta of (52) grows so that the secant gain |v / z2|
+  2. the smoothing width eta of (52) grows so that the secant gain |v / z2|
      never exceeds ``kappa_inner / (h * b_nom)``: one sample never
-     over-corrects z2.
+     over-corrects z2;
+  3. Delta1 (the known part of alpha1') is a one-sample difference of alpha1
+     with y held, so it includes every bound exactly.
 
-  and Delta1 (the known part of alpha1') is a one-sample difference of alpha1
-  with y held, so it includes every bound exactly.
+  Two do not depend on h and define the continuous-time limit (mode
+  "continuous", integrated by ``continuous.py``): the start-up cancellation
+  mu'/mu is capped at ``startup_rate_max``, and each adaptive law's rate is
+  limited to ``adapt_rate_max``.
 
 The observer is driven by the controller's own command through a nominal gain
 ``input_gain_nominal`` (the actuator output u cannot be measured).
@@ -215,6 +219,17 @@ def _sech2(x: float) -> float:
     return 1.0 / (c * c)
 
 
+def _barrier(cfg: ControllerConfig, e: float, mu: float) -> tuple[float, float, float]:
+    """(e, z1, chi) with |z1| clamped to 1 - barrier_guard, so chi = 1/(1 - z1^2) stays finite
+    and positive even when a sample falls outside the funnel."""
+    z_lim = 1.0 - cfg.barrier_guard
+    z1 = mu * e
+    if z1 > z_lim or z1 < -z_lim:
+        z1 = math.copysign(z_lim, z1)
+        e = z1 / mu
+    return e, z1, 1.0 / (1.0 - z1 * z1)
+
+
 def _alpha1(cfg: ControllerConfig, e: float, mu: float, rate: float, D1: float,
             width: float, dyd: float) -> tuple[float, float, float, float]:
     """Virtual control (31) with phi1 = 0.
@@ -222,12 +237,7 @@ def _alpha1(cfg: ControllerConfig, e: float, mu: float, rate: float, D1: float,
     Returns (alpha1, d alpha1/d x1, s = z1 chi mu, tanh(s / width)).  The error
     is clamped so that |z1| <= 1 - barrier_guard before the barrier chi is formed.
     """
-    z_lim = 1.0 - cfg.barrier_guard
-    z1 = mu * e
-    if z1 > z_lim or z1 < -z_lim:
-        z1 = math.copysign(z_lim, z1)
-        e = z1 / mu
-    chi = 1.0 / (1.0 - z1 * z1)
+    e, z1, chi = _barrier(cfg, e, mu)
     s = mu * mu * e * chi
     th = math.tanh(s / width)
     alpha = -cfg.c1 * e * (1.0 - z1 * z1) - rate * e - th * D1 + dyd
@@ -247,13 +257,7 @@ def _literal_delta1(cfg: ControllerConfig, e: float, mu: float, dmu: float, ddmu
     """
     if mu <= 0.0:
         return ddyd
-    z_lim = 1.0 - cfg.barrier_guard
-    z1 = mu * e
-    if abs(z1) > z_lim:
-        z1 = math.copysign(z_lim, z1)
-        e = z1 / mu
-    one_minus = 1.0 - z1 * z1
-    chi = 1.0 / one_minus
+    e, z1, chi = _barrier(cfg, e, mu)
     s = mu * mu * e * chi
     sech2 = _sech2(s / cfg.m)
     rate = cfg.startup_rate_max if rate_capped else dmu / mu
