@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ppaftc_discrete.scenario import RunSpec
-from ppaftc_discrete.simulate import (default_substeps, diverged, draw_noise, measure,
-                                      sample_count)
+from ppaftc_discrete.simulate import (check_run_size, default_substeps, diverged, draw_noise,
+                                      measure, sample_count)
 from ppaftc_discrete.plant import plant_step
 from ppaftc_discrete.errors import ParameterError
 
@@ -193,6 +193,7 @@ class _Emulator:
         cfg, h, n = self.cfg, self.h, self.n
         spec = self.spec
         substeps = default_substeps(cfg.fs_hz)
+        check_run_size(cfg.duration_s, cfg.fs_hz, substeps)
         noise, sensor = draw_noise(spec.plant, spec.sensor_noise_std, n)
         y_rec, x2_rec, v_rec = (np.full(n, np.nan) for _ in range(3))
         safe_rec = np.zeros(n, dtype=bool)

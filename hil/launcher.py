@@ -28,7 +28,7 @@ from ppaftc_discrete.arithmetic import get_arithmetic
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.metrics import run_metrics
 from ppaftc_discrete.runner import RunResult, scenario_report
-from ppaftc_discrete.simulate import sample_count
+from ppaftc_discrete.simulate import check_run_size, default_substeps, sample_count
 
 from . import protocol as P
 from .faults import faults_from_args
@@ -220,6 +220,7 @@ def run_launcher(args) -> int:
     scenario = load_selected_scenario(args)
     get_arithmetic(args.arith)          # fail here, not in the children, if it is missing
     faults_from_args(args)              # likewise for the fault options
+    check_run_size(args.duration or scenario.duration_s, args.fs, default_substeps(args.fs))
     if args.rt_priority:                # likewise for the scheduling priority
         from .nodes import set_realtime_priority
         set_realtime_priority(args.rt_priority)

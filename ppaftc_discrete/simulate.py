@@ -15,17 +15,21 @@ import numpy as np
 
 from .arithmetic import FLOAT, Arithmetic
 from .controller import ControllerConfig
+from .errors import ParameterError
 from .funnel import funnel
 from .plant import PlantConfig, plant_step
 from .reference import ReferenceConfig, reference
 
 # A run is called diverged once |y| or |x2| passes this; the physics is meaningless by then.
 DIVERGENCE_LIMIT = 1e3
+# Refuse runs whose recording or integration would not fit a workstation (hours, many GB).
+MAX_SAMPLES = 20_000_000
+MAX_PLANT_SUBSTEPS = 500_000_000
 
 
 @dataclass(frozen=True)
-class Trace:
-    """Recorded signals of one run, one row per sample."""
+class Signals:
+    """What every closed-loop result holds, one row per sample time t."""
 
     t: np.ndarray
     y: np.ndarray
@@ -33,6 +37,16 @@ class Trace:
     yd: np.ndarray
     mu: np.ndarray
     v: np.ndarray
+
+    @property
+    def error(self) -> np.ndarray:
+        return self.y - self.yd
+
+
+@dataclass(frozen=True)
+class Trace(Signals):
+    """Recorded signals of one sampled-data run."""
+
     x1_hat: np.ndarray
     x2_hat: np.ndarray
     z1: np.ndarray
@@ -44,10 +58,6 @@ class Trace:
     saturated: np.ndarray
     diverged_at_s: float | None  # None when the run finished normally
     step_us: float               # mean wall time of one controller step
-
-    @property
-    def error(self) -> np.ndarray:
-        return self.y - self.yd
 
 
 def default_substeps(fs_hz: float, max_substep_s: float = 1e-4) -> int:
@@ -79,6 +89,18 @@ def quantise(q: Quantiser | None, x: float) -> float:
 def sample_count(duration_s: float, fs_hz: float) -> int:
     """Samples of a run: t = 0, h, ..., duration_s."""
     return int(round(duration_s * fs_hz)) + 1
+
+
+def check_run_size(duration_s: float, fs_hz: float, substeps: int) -> None:
+    """Refuse a run too large to record or integrate, with a one-line reason."""
+    n = sample_count(duration_s, fs_hz) if math.isfinite(duration_s) else 0
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ParameterError(f"duration must be a positive number of seconds, got {duration_s}")
+    if n > MAX_SAMPLES or n * substeps > MAX_PLANT_SUBSTEPS:
+        raise ParameterError(
+            f"{duration_s:g} s at {fs_hz:g} Hz is {n:,} samples of {substeps} plant "
+            f"sub-steps each; the limit is {MAX_SAMPLES:,} samples and "
+            f"{MAX_PLANT_SUBSTEPS:,} sub-steps: shorten the run or change the rate")
 
 
 def draw_noise(plant: PlantConfig, sensor_noise_std: float, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -114,8 +136,9 @@ def simulate(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig,
     ``progress``, when given, is called with the fraction done (0..1) now and then.
     """
     h = ctrl.period_s
-    n = sample_count(duration_s, ctrl.fs_hz)
     substeps = substeps or default_substeps(ctrl.fs_hz)
+    check_run_size(duration_s, ctrl.fs_hz, substeps)
+    n = sample_count(duration_s, ctrl.fs_hz)
     noise, sensor = draw_noise(plant, sensor_noise_std, n)
     rec = np.full((n, 16), np.nan)
     x1, x2 = float(x0[0]), float(x0[1])
