@@ -1,0 +1,203 @@
+"""Signal formats and the integer coefficients derived from a ControllerConfig.
+
+``derive_coefficients(cfg)`` is the one place where real numbers become
+integers: the Python model, the C header, the JSON file and the golden
+vectors all use its result, so they cannot disagree.
+
+Signals have fixed formats (``SIGNAL_FORMATS``, docs/fixed-point.md says why).
+Constants get their own fraction bits: the most that keep |q| < 2**30, at
+most ``MAX_COEF_FRAC`` (``auto_q``); the kernel reads each constant's
+fraction bits from the header, so every shift in the step is exact.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.errors import ParameterError
+
+from .qmath import INT32_MAX, tanh_table
+
+# name -> (fraction bits, what it is).  Word length is 32 for every signal.
+SIGNAL_FORMATS: dict[str, tuple[int, str]] = {
+    "y": (24, "measured output y, reference y_d, y_d', y_d'', error e, x1_hat, innovation"),
+    "mu": (20, "funnel mu, its log-rate mu'/mu, tanh width, barrier chi, adaptive-law rates"),
+    "mu2": (16, "mu**2 and D1_hat mu**2 (tanh width of the discrete law)"),
+    "z1": (30, "z1 = mu e, 1 - z1**2, tanh and sech**2 values, ratios in [-1, 1]"),
+    "s": (16, "s = z1 chi mu, mu chi, the terms of d alpha1 / d x1, d alpha1/d x1, Delta1"),
+    "targ": (24, "arguments of tanh (clamped at +-128, beyond the table's +-8)"),
+    "alpha": (22, "virtual control alpha1"),
+    "x2": (20, "x2_hat, z2, theta^T phi, the ratio c of the command law"),
+    "theta": (26, "theta1_hat, theta2_hat, D1_hat, Xi_hat"),
+    "xi": (24, "xi_hat"),
+    "beta": (12, "beta (50), a = |xi_hat beta|, command v, x2_hat rate"),
+    "z2beta": (6, "z2 beta of the xi_hat law"),
+}
+F = {name: frac for name, (frac, _) in SIGNAL_FORMATS.items()}
+MAX_COEF_FRAC = 50
+
+
+def real_range(fmt: str) -> tuple[float, float]:
+    frac = F[fmt]
+    return -(2.0 ** (31 - frac)), (2.0 ** 31 - 1) / 2.0 ** frac
+
+
+def to_q(x: float, frac: int) -> int:
+    """Round a real to a Q number (half away from zero), saturated to int32."""
+    q = int(math.floor(abs(x) * 2.0 ** frac + 0.5))
+    q = min(q, INT32_MAX)
+    return -q if x < 0 else q
+
+
+def auto_q(x: float) -> tuple[int, int]:
+    """(q, frac) with the most fraction bits that keep |q| < 2**30."""
+    if x == 0.0:
+        return 0, 0
+    frac = min(MAX_COEF_FRAC, 29 - math.floor(math.log2(abs(x))))
+    q = to_q(x, frac)
+    while abs(q) >= 1 << 30:
+        frac -= 1
+        q = to_q(x, frac)
+    return q, frac
+
+
+@dataclass(frozen=True)
+class Coef:
+    name: str
+    q: int          # integer value (int32, or int64 where ``wide``)
+    frac: int       # fraction bits
+    real: float     # the real value it stands for
+    doc: str
+    wide: bool = False
+
+    @property
+    def quantised(self) -> float:
+        return self.q / 2.0 ** self.frac
+
+
+@dataclass(frozen=True)
+class FixedCoefficients:
+    """Every integer constant of the fixed-point step, derived from one config."""
+
+    coefs: tuple[Coef, ...]
+    tanh: tuple[int, ...]
+    funnel_form: str            # "rational" or "polynomial"
+    funnel_p: int
+    q: dict = field(init=False, repr=False, compare=False)   # name -> integer
+    f: dict = field(init=False, repr=False, compare=False)   # name -> fraction bits
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q", {c.name: c.q for c in self.coefs})
+        object.__setattr__(self, "f", {c.name: c.frac for c in self.coefs})
+
+
+def _check_range(name: str, value: float, fmt: str) -> None:
+    lo, hi = real_range(fmt)
+    if not lo < value < hi:
+        raise ParameterError(
+            f"controller.{name} = {value:g} does not fit the fixed-point format of "
+            f"'{fmt}' (Q{31 - F[fmt]}.{F[fmt]}, range {lo:g} .. {hi:g})")
+
+
+def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
+    """Integer constants of the fixed-point controller for ``cfg`` (validated)."""
+    if cfg.law != "discrete":
+        raise ParameterError("the fixed-point controller implements the discrete law only")
+    fc = cfg.funnel
+    h = cfg.period_s
+    fs = cfg.fs_hz
+    for name, value, fmt in (
+            ("theta_bound", cfg.theta_bound, "theta"), ("D1_max", cfg.D1_max, "theta"),
+            ("Xi_max", cfg.Xi_max, "theta"), ("xi_max", cfg.xi_max, "xi"),
+            ("startup_rate_max", cfg.startup_rate_max, "mu"),
+            ("adapt_rate_max", cfg.adapt_rate_max, "mu"), ("m", cfg.m, "mu"),
+            ("funnel mu_max", fc.mu_max, "mu"), ("funnel mu_max**2", fc.mu_max ** 2, "mu2"),
+            ("eta", cfg.eta, "x2")):
+        _check_range(name, value, fmt)
+    if cfg.output_limit is not None:
+        _check_range("output_limit", cfg.output_limit, "beta")
+    chi_max = 1.0 / (1.0 - (1.0 - cfg.barrier_guard) ** 2)
+    _check_range("1/(1 - (1 - barrier_guard)**2)", chi_max, "mu")
+    if cfg.xi_min * 2 ** F["xi"] < 16:
+        raise ParameterError("controller.xi_min is below the resolution of xi_hat (Q7.24)")
+
+    coefs: list[Coef] = []
+
+    def add(name: str, real: float, doc: str) -> None:
+        q, frac = auto_q(real)
+        coefs.append(Coef(name, q, frac, real, doc))
+
+    def add_fixed(name: str, real: float, fmt: str, doc: str) -> None:
+        coefs.append(Coef(name, to_q(real, F[fmt]), F[fmt], real, doc))
+
+    add("c1", cfg.c1, "backstepping gain c1")
+    add("c2", cfg.c2, "backstepping gain c2")
+    add("L1", cfg.L1, "observer gain L1")
+    add("L2", cfg.L2, "observer gain L2")
+    add("half_L2sq", 0.5 * cfg.L2 ** 2, "L2**2 / 2 of beta (50)")
+    add("inv_m", 1.0 / cfg.m, "1/m, the tanh width of the z2 terms")
+    add("friction_slope", cfg.regressor_friction_slope, "regressor slope f_s of tanh(f_s x2_hat)")
+    add("b_nom", cfg.input_gain_nominal, "nominal input gain of the observer")
+    add("theta_gain", 2.0 * cfg.gamma0 * cfg.p21, "2 gamma0 P21 of the theta law (24)")
+    add("sigma0", cfg.sigma0, "leakage sigma0 of the theta law")
+    add("gamma12", cfg.gamma12, "gamma12 of the D1 law (33)")
+    add("gamma12_sigma12", cfg.gamma12 * cfg.sigma12, "gamma12 sigma12")
+    add("gamma2", cfg.gamma2, "gamma2 of the xi law (55)")
+    add("gamma2_sigma2", cfg.gamma2 * cfg.sigma2, "gamma2 sigma2")
+    add("gamma3", cfg.gamma3, "gamma3 of the Xi law (55)")
+    add("gamma3_sigma3", cfg.gamma3 * cfg.sigma3, "gamma3 sigma3")
+    add("h", h, "sample period h = 1/fs, s")
+    add("fs", fs, "sample rate fs, Hz")
+    add("width_gain", h / cfg.kappa_outer, "h / kappa_outer of the tanh width bound")
+    kappa = cfg.kappa_inner / (h * cfg.input_gain_nominal)
+    add("secant_gain", kappa, "K = kappa_inner / (h b_nom), the largest secant gain |v/z2|")
+    add("inv_secant_gain", 1.0 / kappa, "1/K")
+    add_fixed("eta", cfg.eta, "x2", "smoothing width eta of (52)")
+    add_fixed("m", cfg.m, "mu", "smallest tanh width m")
+    add_fixed("rate_cap", cfg.startup_rate_max, "mu", "cap of mu'/mu at start-up (startup_rate_max), 1/s")
+    add_fixed("adapt_rate_max", cfg.adapt_rate_max, "mu", "rate limit of the adaptive laws, 1/s")
+    add_fixed("theta_bound", cfg.theta_bound, "theta", "projection bound of theta_hat")
+    add_fixed("D1_max", cfg.D1_max, "theta", "upper projection bound of D1_hat")
+    add_fixed("Xi_max", cfg.Xi_max, "theta", "upper projection bound of Xi_hat")
+    add_fixed("xi_min", cfg.xi_min, "xi", "lower projection bound of xi_hat")
+    add_fixed("xi_max", cfg.xi_max, "xi", "upper projection bound of xi_hat")
+    add_fixed("output_limit", cfg.output_limit or 0.0, "beta",
+              "symmetric limit of v (0: none, as in the paper)")
+    z_lim = 1.0 - cfg.barrier_guard
+    coefs.append(Coef("z_lim", int(round(z_lim * 2.0 ** 44)), 44, z_lim,
+                      "|z1| clamp 1 - barrier_guard, Q44 (int64: compared with mu e)", wide=True))
+    # funnel
+    if fc.form == "rational":
+        c_samples = fc.rho * fc.settling_time_s * fs / (1.0 - fc.rho)
+        add("mu_max", fc.mu_max, "rational funnel: mu = mu_max k / (k + c)")
+        coefs.append(Coef("funnel_c", to_q(c_samples, 8), 8, c_samples,
+                          "rational funnel: c = rho Ts fs / (1 - rho), samples"))
+    else:
+        k_total = fc.settling_time_s * fs
+        k_settle = max(1, math.ceil(k_total))
+        while (k_settle - 1) * h >= fc.settling_time_s and k_settle > 1:
+            k_settle -= 1
+        while k_settle * h < fc.settling_time_s:
+            k_settle += 1
+        if fc.p > 7:
+            raise ParameterError("the fixed-point funnel supports polynomial orders p <= 7")
+        add("inv_eps", 1.0 / fc.epsilon, "polynomial funnel: 1/epsilon")
+        add("settling_time", fc.settling_time_s, "polynomial funnel: Ts, s")
+        coefs.append(Coef("funnel_K", to_q(k_total, 8), 8, k_total,
+                          "polynomial funnel: Ts fs, samples"))
+        coefs.append(Coef("k_settle", k_settle, 0, float(k_settle),
+                          "polynomial funnel: first sample with t >= Ts"))
+    # initial state
+    add_fixed("x1_hat0", cfg.x_hat0[0], "y", "initial x1_hat")
+    add_fixed("x2_hat0", cfg.x_hat0[1], "x2", "initial x2_hat")
+    add_fixed("theta1_hat0", cfg.theta_hat0[0], "theta", "initial theta1_hat")
+    add_fixed("theta2_hat0", cfg.theta_hat0[1], "theta", "initial theta2_hat")
+    add_fixed("D1_hat0", cfg.D1_hat0, "theta", "initial D1_hat")
+    add_fixed("xi_hat0", cfg.xi_hat0, "xi", "initial xi_hat")
+    add_fixed("Xi_hat0", cfg.Xi_hat0, "theta", "initial Xi_hat")
+    for c in coefs:
+        if not c.wide and abs(c.q) > INT32_MAX:
+            raise ParameterError(f"controller constant {c.name} = {c.real:g} does not fit int32")
+    return FixedCoefficients(coefs=tuple(coefs), tanh=tanh_table(), funnel_form=fc.form,
+                             funnel_p=int(fc.p))
