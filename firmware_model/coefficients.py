@@ -159,7 +159,7 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     add_fixed("adapt_rate_max", cfg.adapt_rate_max, "mu", "rate limit of the adaptive laws, 1/s")
     add_fixed("theta_bound", cfg.theta_bound, "theta", "projection bound of theta_hat")
     add_fixed("D1_max", cfg.D1_max, "theta", "upper projection bound of D1_hat")
-    add_fixed("Xi_max", cfg.Xi_max, "theta", "upper projection bound of Xi_hat")
+    add_fixed("Xi_bound", cfg.Xi_max, "theta", "upper projection bound of Xi_hat (Xi_max)")
     add_fixed("xi_min", cfg.xi_min, "xi", "lower projection bound of xi_hat")
     add_fixed("xi_max", cfg.xi_max, "xi", "upper projection bound of xi_hat")
     add_fixed("output_limit", cfg.output_limit or 0.0, "beta",
@@ -195,7 +195,7 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     add_fixed("theta2_hat0", cfg.theta_hat0[1], "theta", "initial theta2_hat")
     add_fixed("D1_hat0", cfg.D1_hat0, "theta", "initial D1_hat")
     add_fixed("xi_hat0", cfg.xi_hat0, "xi", "initial xi_hat")
-    add_fixed("Xi_hat0", cfg.Xi_hat0, "theta", "initial Xi_hat")
+    add_fixed("Xi_init", cfg.Xi_hat0, "theta", "initial Xi_hat")
     for c in coefs:
         if not c.wide and abs(c.q) > INT32_MAX:
             raise ParameterError(f"controller constant {c.name} = {c.real:g} does not fit int32")

@@ -69,7 +69,7 @@ def state_init(coef: FixedCoefficients) -> FixedState:
     q = coef.q
     return FixedState(coef=coef, k=0, x1_hat=q["x1_hat0"], x2_hat=q["x2_hat0"],
                       theta1_hat=q["theta1_hat0"], theta2_hat=q["theta2_hat0"],
-                      D1_hat=q["D1_hat0"], xi_hat=q["xi_hat0"], Xi_hat=q["Xi_hat0"],
+                      D1_hat=q["D1_hat0"], xi_hat=q["xi_hat0"], Xi_hat=q["Xi_init"],
                       prev_D1_hat=q["D1_hat0"], prev_yd=0, prev_dyd=0, prev_mu=0, prev_rate=0,
                       sat_events=0)
 
@@ -226,7 +226,7 @@ def step_q(st: FixedState, y: int, yd: int, dyd: int, ddyd: int) -> tuple[int, F
         D1_hat=clamp(sat32(D1 + mul(hq, D1_rate, fh + F_MU - F_TH, sat), sat), 0, q["D1_max"]),
         xi_hat=clamp(sat32(xi + mul(hq, xi_rate, fh + F_MU - F_XI, sat), sat),
                      q["xi_min"], q["xi_max"]),
-        Xi_hat=clamp(sat32(Xi + mul(hq, Xi_rate, fh + F_MU - F_TH, sat), sat), 0, q["Xi_max"]),
+        Xi_hat=clamp(sat32(Xi + mul(hq, Xi_rate, fh + F_MU - F_TH, sat), sat), 0, q["Xi_bound"]),
         prev_D1_hat=D1, prev_yd=yd, prev_dyd=dyd, prev_mu=mu, prev_rate=rate,
         sat_events=min(INT32_MAX, st.sat_events + sat.n),
         z1=sat32(rshift_round(mu * st_e(y, yd), F_MU), None), z2=z2, beta=beta,
