@@ -198,8 +198,9 @@ def step_q(st: FixedState, y: int, yd: int, dyd: int, ddyd: int) -> tuple[int, F
     # Adaptive laws (55), (24), rate-limited, and the observer (13).
     lim = q["adapt_rate_max"]
     zb = mul(z2, beta, F_X2 + F_B - F_ZB, sat)
-    xi_rate = sat32(mul(q["gamma2"], zb, f["gamma2"] + F_ZB - F_MU, sat)
-                    - mul(q["gamma2_sigma2"], xi, f["gamma2_sigma2"] + F_XI - F_MU, sat), sat)
+    # int64 before the rate limit: gamma2 z2 beta is far beyond it at start-up
+    xi_rate = (rshift_round(q["gamma2"] * zb, f["gamma2"] + F_ZB - F_MU)
+               - mul(q["gamma2_sigma2"], xi, f["gamma2_sigma2"] + F_XI - F_MU, sat))
     Xi_rate = sat32(mul(q["gamma3"], mul(z2, tz2, F_Z1, sat), f["gamma3"], sat)
                     - mul(q["gamma3_sigma3"], Xi, f["gamma3_sigma3"] + F_TH - F_MU, sat), sat)
     innov = sat32(y - x1, sat)

@@ -318,6 +318,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     int32_t phi_b, theta_phi, z2, tz2, dal2, beta, a, v, v_unlimited, zb;
     int32_t xi_rate, Xi_rate, innov, gain, leak1, leak2, th1_rate, th2_rate, x1_rate, x2_rate;
     const int64_t lim = PPAFTC_ADAPT_RATE_MAX;
+    int64_t xi_rate64;
 
     /* Step 1: alpha1 and the D1 law (31), (33). */
     funnel_q(s->k, &mu, &rate, &sat);
@@ -371,9 +372,9 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
 
     /* Adaptive laws (55), (24), rate-limited, and the observer (13). */
     zb = mul(z2, beta, F_X2 + F_B - F_ZB, &sat);
-    xi_rate = sat32((int64_t)mul(PPAFTC_GAMMA2, zb, PPAFTC_GAMMA2_F + F_ZB - F_MU, &sat)
-                    - mul(PPAFTC_GAMMA2_SIGMA2, xi, PPAFTC_GAMMA2_SIGMA2_F + F_XI - F_MU, &sat),
-                    &sat);
+    /* int64 before the rate limit: gamma2 z2 beta is far beyond it at start-up */
+    xi_rate64 = rshift_round((int64_t)PPAFTC_GAMMA2 * zb, PPAFTC_GAMMA2_F + F_ZB - F_MU)
+                - mul(PPAFTC_GAMMA2_SIGMA2, xi, PPAFTC_GAMMA2_SIGMA2_F + F_XI - F_MU, &sat);
     Xi_rate = sat32((int64_t)mul(PPAFTC_GAMMA3, mul(z2, tz2, F_Z1, &sat), PPAFTC_GAMMA3_F, &sat)
                     - mul(PPAFTC_GAMMA3_SIGMA3, Xi, PPAFTC_GAMMA3_SIGMA3_F + F_TH - F_MU, &sat),
                     &sat);
@@ -384,7 +385,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     th1_rate = (int32_t)clamp64(sat32((int64_t)mul(gain, x2, F_X2, &sat) - leak1, &sat), -lim, lim);
     th2_rate = (int32_t)clamp64(sat32((int64_t)mul(gain, phi_b, F_Z1, &sat) - leak2, &sat), -lim, lim);
     D1_rate = (int32_t)clamp64(D1_rate, -lim, lim);
-    xi_rate = (int32_t)clamp64(xi_rate, -lim, lim);
+    xi_rate = (int32_t)clamp64(xi_rate64, -lim, lim);
     Xi_rate = (int32_t)clamp64(Xi_rate, -lim, lim);
     x1_rate = sat32(x2 + mul(PPAFTC_L1, innov, PPAFTC_L1_F + F_Y - F_MU, &sat), &sat);
     x2_rate = sat32((int64_t)mul(PPAFTC_B_NOM, v, PPAFTC_B_NOM_F, &sat)
