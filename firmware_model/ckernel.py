@@ -10,10 +10,12 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from ppaftc_discrete.arithmetic import Arithmetic
 from ppaftc_discrete.controller import ControllerConfig
 
+from .coefficients import F
 from .export import write_controller_files
-from .model import STATE_FIELDS
+from .model import STATE_FIELDS, fixed_telemetry, quantise_inputs
 
 CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-O2")
 ARM_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror")
@@ -71,3 +73,23 @@ class CKernel:
 
     def state_ints(self) -> dict[str, int]:
         return {name: getattr(self.state, name) for name in STATE_FIELDS}
+
+
+def c_arithmetic(workdir: Path) -> Arithmetic:
+    """An Arithmetic that runs the compiled kernel (one build per distinct config).
+
+    The kernel's state lives in C and is advanced in place, which the
+    sampled-data loop allows (it reads the telemetry right after each step)."""
+    kernels: dict[ControllerConfig, CKernel] = {}
+
+    def init(cfg: ControllerConfig) -> CKernel:
+        if cfg not in kernels:
+            kernels[cfg] = CKernel(build_shared(cfg, workdir / f"kernel{len(kernels)}"))
+        kernel = kernels[cfg]
+        kernel.reset()
+        return kernel
+
+    def step(_cfg, kernel: CKernel, y: float, ref) -> tuple[float, CKernel]:
+        return kernel.step(*quantise_inputs(y, ref)) / float(1 << F["beta"]), kernel
+
+    return Arithmetic("fixed-c", init, step, lambda kernel: fixed_telemetry(kernel.state))

@@ -108,8 +108,8 @@ def write_controller_files(out: Path, cfg: ControllerConfig) -> list[Path]:
     return written
 
 
-def golden_rows(cfg: ControllerConfig, spec: RunSpec, duration_s: float, progress=None):
-    """Run the closed loop with the fixed-point model; one row per step:
+def recording_fixed() -> tuple[Arithmetic, list[tuple[int, ...]]]:
+    """The fixed-point arithmetic, appending one golden row per step to the returned list:
     (step, y, yd, dyd, ddyd, v, next state fields...) in integers."""
     rows: list[tuple[int, ...]] = []
 
@@ -121,6 +121,12 @@ def golden_rows(cfg: ControllerConfig, spec: RunSpec, duration_s: float, progres
 
     recorder = Arithmetic("fixed", lambda c: state_init(derive_coefficients(c)), step,
                           fixed_telemetry)
+    return recorder, rows
+
+
+def golden_rows(cfg: ControllerConfig, spec: RunSpec, duration_s: float, progress=None):
+    """Golden rows of one run of a scenario (the closed loop with the fixed-point model)."""
+    recorder, rows = recording_fixed()
     simulate(cfg, spec.plant, spec.reference, spec.x0, duration_s,
              sensor_noise_std=spec.sensor_noise_std, progress=progress, arithmetic=recorder)
     return rows

@@ -1,0 +1,120 @@
+"""The Q primitives against apytypes (an independent fixed-point library) and exact math."""
+import math
+from fractions import Fraction
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from firmware_model.qmath import (INT32_MAX, INT32_MIN, SatCounter, asr, hypot_ratio_q30,
+                                  isqrt64, mul, qdiv, requant, rshift_round, sat32, tanh_q30,
+                                  tanh_table)
+
+apy = pytest.importorskip("apytypes")
+RND, SAT, FLOOR = (apy.QuantizationMode.TIES_POS, apy.OverflowMode.SAT,
+                   apy.QuantizationMode.TO_NEG)
+
+int32s = st.integers(min_value=INT32_MIN, max_value=INT32_MAX)
+int62s = st.integers(min_value=-(1 << 61), max_value=(1 << 61) - 1)
+fracs = st.integers(min_value=0, max_value=40)
+
+
+def apy_value(x: int, frac: int, bits: int = 64):
+    """The integer x read as a two's-complement number with ``frac`` fraction bits."""
+    return apy.APyFixed(x & ((1 << bits) - 1), bits=bits, frac_bits=frac)
+
+
+def apy_int(a) -> int:
+    """The integer bit pattern of an APyFixed, as a signed number."""
+    bits = a.to_bits()
+    return bits - (1 << a.bits) if bits >> (a.bits - 1) else bits
+
+
+@given(int62s, st.integers(min_value=1, max_value=40))
+def test_rshift_round_is_round_half_up(x, n):
+    oracle = apy_value(x, n).cast(int_bits=64, frac_bits=0, quantization=RND)
+    assert rshift_round(x, n) == apy_int(oracle)
+
+
+@given(int62s, st.integers(min_value=1, max_value=40))
+def test_asr_is_floor(x, n):
+    oracle = apy_value(x, n).cast(int_bits=64, frac_bits=0, quantization=FLOOR)
+    assert asr(x, n) == apy_int(oracle)
+
+
+@given(st.integers(min_value=-(1 << 40), max_value=1 << 40))
+def test_sat32_saturates_and_counts(x):
+    sat = SatCounter()
+    oracle = apy_value(x, 0).cast(int_bits=32, frac_bits=0, overflow=SAT)
+    assert sat32(x, sat) == apy_int(oracle)
+    assert sat.n == (0 if INT32_MIN <= x <= INT32_MAX else 1)
+
+
+# The kernel only narrows products (fout <= fa + fb).  apytypes 0.5 itself wraps when a
+# cast widens a value past 64 bits, so the oracle is asked only where it is exact.
+@st.composite
+def mul_cases(draw):
+    fa, fb = draw(st.integers(0, 30)), draw(st.integers(0, 30))
+    return draw(int32s), draw(int32s), fa, fb, draw(st.integers(0, min(30, fa + fb)))
+
+
+@given(mul_cases())
+def test_mul_matches_apytypes(case):
+    """Q(fa) x Q(fb) -> Q(fout), round half up, saturate: as APyFixed multiply + cast."""
+    a, b, fa, fb, fout = case
+    product = apy_value(a, fa, 32) * apy_value(b, fb, 32)
+    oracle = product.cast(int_bits=32 - fout, frac_bits=fout, quantization=RND, overflow=SAT)
+    sat = SatCounter()
+    assert mul(a, b, fa + fb - fout, sat) == apy_int(oracle)
+    unsaturated = product.cast(int_bits=64 - fout, frac_bits=fout, quantization=RND)
+    assert sat.n == (0 if INT32_MIN <= apy_int(unsaturated) <= INT32_MAX else 1)
+
+
+@given(st.one_of(st.tuples(int62s, st.integers(min_value=0, max_value=40)),
+                 st.tuples(int32s, st.integers(min_value=-30, max_value=-1))))
+def test_requant_matches_apytypes(case):
+    x, shift = case
+    src_frac = 40
+    oracle = apy_value(x, src_frac).cast(int_bits=32 - (src_frac - shift), frac_bits=src_frac - shift,
+                                         quantization=RND, overflow=SAT)
+    assert requant(x, shift, SatCounter()) == apy_int(oracle)
+
+
+@given(st.integers(min_value=-(1 << 62), max_value=1 << 62),
+       st.integers(min_value=-(1 << 62), max_value=1 << 62).filter(lambda d: d != 0),
+       st.integers(min_value=-10, max_value=60))
+def test_qdiv_error_is_below_one_lsb_plus_2e_minus_9_relative(num, den, shift):
+    exact = Fraction(num, den) * Fraction(2) ** shift
+    sat = SatCounter()
+    got = qdiv(num, den, shift, sat)
+    if abs(exact) >= INT32_MAX:
+        assert abs(got) == INT32_MAX and sat.n == 1
+    else:
+        assert abs(got - exact) <= 1 + abs(exact) * 2e-9, (num, den, shift, got, float(exact))
+        assert sat.n == 0
+
+
+def test_qdiv_by_zero_saturates_and_counts():
+    sat = SatCounter()
+    assert qdiv(5, 0, 10, sat) == INT32_MAX and qdiv(-5, 0, 10, sat) == INT32_MIN
+    assert sat.n == 2
+
+
+@given(st.integers(min_value=0, max_value=(1 << 63) - 1))
+def test_isqrt64_is_exact_floor(x):
+    r = isqrt64(x)
+    assert r * r <= x < (r + 1) * (r + 1)
+
+
+def test_tanh_table_error_is_below_6e_minus_6():
+    table = tanh_table()
+    worst = max(abs(tanh_q30(x, table) / 2 ** 30 - math.tanh(x / 2 ** 24))
+                for x in range(-(10 << 24), 10 << 24, 4099))
+    assert worst < 6e-6
+
+
+@given(int32s, st.integers(min_value=0, max_value=INT32_MAX))
+def test_hypot_ratio(x, c):
+    got = hypot_ratio_q30(x, c, SatCounter()) / 2 ** 30
+    exact = 0.0 if x == 0 and c == 0 else x / math.hypot(x, c)
+    assert abs(got - exact) < 1e-8 + 2 ** -29
