@@ -72,13 +72,28 @@ def rshift_round(x: int, n: int) -> int:
 
 
 def mul(a: int, b: int, shift: int, sat: SatCounter | None) -> int:
-    """sat32(round(a * b / 2**shift)): the product of two Q numbers in a third format."""
-    return sat32(rshift_round(a * b, shift), sat)
+    """sat32(rshift_round(a * b, shift)): the product of two Q numbers in a third format.
+
+    (Written out rather than composed: it is the hot path of the Python model.)"""
+    x = a * b
+    if shift > 0:
+        x = (x + (1 << (shift - 1))) >> shift
+    elif shift < 0:
+        x <<= -shift
+    if INT32_MIN <= x <= INT32_MAX:
+        return x
+    return sat32(x, sat)
 
 
 def requant(x: int, shift: int, sat: SatCounter | None) -> int:
-    """Move x to a format with ``shift`` fewer fraction bits (negative: more)."""
-    return sat32(rshift_round(x, shift), sat)
+    """sat32(rshift_round(x, shift)): x in a format with ``shift`` fewer fraction bits."""
+    if shift > 0:
+        x = (x + (1 << (shift - 1))) >> shift
+    elif shift < 0:
+        x <<= -shift
+    if INT32_MIN <= x <= INT32_MAX:
+        return x
+    return sat32(x, sat)
 
 
 def clamp(x: int, lo: int, hi: int) -> int:

@@ -1,0 +1,1 @@
+"""Benchmark scripts (they print figures; tests check correctness)."""

@@ -1,0 +1,59 @@
+"""The core's bars in fixed point: 1 kHz through the CLI, 10 kHz on the compiled kernel.
+
+At 1 kHz ``ppaftc simulate --arith fixed`` runs the Python integer model
+(tests/test_fixed_cases.py checks the remaining bars on full runs).  At
+10 kHz the same loop runs the compiled C kernel, which is bit-identical to
+the Python model (test_fixed_cases.py, test_fixed_kernel.py); the Python
+model would need several minutes for these 3.2 million steps.
+"""
+import json
+
+import pytest
+
+from firmware_model.ckernel import c_arithmetic, host_compiler
+from ppaftc_discrete.cli import main
+from ppaftc_discrete.runner import run_scenario, scenario_report
+from ppaftc_discrete.scenario import load_case
+
+
+def test_cli_arith_fixed_case1_meets_the_bars(capsys):
+    code = main(["simulate", "--json", "--no-progress", "--arith", "fixed", "--case", "1",
+                 "--fs", "1000"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0 and report["arith"] == "fixed"
+    for run in report["runs"]:
+        assert run["inside_funnel"] and run["settling_time_s"] <= 0.8, run
+        assert run["steady_max_abs_error"] <= 5e-3, run
+        assert run["saturated_samples"] == 0
+
+
+@pytest.fixture(scope="module")
+def kernel_10khz(tmp_path_factory):
+    if host_compiler() is None:
+        pytest.skip("no C compiler")
+    return c_arithmetic(tmp_path_factory.mktemp("kernels"))
+
+
+def report_10khz(case, arithmetic):
+    scenario = load_case(case)
+    results = run_scenario(scenario, 10000.0, arithmetic=arithmetic)
+    return scenario_report(scenario, results, 10000.0, "discrete", case, arithmetic.name)
+
+
+def test_case1_at_10khz(kernel_10khz):
+    for run in report_10khz(1, kernel_10khz)["runs"]:
+        assert run["inside_funnel"] and run["settling_time_s"] <= 0.8, run
+        assert run["steady_max_abs_error"] <= 5e-3, run
+
+
+def test_case3_at_10khz(kernel_10khz):
+    report = report_10khz(3, kernel_10khz)
+    disturbed = next(r for r in report["runs"] if r["label"] == "composite disturbance")
+    assert report["inside_funnel"]
+    assert disturbed["steady_max_abs_error"] <= 5e-3
+
+
+@pytest.mark.parametrize("case", [4, 5, 7])
+def test_cases_4_5_7_at_10khz(kernel_10khz, case):
+    report = report_10khz(case, kernel_10khz)
+    assert report["inside_funnel"], report["runs"]
