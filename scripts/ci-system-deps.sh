@@ -4,6 +4,9 @@
 set -euo pipefail
 packages=()
 # (add Debian packages here, one per line, with the reason)
+packages+=(gcc)                     # host build of the C kernel for the bit-exactness tests
+packages+=(gcc-arm-none-eabi)       # the Cortex-M4 build test of the exported C kernel
+packages+=(binutils-arm-none-eabi)  # arm-none-eabi-nm/size for that test and the benchmark
 if [ ${#packages[@]} -gt 0 ] && [ "$(id -u)" = 0 ]; then
     apt-get update -qq
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${packages[@]}"
