@@ -27,6 +27,7 @@ SIGNAL_FORMATS: dict[str, tuple[int, str]] = {
     "z1": (30, "z1 = mu e, 1 - z1**2, tanh and sech**2 values, ratios in [-1, 1]"),
     "s": (16, "s = z1 chi mu, mu chi, the terms of d alpha1 / d x1, d alpha1/d x1, Delta1"),
     "targ": (24, "arguments of tanh (clamped at +-128, beyond the table's +-8)"),
+    "invw": (29, "1 / tanh width (kept for the next sample's Delta1)"),
     "alpha": (22, "virtual control alpha1"),
     "x2": (20, "x2_hat, z2, theta^T phi, the ratio c of the command law"),
     "theta": (26, "theta1_hat, theta2_hat, D1_hat, Xi_hat"),
@@ -113,7 +114,7 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
             ("startup_rate_max", cfg.startup_rate_max, "mu"),
             ("adapt_rate_max", cfg.adapt_rate_max, "mu"), ("m", cfg.m, "mu"),
             ("funnel mu_max", fc.mu_max, "mu"), ("funnel mu_max**2", fc.mu_max ** 2, "mu2"),
-            ("eta", cfg.eta, "x2")):
+            ("eta", cfg.eta, "x2"), ("1/m", 1.0 / cfg.m, "invw")):
         _check_range(name, value, fmt)
     if cfg.output_limit is not None:
         _check_range("output_limit", cfg.output_limit, "beta")

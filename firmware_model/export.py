@@ -17,8 +17,8 @@ from ppaftc_discrete.simulate import simulate
 
 from .coefficients import F, SIGNAL_FORMATS, FixedCoefficients, derive_coefficients
 from .model import STATE_FIELDS, FixedState, fixed_telemetry, quantise_inputs, state_init, step_q
-from .qmath import (RECIP_C0_Q30, RECIP_C1_Q30, RECIP_ITERATIONS, TANH_SEGMENTS,
-                    TANH_STEP_BITS, TANH_X_MAX)
+from .qmath import (RECIP_ITERATIONS, RECIP_TABLE, RECIP_TABLE_BITS, RSQRT_ITERATIONS,
+                    RSQRT_TABLE, RSQRT_TABLE_SHIFT, TANH_SEGMENTS, TANH_STEP_BITS, TANH_X_MAX)
 
 HEADER_NAME = "ppaftc_coefficients.h"
 JSON_NAME = "ppaftc_coefficients.json"
@@ -50,9 +50,10 @@ def header_text(cfg: ControllerConfig, coef: FixedCoefficients) -> str:
         "#include <stdint.h>", "",
         f"#define PPAFTC_FUNNEL_RATIONAL {1 if coef.funnel_form == 'rational' else 0}",
         f"#define PPAFTC_FUNNEL_P {coef.funnel_p}",
-        f"#define PPAFTC_RECIP_C0 ((int64_t){RECIP_C0_Q30})  /* 48/17, Q30 */",
-        f"#define PPAFTC_RECIP_C1 ((int64_t){RECIP_C1_Q30})  /* 32/17, Q30 */",
+        f"#define PPAFTC_RECIP_TABLE_BITS {RECIP_TABLE_BITS}",
         f"#define PPAFTC_RECIP_ITERATIONS {RECIP_ITERATIONS}",
+        f"#define PPAFTC_RSQRT_TABLE_SHIFT {RSQRT_TABLE_SHIFT}",
+        f"#define PPAFTC_RSQRT_ITERATIONS {RSQRT_ITERATIONS}",
         f"#define PPAFTC_TANH_STEP_BITS {TANH_STEP_BITS}  /* table step 2^-{TANH_STEP_BITS} */",
         f"#define PPAFTC_TANH_SEGMENTS {TANH_SEGMENTS}  /* table covers [0, {TANH_X_MAX}] */",
         "",
@@ -63,12 +64,18 @@ def header_text(cfg: ControllerConfig, coef: FixedCoefficients) -> str:
         lines.append(f"#define {macro(c.name)} (({ctype}){c.q})  "
                      f"/* {c.real:.10g}, Q{word - 1 - c.frac}.{c.frac}: {c.doc} */")
         lines.append(f"#define {macro(c.name)}_F {c.frac}")
-    lines.append("")
-    lines.append(f"/* tanh(i / 2^{TANH_STEP_BITS}) in Q1.30, i = 0..{TANH_SEGMENTS} */")
-    lines.append(f"static const int32_t ppaftc_tanh_table[{TANH_SEGMENTS + 1}] = {{")
-    for i in range(0, len(coef.tanh), 8):
-        lines.append("    " + ", ".join(str(v) for v in coef.tanh[i:i + 8]) + ",")
-    lines += ["};", "", "#endif /* PPAFTC_COEFFICIENTS_H */", ""]
+    for name, comment, values in (
+            ("ppaftc_tanh_table", f"tanh(i / 2^{TANH_STEP_BITS}) in Q1.30, i = 0..{TANH_SEGMENTS}",
+             coef.tanh),
+            ("ppaftc_recip_table", "1/d at the segment midpoints of d in [0.5, 1), Q2.30",
+             RECIP_TABLE),
+            ("ppaftc_rsqrt_table", "1/sqrt(u) at the midpoints of u in [i/16, (i+1)/16), "
+             "i = 16..63, Q2.30", RSQRT_TABLE)):
+        lines += ["", f"/* {comment} */", f"static const int32_t {name}[{len(values)}] = {{"]
+        for i in range(0, len(values), 8):
+            lines.append("    " + ", ".join(str(v) for v in values[i:i + 8]) + ",")
+        lines.append("};")
+    lines += ["", "#endif /* PPAFTC_COEFFICIENTS_H */", ""]
     return "\n".join(lines)
 
 
@@ -84,7 +91,10 @@ def coefficients_json(cfg: ControllerConfig, coef: FixedCoefficients) -> dict:
         "coefficients": {c.name: {"q": c.q, "frac_bits": c.frac, "real": c.real,
                                   "word_bits": 64 if c.wide else 32, "doc": c.doc}
                          for c in coef.coefs},
-        "recip": {"c0_q30": RECIP_C0_Q30, "c1_q30": RECIP_C1_Q30, "iterations": RECIP_ITERATIONS},
+        "recip": {"table_bits": RECIP_TABLE_BITS, "iterations": RECIP_ITERATIONS,
+                  "values_q30": list(RECIP_TABLE)},
+        "rsqrt": {"table_shift": RSQRT_TABLE_SHIFT, "iterations": RSQRT_ITERATIONS,
+                  "values_q30": list(RSQRT_TABLE)},
         "tanh_table": {"step_bits": TANH_STEP_BITS, "x_max": TANH_X_MAX,
                        "values_q30": list(coef.tanh)},
     }

@@ -31,6 +31,7 @@ from .qmath import (INT32_MAX, ONE_Q30, SatCounter, clamp, hypot_ratio_q30, mul,
 F_Y, F_MU, F_MU2, F_Z1, F_S = F["y"], F["mu"], F["mu2"], F["z1"], F["s"]
 F_TARG, F_A, F_X2, F_TH, F_XI, F_B, F_ZB = (F["targ"], F["alpha"], F["x2"], F["theta"],
                                              F["xi"], F["beta"], F["z2beta"])
+F_INVW = F["invw"]
 F_DAL2 = 8          # dalpha**2 + L2**2/2 of beta
 
 
@@ -52,6 +53,7 @@ class FixedState:
     prev_dyd: int       # Q24
     prev_mu: int        # Q20
     prev_rate: int      # Q20
+    prev_inv_width: int  # Q29
     sat_events: int     # saturation events since init (saturates at INT32_MAX)
     # diagnostics of the last step
     z1: int = 0         # mu e, Q24 (unclamped, for telemetry)
@@ -62,7 +64,7 @@ class FixedState:
 
 STATE_FIELDS = ("k", "x1_hat", "x2_hat", "theta1_hat", "theta2_hat", "D1_hat", "xi_hat",
                 "Xi_hat", "prev_D1_hat", "prev_yd", "prev_dyd", "prev_mu", "prev_rate",
-                "sat_events", "z1", "z2", "beta", "v_unlimited", "saturated")
+                "prev_inv_width", "sat_events", "z1", "z2", "beta", "v_unlimited", "saturated")
 
 
 def state_init(coef: FixedCoefficients) -> FixedState:
@@ -71,7 +73,7 @@ def state_init(coef: FixedCoefficients) -> FixedState:
                       theta1_hat=q["theta1_hat0"], theta2_hat=q["theta2_hat0"],
                       D1_hat=q["D1_hat0"], xi_hat=q["xi_hat0"], Xi_hat=q["Xi_init"],
                       prev_D1_hat=q["D1_hat0"], prev_yd=0, prev_dyd=0, prev_mu=0, prev_rate=0,
-                      sat_events=0)
+                      prev_inv_width=0, sat_events=0)
 
 
 def funnel_q(coef: FixedCoefficients, k: int, sat: SatCounter) -> tuple[int, int]:
@@ -83,7 +85,7 @@ def funnel_q(coef: FixedCoefficients, k: int, sat: SatCounter) -> tuple[int, int
         den = (k << 8) + q["funnel_c"]
         r = qdiv(k << 8, den, 30, None)                             # k / (k + c)
         mu = mul(q["mu_max"], r, f["mu_max"] + 30 - F_MU, sat)
-        one_minus_r = qdiv(q["funnel_c"], den, 30, None)            # c / (k + c)
+        one_minus_r = ONE_Q30 - r                                   # c / (k + c)
         rate = qdiv(one_minus_r * q["fs"], k, F_MU - 30 - f["fs"], None)
     else:
         if k >= q["k_settle"]:
@@ -108,9 +110,11 @@ def width_q(coef: FixedCoefficients, D1: int, mu: int, sat: SatCounter) -> int:
     return w if w > q["m"] else q["m"]
 
 
-def alpha1_q(coef: FixedCoefficients, e: int, mu: int, rate: int, D1: int, width: int,
+def alpha1_q(coef: FixedCoefficients, e: int, mu: int, rate: int, D1: int, inv_width: int,
              dyd: int, sat: SatCounter, derivative: bool):
-    """Virtual control (31): (alpha1 Q22, d alpha1/d x1 Q16, s Q16, tanh(s/width) Q30)."""
+    """Virtual control (31): (alpha1 Q22, d alpha1/d x1 Q16, s Q16, tanh(s/width) Q30).
+
+    ``inv_width`` is 1/width in Q29 (one division per sample, reused)."""
     q, f = coef.q, coef.f
     z = mu * e                                                      # Q44, int64
     z_lim = q["z_lim"]
@@ -123,7 +127,7 @@ def alpha1_q(coef: FixedCoefficients, e: int, mu: int, rate: int, D1: int, width
     chi = qdiv(ONE_Q30, one_minus, F_MU, sat)
     mz = mul(mu, z1, F_Z1, sat)
     s = mul(mz, chi, 2 * F_MU - F_S, sat)
-    th = tanh_q30(qdiv(s, width, F_TARG - F_S + F_MU, None), coef.tanh)
+    th = tanh_q30(mul(s, inv_width, F_S + F_INVW - F_TARG, None), coef.tanh)
     t1 = mul(mul(q["c1"], e, f["c1"] + F_Y - F_A, sat), one_minus, F_Z1, sat)
     t2 = mul(rate, e, F_MU + F_Y - F_A, sat)
     t3 = mul(th, D1, F_Z1 + F_TH - F_A, sat)
@@ -136,7 +140,7 @@ def alpha1_q(coef: FixedCoefficients, e: int, mu: int, rate: int, D1: int, width
     g = mul(g, mc, F_TH, sat)                                       # Q16
     g = mul(g, mc, F_S, sat)
     g = mul(g, ONE_Q30 + z1sq, F_Z1, sat)
-    g = qdiv(g, width, F_MU, sat)                                   # D1 sech2 ds/de / width
+    g = mul(g, inv_width, F_INVW, sat)                              # D1 sech2 ds/de / width
     lin = mul(q["c1"], ONE_Q30 - 3 * z1sq, f["c1"] + F_Z1 - F_S, sat)
     dalpha = sat32(-lin - requant(rate, F_MU - F_S, sat) - g, sat)
     return alpha, dalpha, s, th
@@ -154,17 +158,16 @@ def step_q(st: FixedState, y: int, yd: int, dyd: int, ddyd: int) -> tuple[int, F
     # Step 1: alpha1 and the D1 law (31), (33).
     mu, rate = funnel_q(coef, k, sat)
     e = sat32(y - yd, sat)
-    width = width_q(coef, D1, mu, sat)
-    alpha, dalpha, s, th = alpha1_q(coef, e, mu, rate, D1, width, dyd, sat, True)
+    inv_width = qdiv(ONE_Q30, width_q(coef, D1, mu, sat), F_INVW + F_MU - 30, sat)
+    alpha, dalpha, s, th = alpha1_q(coef, e, mu, rate, D1, inv_width, dyd, sat, True)
     D1_rate = sat32(mul(q["gamma12"], mul(s, th, F_S + F_Z1 - F_MU, sat),
                         f["gamma12"], sat)
                     - mul(q["gamma12_sigma12"], D1, f["gamma12_sigma12"] + F_TH - F_MU, sat), sat)
     if k == 0:
         delta1 = requant(ddyd, F_Y - F_S, sat)
     else:
-        width_p = width_q(coef, st.prev_D1_hat, st.prev_mu, sat)
         alpha_p = alpha1_q(coef, sat32(y - st.prev_yd, sat), st.prev_mu, st.prev_rate,
-                           st.prev_D1_hat, width_p, st.prev_dyd, sat, False)[0]
+                           st.prev_D1_hat, st.prev_inv_width, st.prev_dyd, sat, False)[0]
         delta1 = mul(alpha - alpha_p, q["fs"], F_A + f["fs"] - F_S, sat)
 
     # Step 2: z2, beta (50), the command (52).
@@ -188,7 +191,7 @@ def step_q(st: FixedState, y: int, yd: int, dyd: int, ddyd: int) -> tuple[int, F
     else:
         c_gain = mul(q["inv_secant_gain"], a, f["inv_secant_gain"] + F_B - F_X2, sat)
         c_eta = qdiv(q["eta"], a, F_B, None)                        # eta0 / a, clamped
-        ratio = hypot_ratio_q30(z2, c_gain if c_gain > c_eta else c_eta, sat)
+        ratio = hypot_ratio_q30(z2, c_gain if c_gain > c_eta else c_eta)
         v = -mul(a, ratio, F_Z1, sat)
     v_unlimited = v
     limit = q["output_limit"]
@@ -229,7 +232,7 @@ def step_q(st: FixedState, y: int, yd: int, dyd: int, ddyd: int) -> tuple[int, F
                      q["xi_min"], q["xi_max"]),
         Xi_hat=clamp(sat32(Xi + mul(hq, Xi_rate, fh + F_MU - F_TH, sat), sat), 0, q["Xi_bound"]),
         prev_D1_hat=D1, prev_yd=yd, prev_dyd=dyd, prev_mu=mu, prev_rate=rate,
-        sat_events=min(INT32_MAX, st.sat_events + sat.n),
+        prev_inv_width=inv_width, sat_events=min(INT32_MAX, st.sat_events + sat.n),
         z1=sat32(rshift_round(mu * st_e(y, yd), F_MU), None), z2=z2, beta=beta,
         v_unlimited=v_unlimited, saturated=1 if v != v_unlimited else 0)
     return v, nxt

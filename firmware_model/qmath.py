@@ -13,7 +13,7 @@ the same bits for every input:
 * ``sat32`` saturates to [INT32_MIN, INT32_MAX], never wraps, and counts
   each event in a ``SatCounter`` owned by the caller (one per step);
 * ``qdiv`` divides by a normalised Newton reciprocal (no division instruction);
-* ``isqrt64`` is the exact integer square root (digit by digit in C);
+* ``rsqrt_q30`` is 1/sqrt by a table start and Newton iterations;
 * ``tanh_q30`` interpolates a table linearly.
 
 A negative number shifted by ``rshift_round`` rounds ties towards +inf, as
@@ -32,10 +32,13 @@ TANH_STEP_BITS = 7
 TANH_X_MAX = 8
 TANH_SEGMENTS = TANH_X_MAX << TANH_STEP_BITS
 TANH_ARG_FRAC = 24          # the argument of tanh_q30 is Q24
-# Newton start of 1/d for d in [0.5, 1): 48/17 - 32/17 d (max relative error 1/17).
-RECIP_C0_Q30 = round(48 / 17 * (1 << 30))
-RECIP_C1_Q30 = round(32 / 17 * (1 << 30))
-RECIP_ITERATIONS = 3
+# 1/d for d in [0.5, 1): a table start (the top RECIP_TABLE_BITS bits of d after its
+# leading one select the reciprocal of the segment's midpoint), then Newton.
+RECIP_TABLE_BITS = 7
+RECIP_ITERATIONS = 2
+# 1/sqrt(u) for u in [1, 4): table on u's top bits (step 1/16), then Newton.
+RSQRT_TABLE_SHIFT = 26          # u in Q30: index = u >> 26, 16..63
+RSQRT_ITERATIONS = 3
 
 
 class SatCounter:
@@ -113,13 +116,38 @@ def normalise31(x: int) -> tuple[int, int]:
     return (x << (31 - b) if b <= 31 else x >> (b - 31)), b
 
 
+def recip_table() -> tuple[int, ...]:
+    """Start values of recip_q30: 1/D at the midpoints of 2**RECIP_TABLE_BITS segments of [0.5, 1)."""
+    n = 1 << RECIP_TABLE_BITS
+    return tuple(round((1 << 30) / (0.5 + (i + 0.5) / (2 * n))) for i in range(n))
+
+
+def rsqrt_table() -> tuple[int, ...]:
+    """Start values of rsqrt_q30: 1/sqrt(u) at the midpoints of [i/16, (i+1)/16), i = 16..63."""
+    return tuple(round((1 << 30) / ((i + 0.5) / 16) ** 0.5) for i in range(16, 64))
+
+
+# immutable start tables (the kernel header carries the same numbers)
+RECIP_TABLE = recip_table()
+RSQRT_TABLE = rsqrt_table()
+
+
 def recip_q30(d: int) -> int:
-    """round(2**61 / d) approximately, for d in [2**30, 2**31): 1/D in Q30, D = d / 2**31."""
-    x = RECIP_C0_Q30 - ((RECIP_C1_Q30 * d) >> 31)
+    """1/D in Q30 for D = d / 2**31, d in [2**30, 2**31): table start + Newton."""
+    x = RECIP_TABLE[(d >> (30 - RECIP_TABLE_BITS)) - (1 << RECIP_TABLE_BITS)]
     for _ in range(RECIP_ITERATIONS):
         err = ONE_Q30 - ((d * x) >> 31)          # 1 - D x, Q30
         x = x + ((x * err) >> 30)
     return x
+
+
+def rsqrt_q30(u: int) -> int:
+    """1/sqrt(U) in Q30 for U = u / 2**30 in [1, 4): table start + Newton y (3 - U y^2) / 2."""
+    y = RSQRT_TABLE[(u >> RSQRT_TABLE_SHIFT) - 16]
+    for _ in range(RSQRT_ITERATIONS):
+        uy2 = (u * ((y * y) >> 30)) >> 30        # U y^2, Q30
+        y = (y * (3 * ONE_Q30 - uy2)) >> 31
+    return y
 
 
 def qdiv(num: int, den: int, shift: int, sat: SatCounter | None) -> int:
@@ -154,11 +182,6 @@ def qdiv(num: int, den: int, shift: int, sat: SatCounter | None) -> int:
     return -q if negative else q
 
 
-def isqrt64(x: int) -> int:
-    """floor(sqrt(x)) for 0 <= x < 2**63 (exact)."""
-    return math.isqrt(x)
-
-
 def tanh_table() -> tuple[int, ...]:
     """The Q30 table of tanh on [0, TANH_X_MAX] used by tanh_q30 (built once per export)."""
     step = 1.0 / (1 << TANH_STEP_BITS)
@@ -179,11 +202,12 @@ def tanh_q30(x: int, table: tuple[int, ...]) -> int:
     return -r if x < 0 else r
 
 
-def hypot_ratio_q30(x: int, c: int, sat: SatCounter | None) -> int:
+def hypot_ratio_q30(x: int, c: int) -> int:
     """x / sqrt(x**2 + c**2) in Q30 for int32 x and c >= 0, scale-free.
 
     Both are scaled by the same power of two so that the larger lies in
-    [2**30, 2**31) before squaring (the ratio does not depend on the scale)."""
+    [2**30, 2**31); then S = x**2 + c**2 lies in [2**60, 2**63) and
+    x / sqrt(S) = x rsqrt(S / 2**(60 + e)) / 2**((60 + e) / 2), e in {0, 2}."""
     ax = -x if x < 0 else x
     big = ax if ax > c else c
     if big == 0:
@@ -193,6 +217,7 @@ def hypot_ratio_q30(x: int, c: int, sat: SatCounter | None) -> int:
         ax, c = ax << (31 - b), c << (31 - b)
     else:
         ax, c = ax >> (b - 31), c >> (b - 31)
-    r = isqrt64(ax * ax + c * c)
-    q = qdiv(ax, r, 30, sat)
+    s = ax * ax + c * c
+    e = 2 if s >= 1 << 62 else 0
+    q = (ax * rsqrt_q30(s >> (30 + e)) + (1 << (29 + e // 2))) >> (30 + e // 2)
     return -q if x < 0 else q

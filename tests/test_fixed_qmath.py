@@ -7,7 +7,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from firmware_model.qmath import (INT32_MAX, INT32_MIN, SatCounter, asr, hypot_ratio_q30,
-                                  isqrt64, mul, qdiv, requant, rshift_round, sat32, tanh_q30,
+                                  mul, qdiv, requant, rshift_round, rsqrt_q30, sat32, tanh_q30,
                                   tanh_table)
 
 apy = pytest.importorskip("apytypes")
@@ -100,10 +100,10 @@ def test_qdiv_by_zero_saturates_and_counts():
     assert sat.n == 2
 
 
-@given(st.integers(min_value=0, max_value=(1 << 63) - 1))
-def test_isqrt64_is_exact_floor(x):
-    r = isqrt64(x)
-    assert r * r <= x < (r + 1) * (r + 1)
+@given(st.integers(min_value=1 << 30, max_value=(1 << 32) - 1))
+def test_rsqrt_relative_error_is_below_2e_minus_9(u):
+    exact = 2 ** 30 / math.sqrt(u / 2 ** 30)
+    assert abs(rsqrt_q30(u) - exact) <= 2e-9 * exact
 
 
 def test_tanh_table_error_is_below_6e_minus_6():
@@ -115,6 +115,6 @@ def test_tanh_table_error_is_below_6e_minus_6():
 
 @given(int32s, st.integers(min_value=0, max_value=INT32_MAX))
 def test_hypot_ratio(x, c):
-    got = hypot_ratio_q30(x, c, SatCounter()) / 2 ** 30
+    got = hypot_ratio_q30(x, c) / 2 ** 30
     exact = 0.0 if x == 0 and c == 0 else x / math.hypot(x, c)
     assert abs(got - exact) < 1e-8 + 2 ** -29

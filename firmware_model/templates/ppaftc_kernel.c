@@ -22,6 +22,7 @@
 #define F_XI 24
 #define F_B 12
 #define F_ZB 6
+#define F_INVW 29
 #define F_DAL2 8
 
 /* Arithmetic shift right (floor): >> of a negative value is implementation-
@@ -90,16 +91,29 @@ static int64_t normalise31(int64_t x, int *b)
     return n <= 31 ? (x << (31 - n)) : (x >> (n - 31));
 }
 
-/* 1/D in Q30 for D = d / 2^31 in [0.5, 1): Newton from 48/17 - 32/17 D. */
+/* 1/D in Q30 for D = d / 2^31, d in [2^30, 2^31): table start + Newton. */
 static int64_t recip_q30(int64_t d)
 {
-    int64_t x = PPAFTC_RECIP_C0 - ((PPAFTC_RECIP_C1 * d) >> 31);
+    int64_t x = ppaftc_recip_table[(d >> (30 - PPAFTC_RECIP_TABLE_BITS))
+                                   - ((int64_t)1 << PPAFTC_RECIP_TABLE_BITS)];
     int i;
     for (i = 0; i < PPAFTC_RECIP_ITERATIONS; i++) {
         int64_t err = ONE_Q30 - ((d * x) >> 31);
         x = x + asr64(x * err, 30);
     }
     return x;
+}
+
+/* 1/sqrt(U) in Q30 for U = u / 2^30 in [1, 4): table start + Newton y (3 - U y^2) / 2. */
+static int64_t rsqrt_q30(int64_t u)
+{
+    int64_t y = ppaftc_rsqrt_table[(u >> PPAFTC_RSQRT_TABLE_SHIFT) - 16];
+    int i;
+    for (i = 0; i < PPAFTC_RSQRT_ITERATIONS; i++) {
+        int64_t uy2 = (u * ((y * y) >> 30)) >> 30;
+        y = (y * (3 * ONE_Q30 - uy2)) >> 31;
+    }
+    return y;
 }
 
 /* num / den * 2^shift, magnitude rounded half up, saturated to int32. */
@@ -134,24 +148,6 @@ static int32_t qdiv(int64_t num, int64_t den, int shift, int32_t *sat)
     return (int32_t)(negative ? -q : q);
 }
 
-/* floor(sqrt(x)), 0 <= x < 2^63, digit by digit. */
-static int64_t isqrt64(int64_t x)
-{
-    int64_t r = 0;
-    int64_t bit = (int64_t)1 << 62;
-    while (bit > x) { bit >>= 2; }
-    while (bit != 0) {
-        if (x >= r + bit) {
-            x -= r + bit;
-            r = (r >> 1) + bit;
-        } else {
-            r >>= 1;
-        }
-        bit >>= 2;
-    }
-    return r;
-}
-
 /* tanh of a Q24 argument, Q30 result: table + linear interpolation. */
 static int32_t tanh_q30(int64_t x)
 {
@@ -169,13 +165,15 @@ static int32_t tanh_q30(int64_t x)
     return (int32_t)(x < 0 ? -r : r);
 }
 
-/* x / sqrt(x^2 + c^2) in Q30, c >= 0, after a common power-of-two scaling. */
-static int32_t hypot_ratio_q30(int64_t x, int64_t c, int32_t *sat)
+/* x / sqrt(x^2 + c^2) in Q30, c >= 0: both scaled so that the larger lies in
+ * [2^30, 2^31), then S = x^2 + c^2 in [2^60, 2^63) and
+ * x / sqrt(S) = x rsqrt(S / 2^(60 + e)) / 2^((60 + e) / 2), e in {0, 2}. */
+static int32_t hypot_ratio_q30(int64_t x, int64_t c)
 {
     int64_t ax = x < 0 ? -x : x;
     int64_t big = ax > c ? ax : c;
-    int b;
-    int32_t q;
+    int64_t sum, q;
+    int b, e;
     if (big == 0) {
         return 0;
     }
@@ -187,8 +185,10 @@ static int32_t hypot_ratio_q30(int64_t x, int64_t c, int32_t *sat)
         ax >>= (b - 31);
         c >>= (b - 31);
     }
-    q = qdiv(ax, isqrt64(ax * ax + c * c), 30, sat);
-    return x < 0 ? -q : q;
+    sum = ax * ax + c * c;
+    e = sum >= ((int64_t)1 << 62) ? 2 : 0;
+    q = (ax * rsqrt_q30(sum >> (30 + e)) + ((int64_t)1 << (29 + e / 2))) >> (30 + e / 2);
+    return (int32_t)(x < 0 ? -q : q);
 }
 
 /* (mu, min(mu'/mu, rate_cap)) at sample k, both Q20. */
@@ -206,7 +206,7 @@ static void funnel_q(int64_t k, int32_t *mu, int32_t *rate, int32_t *sat)
         int64_t one_minus_r;
         r = qdiv(k << 8, den, 30, 0);
         *mu = mul(PPAFTC_MU_MAX, r, PPAFTC_MU_MAX_F + 30 - F_MU, sat);
-        one_minus_r = qdiv(PPAFTC_FUNNEL_C, den, 30, 0);
+        one_minus_r = ONE_Q30 - r;
         *rate = qdiv(one_minus_r * PPAFTC_FS, k, F_MU - 30 - PPAFTC_FS_F, 0);
     }
 #else
@@ -244,8 +244,8 @@ static int32_t width_q(int64_t D1, int64_t mu, int32_t *sat)
 }
 
 /* Virtual control (31): alpha1 Q22; with derivative != 0 also d alpha1/d x1 Q16,
- * s Q16 and tanh(s / width) Q30. */
-static int32_t alpha1_q(int64_t e, int64_t mu, int64_t rate, int64_t D1, int64_t width,
+ * s Q16 and tanh(s / width) Q30.  inv_width = 1 / width, Q29. */
+static int32_t alpha1_q(int64_t e, int64_t mu, int64_t rate, int64_t D1, int64_t inv_width,
                         int64_t dyd, int32_t *sat, int derivative,
                         int32_t *dalpha, int32_t *s_out, int32_t *th_out)
 {
@@ -263,7 +263,7 @@ static int32_t alpha1_q(int64_t e, int64_t mu, int64_t rate, int64_t D1, int64_t
     chi = qdiv(ONE_Q30, one_minus, F_MU, sat);
     mz = mul(mu, z1, F_Z1, sat);
     s = mul(mz, chi, 2 * F_MU - F_S, sat);
-    th = tanh_q30(qdiv(s, width, F_TARG - F_S + F_MU, 0));
+    th = tanh_q30(mul(s, inv_width, F_S + F_INVW - F_TARG, 0));
     t1 = mul(mul(PPAFTC_C1, e, PPAFTC_C1_F + F_Y - F_A, sat), one_minus, F_Z1, sat);
     t2 = mul(rate, e, F_MU + F_Y - F_A, sat);
     t3 = mul(th, D1, F_Z1 + F_TH - F_A, sat);
@@ -277,7 +277,7 @@ static int32_t alpha1_q(int64_t e, int64_t mu, int64_t rate, int64_t D1, int64_t
     g = mul(g, mc, F_TH, sat);
     g = mul(g, mc, F_S, sat);
     g = mul(g, ONE_Q30 + z1sq, F_Z1, sat);
-    g = qdiv(g, width, F_MU, sat);
+    g = mul(g, inv_width, F_INVW, sat);
     lin = mul(PPAFTC_C1, ONE_Q30 - 3 * z1sq, PPAFTC_C1_F + F_Z1 - F_S, sat);
     *dalpha = sat32(-(int64_t)lin - requant(rate, F_MU - F_S, sat) - g, sat);
     *s_out = s;
@@ -300,6 +300,7 @@ void ppaftc_init(ppaftc_state_t *s)
     s->prev_dyd = 0;
     s->prev_mu = 0;
     s->prev_rate = 0;
+    s->prev_inv_width = 0;
     s->sat_events = 0;
     s->z1 = 0;
     s->z2 = 0;
@@ -314,7 +315,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     const int64_t y = in->y, yd = in->yd, dyd = in->dyd, ddyd = in->ddyd;
     const int64_t x1 = s->x1_hat, x2 = s->x2_hat, th1 = s->theta1_hat, th2 = s->theta2_hat;
     const int64_t D1 = s->D1_hat, xi = s->xi_hat, Xi = s->Xi_hat;
-    int32_t mu, rate, e, width, alpha, dalpha = 0, sv = 0, th = 0, D1_rate, delta1;
+    int32_t mu, rate, e, inv_width, alpha, dalpha = 0, sv = 0, th = 0, D1_rate, delta1;
     int32_t phi_b, theta_phi, z2, tz2, dal2, beta, a, v, v_unlimited, zb;
     int32_t xi_rate, Xi_rate, innov, gain, leak1, leak2, th1_rate, th2_rate, x1_rate, x2_rate;
     const int64_t lim = PPAFTC_ADAPT_RATE_MAX;
@@ -323,8 +324,8 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     /* Step 1: alpha1 and the D1 law (31), (33). */
     funnel_q(s->k, &mu, &rate, &sat);
     e = sat32(y - yd, &sat);
-    width = width_q(D1, mu, &sat);
-    alpha = alpha1_q(e, mu, rate, D1, width, dyd, &sat, 1, &dalpha, &sv, &th);
+    inv_width = qdiv(ONE_Q30, width_q(D1, mu, &sat), F_INVW + F_MU - 30, &sat);
+    alpha = alpha1_q(e, mu, rate, D1, inv_width, dyd, &sat, 1, &dalpha, &sv, &th);
     D1_rate = sat32((int64_t)mul(PPAFTC_GAMMA12, mul(sv, th, F_S + F_Z1 - F_MU, &sat),
                                  PPAFTC_GAMMA12_F, &sat)
                     - mul(PPAFTC_GAMMA12_SIGMA12, D1, PPAFTC_GAMMA12_SIGMA12_F + F_TH - F_MU, &sat),
@@ -332,9 +333,9 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     if (s->k == 0) {
         delta1 = requant(ddyd, F_Y - F_S, &sat);
     } else {
-        int32_t width_p = width_q(s->prev_D1_hat, s->prev_mu, &sat);
         int32_t alpha_p = alpha1_q(sat32(y - s->prev_yd, &sat), s->prev_mu, s->prev_rate,
-                                   s->prev_D1_hat, width_p, s->prev_dyd, &sat, 0, 0, 0, 0);
+                                   s->prev_D1_hat, s->prev_inv_width, s->prev_dyd, &sat,
+                                   0, 0, 0, 0);
         delta1 = mul((int64_t)alpha - alpha_p, PPAFTC_FS, F_A + PPAFTC_FS_F - F_S, &sat);
     }
 
@@ -362,7 +363,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     } else {
         int32_t c_gain = mul(PPAFTC_INV_SECANT_GAIN, a, PPAFTC_INV_SECANT_GAIN_F + F_B - F_X2, &sat);
         int32_t c_eta = qdiv(PPAFTC_ETA, a, F_B, 0);
-        int32_t ratio = hypot_ratio_q30(z2, c_gain > c_eta ? c_gain : c_eta, &sat);
+        int32_t ratio = hypot_ratio_q30(z2, c_gain > c_eta ? c_gain : c_eta);
         v = -mul(a, ratio, F_Z1, &sat);
     }
     v_unlimited = v;
@@ -411,6 +412,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     s->prev_dyd = (int32_t)dyd;
     s->prev_mu = mu;
     s->prev_rate = rate;
+    s->prev_inv_width = inv_width;
     s->sat_events = (int64_t)s->sat_events + sat > INT32_MAX ? INT32_MAX : s->sat_events + sat;
     s->z1 = sat32(rshift_round(mu * (y - yd), F_MU), 0);
     s->z2 = z2;

@@ -23,6 +23,7 @@ typedef struct {
     int32_t prev_dyd;     /* Q7.24 */
     int32_t prev_mu;      /* Q11.20 */
     int32_t prev_rate;    /* Q11.20 */
+    int32_t prev_inv_width; /* Q2.29 */
     int32_t sat_events;   /* saturation events since init (stops at INT32_MAX) */
     int32_t z1;           /* diagnostics of the last step: mu e, Q7.24 */
     int32_t z2;           /* Q11.20 */
