@@ -34,7 +34,7 @@ SIGNAL_FORMAT_OF = {
     "tanh width": "mu", "chi": "mu", "D1_hat mu^2": "mu2", "s": "s", "s / width": "targ",
     "d alpha1/d x1": "s", "Delta1": "s", "alpha1": "alpha", "x2_hat": "x2", "z2": "x2",
     "theta1_hat": "theta", "theta2_hat": "theta", "D1_hat": "theta", "Xi_hat": "theta",
-    "xi_hat": "xi", "beta": "beta", "|xi_hat beta|": "beta", "v": "beta", "z2 beta": "z2beta",
+    "xi_hat": "xi", "beta": "beta", "abs(xi_hat beta)": "beta", "v": "beta", "z2 beta": "z2beta",
 }
 
 
@@ -63,7 +63,7 @@ def instrumented_float() -> tuple[Arithmetic, dict[str, list[float]]]:
                         ("z2", nxt.z2), ("theta1_hat", st.theta1_hat),
                         ("theta2_hat", st.theta2_hat), ("D1_hat", st.D1_hat),
                         ("Xi_hat", st.Xi_hat), ("xi_hat", st.xi_hat), ("beta", nxt.beta),
-                        ("|xi_hat beta|", abs(st.xi_hat * nxt.beta)), ("v", v),
+                        ("abs(xi_hat beta)", abs(st.xi_hat * nxt.beta)), ("v", v),
                         ("z2 beta", nxt.z2 * nxt.beta)):
             rec(name, x)
         if st.k > 0:

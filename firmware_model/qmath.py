@@ -75,21 +75,14 @@ def rshift_round(x: int, n: int) -> int:
 
 
 def mul(a: int, b: int, shift: int, sat: SatCounter | None) -> int:
-    """sat32(rshift_round(a * b, shift)): the product of two Q numbers in a third format.
-
-    (Written out rather than composed: it is the hot path of the Python model.)"""
-    x = a * b
-    if shift > 0:
-        x = (x + (1 << (shift - 1))) >> shift
-    elif shift < 0:
-        x <<= -shift
-    if INT32_MIN <= x <= INT32_MAX:
-        return x
-    return sat32(x, sat)
+    """The product of two Q numbers in a third format: requant(a * b, shift)."""
+    return requant(a * b, shift, sat)
 
 
 def requant(x: int, shift: int, sat: SatCounter | None) -> int:
-    """sat32(rshift_round(x, shift)): x in a format with ``shift`` fewer fraction bits."""
+    """sat32(rshift_round(x, shift)): x in a format with ``shift`` fewer fraction bits.
+
+    (rshift_round and sat32 are written out here: this is the hot path of the model.)"""
     if shift > 0:
         x = (x + (1 << (shift - 1))) >> shift
     elif shift < 0:

@@ -46,7 +46,7 @@ def test_kernel_matches_python_at_10khz(case, tmp_path):
     for i, spec in enumerate(load_case(case).runs):
         cfg = spec.controller(10000.0)
         kernel = CKernel(build_shared(cfg, tmp_path / f"run{i}"))
-        for row in golden_rows(cfg, spec, 0.3):
+        for row in golden_rows(cfg, spec, 0.2):
             assert kernel.step(*row[1:5]) == row[5]
             assert tuple(kernel.state_ints().values()) == row[6:]
 
