@@ -7,7 +7,7 @@
    --toggle-collect=ppaftc_step``: instructions counted inside ppaftc_step
    (and what it calls) divided by N.
 2. ``arm-none-eabi-gcc -mcpu=cortex-m4 -mthumb -O2 -c``: the sizes of .text
-   and .rodata (the tanh table) of the object.
+   and .rodata (the tanh, reciprocal and rsqrt tables) of the object.
 3. The Python fixed-point step against the float64 step over the same
    inputs, measured in one run, as microseconds per step and their ratio.
 
@@ -77,7 +77,7 @@ def arm_sizes(work: Path) -> str:
     found = dict(re.findall(r"^(\.text|\.rodata)\s+(\d+)", sections, re.M))
     warn = "no warnings" if not res.stderr else "WARNINGS: " + res.stderr.strip()
     return (f".text {found.get('.text', '?')} bytes, .rodata {found.get('.rodata', '0')} bytes "
-            f"(tanh table), {warn}")
+            f"(tanh, reciprocal and rsqrt tables), {warn}")
 
 
 def python_step_costs(cfg, rows) -> str:
