@@ -45,9 +45,11 @@ def real_range(fmt: str) -> tuple[float, float]:
 
 
 def to_q(x: float, frac: int) -> int:
-    """Round a real to a Q number (half away from zero), saturated to int32."""
-    q = int(math.floor(abs(x) * 2.0 ** frac + 0.5))
-    q = min(q, INT32_MAX)
+    """Round a real to a Q number (half away from zero), saturated to int32 (as an ADC)."""
+    if math.isnan(x):
+        raise ParameterError("a NaN cannot be converted to fixed point")
+    scaled = abs(x) * 2.0 ** frac + 0.5
+    q = INT32_MAX if scaled >= INT32_MAX else int(math.floor(scaled))
     return -q if x < 0 else q
 
 
@@ -71,10 +73,6 @@ class Coef:
     real: float     # the real value it stands for
     doc: str
     wide: bool = False
-
-    @property
-    def quantised(self) -> float:
-        return self.q / 2.0 ** self.frac
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 It mirrors ``evaluate_law(..., discrete=True)`` and the Euler/projection
 update of ``controller_step`` in ``ppaftc_discrete/controller.py`` step for
-step, with two restatements that keep the ranges small (docs/fixed-point.md):
+step, with equivalent forms that keep the ranges small (all listed in
+docs/fixed-point.md, "How the law is restated"), chiefly:
 
 * the command of (52) with the sample-aware eta,
   v = -z2 g / sqrt(g z2**2 + eta**2),  g = a**2,  a = |xi_hat beta|,
@@ -10,8 +11,8 @@ step, with two restatements that keep the ranges small (docs/fixed-point.md):
   is computed as  v = -a z2 / sqrt(z2**2 + c**2)  with  c = eta / a = max(eta0 / a, a / K);
 * the funnel is evaluated from the sample counter k (t = k h): the rational
   form as mu = mu_max k / (k + c) and mu'/mu = fs (c / (k + c)) / k.
-  The previous sample's mu and mu'/mu are kept in the state instead of being
-  evaluated again for Delta1.
+  The previous sample's mu, mu'/mu and 1/width are kept in the state instead
+  of being evaluated again for Delta1.
 
 Floats appear only at the boundary (``fixed_step`` quantises y and the
 reference like an ADC, and returns v like a DAC); ``step_q`` is the integer
@@ -19,7 +20,7 @@ step that the C kernel reproduces bit for bit.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from ppaftc_discrete.arithmetic import Telemetry
 from ppaftc_discrete.controller import ControllerConfig
@@ -233,14 +234,9 @@ def step_q(st: FixedState, y: int, yd: int, dyd: int, ddyd: int) -> tuple[int, F
         Xi_hat=clamp(sat32(Xi + mul(hq, Xi_rate, fh + F_MU - F_TH, sat), sat), 0, q["Xi_bound"]),
         prev_D1_hat=D1, prev_yd=yd, prev_dyd=dyd, prev_mu=mu, prev_rate=rate,
         prev_inv_width=inv_width, sat_events=min(INT32_MAX, st.sat_events + sat.n),
-        z1=sat32(rshift_round(mu * st_e(y, yd), F_MU), None), z2=z2, beta=beta,
+        z1=sat32(rshift_round(mu * (y - yd), F_MU), None), z2=z2, beta=beta,
         v_unlimited=v_unlimited, saturated=1 if v != v_unlimited else 0)
     return v, nxt
-
-
-def st_e(y: int, yd: int) -> int:
-    """The unclamped error of the telemetry z1 = mu e (int64, not saturated)."""
-    return y - yd
 
 
 # --- the float boundary: ADC in, DAC out -------------------------------------------
@@ -274,4 +270,4 @@ def state_ints(st: FixedState) -> dict[str, int]:
 
 
 __all__ = ["FixedState", "STATE_FIELDS", "fixed_init", "fixed_step", "fixed_telemetry",
-           "quantise_inputs", "state_init", "state_ints", "step_q", "replace"]
+           "quantise_inputs", "state_init", "state_ints", "step_q"]
