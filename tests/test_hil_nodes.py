@@ -220,3 +220,21 @@ def test_controller_reports_lost_stale_and_repeated_sensor_frames(buses):
     assert [a[0] for a in answers] == [0, 1, 4, 4, 5]
     assert answers[0][1] & P.COMMAND_RESTARTED and answers[2][1] & P.COMMAND_SENSOR_LOST
     assert (c.lost, c.stale, c.repeats, c.steps) == (2, 1, 1, 4)
+
+
+def test_fixed_point_controller_over_the_bus_matches_its_simulation(buses):
+    """With the integer firmware model as the controller, lockstep is bit-exact too."""
+    pytest.importorskip("firmware_model", reason="the fixed-point firmware model is not installed")
+    from ppaftc_discrete.arithmetic import get_arithmetic
+    fixed = get_arithmetic("fixed")
+    spec = load_case(1).runs[0]
+    ctrl = spec.controller(FS)
+    emu_bus, ctrl_bus = buses
+    node = threading.Thread(target=lambda: run_controller(
+        ControllerNodeConfig(), ctrl, spec.reference, fixed, ctrl_bus, PROTO), daemon=True)
+    node.start()
+    result = run_emulator(EmulatorConfig(fs_hz=FS, duration_s=1.0), spec, emu_bus, PROTO)
+    node.join(5.0)
+    trace = simulate(ctrl, spec.plant, spec.reference, spec.x0, 1.0, arithmetic=fixed,
+                     sensor_quantiser=PROTO.position, command_quantiser=PROTO.voltage)
+    assert np.array_equal(result.y, trace.y) and np.array_equal(result.v, trace.v)

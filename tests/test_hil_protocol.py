@@ -35,9 +35,11 @@ def test_ids_follow_the_odrive_scheme_and_frames_are_classic():
     assert P.frame_id(2, 3) == 0x43
 
 
-def test_command_scaling_covers_the_start_up_transient():
-    # peak |v| of case 1 at 1 kHz is about 3.3e4 V
-    assert quantise(PROTO.voltage, 3.4e4) == pytest.approx(3.4e4, abs=PROTO.voltage.resolution)
+def test_scalings_are_the_firmware_formats_and_cover_the_transient():
+    assert PROTO.position.resolution == 2.0 ** -24          # Q7.24, firmware y
+    assert PROTO.voltage.resolution == 2.0 ** -12           # Q19.12, firmware v
+    # peak |v| of the cases: 3.3e4 V at 1 kHz, 1.4e5 V at 10 kHz (docs/fixed-point.md)
+    assert quantise(PROTO.voltage, 1.4e5) == pytest.approx(1.4e5, abs=PROTO.voltage.resolution)
     assert quantise(PROTO.voltage, 1e9) == PROTO.voltage.raw_max * PROTO.voltage.resolution
 
 
@@ -76,13 +78,18 @@ def test_round_trip_is_exact_on_the_grid():
 
 
 # --- hypothesis: valid frames are accepted with their values, malformed ones never -----
+def on_grid(q):
+    """Any value a frame can carry: a raw integer of the signal's range, scaled."""
+    return st.integers(q.raw_min, q.raw_max).map(lambda raw: raw * q.resolution)
+
+
 frames = st.one_of(
     st.builds(lambda seq, c, f, y: ("Sensor", sensor(seq, c, f, y), y),
               st.integers(0, 65535), st.integers(0, 14), st.integers(0, 7),
-              st.floats(-1024, 1024).map(lambda y: quantise(PROTO.position, y))),
+              on_grid(PROTO.position)),
     st.builds(lambda seq, c, f, v: ("Command", command(seq, c, f, v), v),
               st.integers(0, 65535), st.integers(0, 14), st.integers(0, 15),
-              st.floats(-60000, 60000).map(lambda v: quantise(PROTO.voltage, v))))
+              on_grid(PROTO.voltage)))
 
 
 # each example takes microseconds: many more than the profile's default
