@@ -1,0 +1,55 @@
+"""Baseline controllers of the paper's case 2: Nussbaum, PID, MPC, SMC.
+
+Each module has a frozen, validated Config, an explicit State and
+``init(cfg, fs_hz)`` / ``step(cfg, state, y, ref) -> (v, state)`` /
+``telemetry(state)``.  ``baseline_arithmetic(name)`` wraps one as an
+``Arithmetic``, so ``simulate(..., arithmetic=...)`` and
+``run_scenario(..., arithmetic=...)`` run it through the same plant, actuator
+chain and faults as PPAFTC.  The simulation loop passes a ``ControllerConfig``
+to init/step; the wrapper reads only its sample rate from it (the funnel is
+used by the metrics, not by the baselines) and hands the baseline its own
+config, bound with ``functools.partial``.
+
+Defaults were tuned by ``python -m ppaftc_discrete.baselines.tune``
+(docs/baselines.md).
+"""
+from __future__ import annotations
+
+from functools import partial
+
+from ..arithmetic import FLOAT, Arithmetic
+from ..errors import ParameterError
+from . import mpc, nussbaum, pid, smc
+
+BASELINES = {
+    "nussbaum": (nussbaum.NussbaumConfig, nussbaum),
+    "pid": (pid.PIDConfig, pid),
+    "mpc": (mpc.MPCConfig, mpc),
+    "smc": (smc.SMCConfig, smc),
+}
+CONTROLLERS = ("ppaftc", *BASELINES)
+
+
+def _init(module, cfg, ctrl):
+    return module.init(cfg, ctrl.fs_hz)
+
+
+def _step(module, cfg, ctrl, state, y, ref):
+    return module.step(cfg, state, y, ref)
+
+
+def baseline_arithmetic(name: str, cfg=None) -> Arithmetic:
+    """The baseline ``name`` with config ``cfg`` (default: the tuned defaults)."""
+    if name not in BASELINES:
+        raise ParameterError(f"baseline must be one of {tuple(BASELINES)}, got {name!r}")
+    config_cls, module = BASELINES[name]
+    cfg = config_cls() if cfg is None else cfg
+    if not isinstance(cfg, config_cls):
+        raise ParameterError(f"the {name} baseline needs a {config_cls.__name__}")
+    return Arithmetic(name, partial(_init, module, cfg), partial(_step, module, cfg),
+                      module.telemetry)
+
+
+def controller_arithmetic(name: str) -> Arithmetic:
+    """'ppaftc' (the float64 reference) or one of the baselines."""
+    return FLOAT if name == "ppaftc" else baseline_arithmetic(name)
