@@ -194,7 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _extension_registrars():
     """Subcommands of the other packages (firmware export, HIL, ...), when present."""
     registrars = []
-    for module_name in ("firmware_model.cli", "hil.cli", "benchmarks.cli"):
+    for module_name in ("ppaftc_discrete.cli_campaign", "firmware_model.cli", "hil.cli",
+                        "benchmarks.cli"):
         try:
             module = __import__(module_name, fromlist=["register"])
         except ModuleNotFoundError as exc:

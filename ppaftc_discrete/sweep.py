@@ -1,0 +1,267 @@
+"""Monte-Carlo robustness campaign: N random scenarios through the PPAFTC loop.
+
+Each scenario is drawn from its own generator ``default_rng([seed, index])``,
+so scenario i is the same whatever N is, and is kept as explicit data (a
+``SweepScenario``) that can be written as a scenario file
+(``ppaftc_discrete/scenario.py`` schema) and replayed with
+``ppaftc simulate --scenario FILE --fs FS``.  The float controller runs all
+scenarios at once (``vectorized.py``); any other arithmetic runs them one by
+one through ``runner.run_scenario``.  The bounds of every random parameter are
+the fields of ``SweepBounds`` (docs/robustness.md).
+"""
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .arithmetic import FLOAT, Arithmetic
+from .controller import ControllerConfig
+from .plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig, PlantConfig
+from .runner import run_scenario
+from .scenario import Scenario, parse_scenario
+from .vectorized import PlantArrays, simulate as simulate_vectorized
+
+
+@dataclass(frozen=True)
+class SweepBounds:
+    """Uniform ranges (lo, hi) of every random parameter; the rest keep the paper's values."""
+
+    x1_0: tuple[float, float] = (-0.8, 0.8)            # rad
+    x2_0: tuple[float, float] = (-1.0, 1.0)            # rad/s
+    torque_constant: tuple[float, float] = (0.24, 0.36)  # k, nominal 0.3 (+-20 %)
+    inertia: tuple[float, float] = (0.8, 1.2)          # J, nominal 1
+    viscous_friction: tuple[float, float] = (1.6, 2.4)  # D, nominal 2
+    coulomb_friction: tuple[float, float] = (0.8, 1.2)  # f_c, nominal 1
+    dz_slope: tuple[float, float] = (0.9, 1.5)         # psi, nominal 1.2
+    dz_b_left: tuple[float, float] = (0.05, 0.5)       # b_l, nominal 0.2
+    dz_b_right: tuple[float, float] = (-0.5, -0.05)    # b_r, nominal -0.2 (drawn independently)
+    fault_onset_s: tuple[float, float] = (0.0, 10.0)
+    gain_offset: tuple[float, float] = (0.5, 1.0)      # B(t) offset, nominal 0.8
+    gain_amplitude: tuple[float, float] = (0.0, 0.2)   # so B(t) >= 0.3 > 0
+    gain_omega: tuple[float, float] = (0.1, 2.0)
+    bias_offset: tuple[float, float] = (-0.3, 0.3)     # Jb(t), nominal 0.15
+    bias_amplitude: tuple[float, float] = (0.0, 0.8)   # nominal 0.5
+    bias_omega: tuple[float, float] = (0.5, 3.0)       # nominal 1.5
+    bias_step_count: tuple[int, int] = (0, 2)          # integer, inclusive
+    bias_step_time_s: tuple[float, float] = (2.0, 18.0)
+    bias_step_height: tuple[float, float] = (-3.0, 3.0)  # case 5 uses +2 and -4
+    pulse_amplitude: tuple[float, float] = (0.0, 2.0)  # case 3 uses 2
+    pulse_period_s: tuple[float, float] = (1.0, 4.0)
+    pulse_width_s: tuple[float, float] = (0.01, 0.2)
+    pulse_start_s: tuple[float, float] = (0.0, 2.0)
+    cos_amplitude: tuple[float, float] = (0.0, 0.05)   # case 3 uses 0.02
+    cos_omega: tuple[float, float] = (0.5, 3.0)
+    noise_std: tuple[float, float] = (0.0, 0.02)       # case 3 uses 0.02
+
+    def describe(self) -> list[tuple[str, float, float]]:
+        return [(name, lo, hi) for name, (lo, hi) in self.__dict__.items()]
+
+
+@dataclass(frozen=True)
+class SweepScenario:
+    """One random scenario: the index it was drawn as, its initial state and its plant."""
+
+    index: int
+    seed: int
+    x0: tuple[float, float]
+    plant: PlantConfig = field(default_factory=PlantConfig)
+
+
+def draw_scenario(seed: int, index: int, bounds: SweepBounds = SweepBounds()) -> SweepScenario:
+    rng = np.random.default_rng([seed, index])
+
+    def u(name: str) -> float:
+        lo, hi = getattr(bounds, name)
+        return float(rng.uniform(lo, hi))
+
+    x0 = (u("x1_0"), u("x2_0"))
+    motor = MotorConfig(torque_constant=u("torque_constant"), inertia=u("inertia"),
+                        viscous_friction=u("viscous_friction"),
+                        coulomb_friction=u("coulomb_friction"))
+    dz = DeadZoneConfig(slope=u("dz_slope"), b_left=u("dz_b_left"), b_right=u("dz_b_right"))
+    lo, hi = bounds.bias_step_count
+    steps = tuple(sorted((u("bias_step_time_s"), u("bias_step_height"))
+                         for _ in range(int(rng.integers(lo, hi + 1)))))
+    fault = FaultConfig(onset_s=u("fault_onset_s"), gain_offset=u("gain_offset"),
+                        gain_amplitude=u("gain_amplitude"), gain_omega=u("gain_omega"),
+                        bias_offset=u("bias_offset"), bias_amplitude=u("bias_amplitude"),
+                        bias_omega=u("bias_omega"), bias_steps=steps)
+    dist = DisturbanceConfig(pulse_amplitude=u("pulse_amplitude"),
+                             pulse_period_s=u("pulse_period_s"), pulse_width_s=u("pulse_width_s"),
+                             pulse_start_s=u("pulse_start_s"), cos_amplitude=u("cos_amplitude"),
+                             cos_omega=u("cos_omega"), noise_std=u("noise_std"),
+                             seed=int(rng.integers(0, 2**31 - 1)))
+    return SweepScenario(index, seed, x0, PlantConfig(motor, dz, fault, dist))
+
+
+def draw_scenarios(n: int, seed: int, bounds: SweepBounds = SweepBounds()) -> list[SweepScenario]:
+    return [draw_scenario(seed, i, bounds) for i in range(n)]
+
+
+# ------------------------------------------------------- scenario files
+
+
+def _toml_value(x) -> str:
+    if isinstance(x, bool):
+        return "true" if x else "false"
+    if isinstance(x, int):
+        return str(x)
+    if isinstance(x, float):
+        return repr(x)           # repr round-trips a float exactly
+    if isinstance(x, (tuple, list)):
+        return "[" + ", ".join(_toml_value(v) for v in x) + "]"
+    raise TypeError(f"cannot write {x!r} as TOML")
+
+
+def scenario_toml(s: SweepScenario, duration_s: float, fs_hz: float, note: str = "") -> str:
+    """The scenario as a TOML file of the ``scenario.py`` schema."""
+    lines = [f"# Sweep scenario {s.index} of seed {s.seed}.{(' ' + note) if note else ''}",
+             f"# Replay: ppaftc simulate --scenario THIS_FILE --fs {fs_hz:g}",
+             f'name = "sweep-{s.seed}-{s.index}"',
+             f'title = "Random scenario {s.index} of the robustness sweep (seed {s.seed})"',
+             f"duration_s = {_toml_value(float(duration_s))}", "", "[[run]]",
+             f'label = "sweep {s.seed}/{s.index}"', f"x0 = {_toml_value(list(s.x0))}"]
+    for table, cfg in (("motor", s.plant.motor), ("dead_zone", s.plant.dead_zone),
+                       ("fault", s.plant.fault), ("disturbance", s.plant.disturbance)):
+        lines += ["", f"[run.{table}]"]
+        for name, value in cfg.__dict__.items():
+            if name == "bias_steps":
+                value = [list(step) for step in value]
+            lines.append(f"{name} = {_toml_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def scenario_of(s: SweepScenario, duration_s: float, fs_hz: float) -> Scenario:
+    """The ``Scenario`` that replaying the written file gives (parsed from the same text)."""
+    return parse_scenario(tomllib.loads(scenario_toml(s, duration_s, fs_hz)),
+                          source=f"sweep-{s.seed}-{s.index}")
+
+
+# ------------------------------------------------------------- running
+
+
+def run_vectorized(scenarios: list[SweepScenario], ctrl: ControllerConfig, duration_s: float,
+                   progress=None, record_y: bool = False):
+    """All scenarios at once with the float controller; a ``vectorized.VectorResult``."""
+    from .reference import ReferenceConfig
+    plants = PlantArrays.from_configs([s.plant for s in scenarios])
+    x0 = np.array([s.x0 for s in scenarios], dtype=float)
+    return simulate_vectorized(ctrl, plants, ReferenceConfig(), x0, duration_s,
+                               record_y=record_y, progress=progress)
+
+
+def run_one_by_one(scenarios: list[SweepScenario], fs_hz: float, duration_s: float,
+                   arithmetic: Arithmetic = FLOAT, progress=None) -> list[dict]:
+    """Each scenario through ``run_scenario`` (the replay path); metrics per scenario."""
+    out = []
+    for i, s in enumerate(scenarios):
+        sub = None if progress is None else (lambda f, i=i: progress((i + f) / len(scenarios)))
+        result = run_scenario(scenario_of(s, duration_s, fs_hz), fs_hz, progress=sub,
+                              arithmetic=arithmetic)[0]
+        out.append(result.metrics)
+    return out
+
+
+def severity(m: dict) -> tuple:
+    """Sort key, worst first: diverged, then the largest mu|e|, then the largest IAE."""
+    ratio = m["max_funnel_ratio"] if m["max_funnel_ratio"] is not None else math.inf
+    return (m["diverged_at_s"] is None, -ratio, -(m["iae"] or 0.0))
+
+
+def summarise(metrics: list[dict], worst: int) -> dict:
+    n = len(metrics)
+    violations = [i for i, m in enumerate(metrics) if not m["inside_funnel"]]
+    settle = np.array([m["settling_time_s"] for m in metrics if m["settling_time_s"] is not None])
+    order = sorted(range(n), key=lambda i: severity(metrics[i]))
+    quantiles = {}
+    if settle.size:
+        for q in (0, 50, 90, 99, 100):
+            quantiles[f"p{q}"] = float(np.percentile(settle, q))
+        quantiles["mean"] = float(settle.mean())
+    edges = [0.0, 0.05, 0.1, 0.2, 0.5, 0.8, 1.0, 2.0, 5.0, math.inf]
+    counts = np.histogram(settle, bins=edges)[0].tolist() if settle.size else [0] * (len(edges) - 1)
+    return {
+        "n": n,
+        "violations": len(violations),
+        "violation_rate": len(violations) / n if n else 0.0,
+        "diverged": sum(m["diverged_at_s"] is not None for m in metrics),
+        "settling_time_s": quantiles,
+        "settling_histogram": [{"from_s": a, "to_s": b if math.isfinite(b) else None, "count": c}
+                               for a, b, c in zip(edges[:-1], edges[1:], counts)],
+        "worst_indices": order[:worst],
+    }
+
+
+def save_worst(scenarios: list[SweepScenario], metrics: list[dict], indices: list[int],
+               out_dir: Path, duration_s: float, fs_hz: float) -> list[dict]:
+    """Write each worst case as a replayable scenario file; returns their entries."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    entries = []
+    for rank, i in enumerate(indices, 1):
+        s = scenarios[i]
+        path = out_dir / f"worst{rank:02d}-seed{s.seed}-index{s.index}.toml"
+        m = metrics[i]
+        note = (f"Sweep result: inside_funnel={m['inside_funnel']}, "
+                f"max_funnel_ratio={m['max_funnel_ratio']}.")
+        tmp = path.with_suffix(".toml.tmp")
+        tmp.write_text(scenario_toml(s, duration_s, fs_hz, note), encoding="utf-8")
+        tmp.replace(path)        # a killed run never leaves half a file
+        entries.append({"rank": rank, "index": s.index, "file": str(path), "metrics": m})
+    return entries
+
+
+def sweep(n: int, fs_hz: float, seed: int, duration_s: float, arithmetic: Arithmetic = FLOAT,
+          worst: int = 5, out_dir: Path | None = None, progress=None,
+          bounds: SweepBounds = SweepBounds()) -> tuple[dict, list[dict]]:
+    """The whole campaign: (the JSON object of ``ppaftc sweep --json``, per-scenario metrics)."""
+    c0 = time.perf_counter()
+    scenarios = draw_scenarios(n, seed, bounds)
+    if arithmetic is FLOAT:
+        metrics = run_vectorized(scenarios, ControllerConfig(fs_hz=fs_hz), duration_s,
+                                 progress).metrics
+        mode = "vectorized"
+    else:
+        metrics = run_one_by_one(scenarios, fs_hz, duration_s, arithmetic, progress)
+        mode = "one by one"
+    wall = time.perf_counter() - c0
+    report = {"n": n, "fs_hz": fs_hz, "arith": arithmetic.name, "mode": mode, "seed": seed,
+              "duration_s": duration_s, **summarise(metrics, worst)}
+    indices = report.pop("worst_indices")
+    if out_dir is not None:
+        report["worst"] = save_worst(scenarios, metrics, indices, out_dir, duration_s, fs_hz)
+    else:
+        report["worst"] = [{"rank": r, "index": i, "file": None, "metrics": metrics[i]}
+                           for r, i in enumerate(indices, 1)]
+    report["wall_s"] = round(wall, 2)
+    report["scenario_steps_per_s"] = round(n * (round(duration_s * fs_hz) + 1) / wall)
+    return report, metrics
+
+
+def plot_sweep(metrics: list[dict], path: str | Path, title: str) -> Path:
+    """Histograms of the settling time and of max mu|e| (1 = the funnel's edge)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    settle = [m["settling_time_s"] for m in metrics if m["settling_time_s"] is not None]
+    ratio = [m["max_funnel_ratio"] for m in metrics if m["max_funnel_ratio"] is not None]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    axes[0].hist(settle, bins=40)
+    axes[0].set_xlabel("settling time [s] (last |e| > epsilon)")
+    axes[0].set_ylabel("scenarios")
+    axes[1].hist(ratio, bins=40)
+    axes[1].axvline(1.0, color="r", ls="--", lw=1, label="funnel edge")
+    axes[1].set_xlabel("max over t of mu(t)|e(t)|")
+    axes[1].legend(fontsize=8)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

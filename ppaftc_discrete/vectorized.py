@@ -1,0 +1,443 @@
+"""The discrete PPAFTC loop over many scenarios at once, on numpy arrays.
+
+The robustness sweep runs thousands of closed loops that share the controller
+configuration, the funnel, the reference and the time grid, and differ in
+their plant, actuator chain, faults, disturbances and initial state.  Each
+per-scenario quantity is an array of shape (N,); everything shared (t, mu(t),
+y_d(t)) stays a Python float and comes from the scalar modules, unchanged.
+
+This file restates, on arrays, the code of three scalar functions:
+
+* ``controller._alpha1``, ``controller.evaluate_law`` (``discrete=True`` only)
+  and ``controller.controller_step``;
+* ``plant.dead_zone`` ... ``plant.plant_step``;
+* the loop of ``simulate.simulate`` and the figures of ``metrics.run_metrics``,
+  accumulated sample by sample instead of from a stored trace.
+
+It mirrors them line for line, with the same names and the same order of
+floating-point operations, so that a change to one shows up as a difference in
+``tests/test_sweep.py``, which runs both on random scenarios and requires the
+same y at every sample to 1e-9 rad.  (They are not bit-identical: numpy's
+vectorised tanh/sin/cos may differ from libm's by an ulp, and the closed loop
+carries those ulps along; the measured gap is far below the tolerance.)
+
+One deliberate difference: the time-only parts of the plant (fault gain, bias
+and disturbance at a given instant) and the dead zone of the held command are
+computed once per RK4 stage time and once per period instead of in every call
+of the derivative; they are the same numbers.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controller import ControllerConfig
+from .funnel import funnel, funnel_log_rate
+from .plant import PlantConfig
+from .reference import ReferenceConfig, reference
+from .metrics import STEADY_FROM_S
+from .simulate import DIVERGENCE_LIMIT, default_substeps
+
+
+# ----------------------------------------------------------------- plant
+
+
+@dataclass(frozen=True)
+class PlantArrays:
+    """The fields of N ``PlantConfig`` objects, one array of shape (N,) each.
+
+    Bias steps are padded to the longest list with (time = inf, height = 0),
+    which never fire.
+    """
+
+    torque_constant: np.ndarray
+    inertia: np.ndarray
+    viscous_friction: np.ndarray
+    coulomb_friction: np.ndarray
+    coulomb_slope: np.ndarray
+    slope: np.ndarray
+    b_left: np.ndarray
+    b_right: np.ndarray
+    onset_s: np.ndarray
+    gain_offset: np.ndarray
+    gain_amplitude: np.ndarray
+    gain_omega: np.ndarray
+    bias_offset: np.ndarray
+    bias_amplitude: np.ndarray
+    bias_omega: np.ndarray
+    bias_step_time: np.ndarray      # (N, K)
+    bias_step_height: np.ndarray    # (N, K)
+    pulse_amplitude: np.ndarray
+    pulse_period_s: np.ndarray
+    pulse_width_s: np.ndarray
+    pulse_start_s: np.ndarray
+    cos_amplitude: np.ndarray
+    cos_omega: np.ndarray
+    noise_std: np.ndarray
+    seed: np.ndarray
+
+    @classmethod
+    def from_configs(cls, plants: list[PlantConfig]) -> "PlantArrays":
+        def col(part: str, name: str) -> np.ndarray:
+            return np.array([float(getattr(getattr(p, part), name)) for p in plants])
+        k = max([len(p.fault.bias_steps) for p in plants] + [1])
+        step_time = np.full((len(plants), k), math.inf)
+        step_height = np.zeros((len(plants), k))
+        for i, p in enumerate(plants):
+            for j, (when, height) in enumerate(p.fault.bias_steps):
+                step_time[i, j], step_height[i, j] = when, height
+        kwargs = {"bias_step_time": step_time, "bias_step_height": step_height,
+                  "seed": np.array([p.disturbance.seed for p in plants])}
+        parts = {"motor": ("torque_constant", "inertia", "viscous_friction", "coulomb_friction",
+                           "coulomb_slope"),
+                 "dead_zone": ("slope", "b_left", "b_right"),
+                 "fault": ("onset_s", "gain_offset", "gain_amplitude", "gain_omega",
+                           "bias_offset", "bias_amplitude", "bias_omega"),
+                 "disturbance": ("pulse_amplitude", "pulse_period_s", "pulse_width_s",
+                                 "pulse_start_s", "cos_amplitude", "cos_omega", "noise_std")}
+        for part, names in parts.items():
+            for name in names:
+                kwargs[name] = col(part, name)
+        return cls(**kwargs)
+
+    @property
+    def n(self) -> int:
+        return len(self.inertia)
+
+
+def dead_zone(p: PlantArrays, v: np.ndarray) -> np.ndarray:
+    return np.where(v >= p.b_left, p.slope * (v - p.b_left),
+                    np.where(v <= p.b_right, p.slope * (v - p.b_right), 0.0))
+
+
+def gain_fault(p: PlantArrays, t: float) -> np.ndarray:
+    return np.where(t < p.onset_s, 1.0, p.gain_offset + p.gain_amplitude * np.sin(p.gain_omega * t))
+
+
+def bias_fault(p: PlantArrays, t: float) -> np.ndarray:
+    bias = p.bias_offset + p.bias_amplitude * np.sin(p.bias_omega * t)
+    for j in range(p.bias_step_time.shape[1]):
+        bias = bias + np.where(t >= p.bias_step_time[:, j], p.bias_step_height[:, j], 0.0)
+    return np.where(t < p.onset_s, 0.0, bias)
+
+
+def disturbance(p: PlantArrays, t: float, noise: np.ndarray) -> np.ndarray:
+    d = noise
+    with np.errstate(invalid="ignore"):
+        phase = np.mod(t - p.pulse_start_s, p.pulse_period_s)
+    on = (p.pulse_amplitude != 0.0) & (t >= p.pulse_start_s) & (phase < p.pulse_width_s)
+    d = d + np.where(on, p.pulse_amplitude, 0.0)
+    d = d + np.where(p.cos_amplitude != 0.0, p.cos_amplitude * np.cos(p.cos_omega * t), 0.0)
+    return d
+
+
+def time_terms(p: PlantArrays, t: float, noise: np.ndarray):
+    """(B(t), Jb(t), Delta(t)): what the derivative needs that depends on t alone."""
+    return gain_fault(p, t), bias_fault(p, t), disturbance(p, t, noise)
+
+
+def plant_derivative(p: PlantArrays, terms, h_v: np.ndarray, x2: np.ndarray):
+    """(x1', x2') for the held command whose dead-zone output is h_v."""
+    gain, bias, dist = terms
+    u = gain * h_v + bias
+    friction = p.coulomb_friction * np.tanh(p.coulomb_slope * x2)
+    torque = p.torque_constant * u - p.viscous_friction * x2 - friction + dist
+    return x2, torque / p.inertia
+
+
+def plant_step(p: PlantArrays, t: float, x1: np.ndarray, x2: np.ndarray, v: np.ndarray,
+               period: float, substeps: int, noise: np.ndarray):
+    """RK4 over one control period with v held, as ``plant.plant_step``."""
+    h = period / substeps
+    h_v = dead_zone(p, v)
+    for i in range(substeps):
+        ti = t + i * h
+        at_start = time_terms(p, ti, noise)
+        at_mid = time_terms(p, ti + 0.5 * h, noise)
+        at_end = time_terms(p, ti + h, noise)
+        k1a, k1b = plant_derivative(p, at_start, h_v, x2)
+        k2a, k2b = plant_derivative(p, at_mid, h_v, x2 + 0.5 * h * k1b)
+        k3a, k3b = plant_derivative(p, at_mid, h_v, x2 + 0.5 * h * k2b)
+        k4a, k4b = plant_derivative(p, at_end, h_v, x2 + h * k3b)
+        x1 = x1 + h * (k1a + 2.0 * k2a + 2.0 * k3a + k4a) / 6.0
+        x2 = x2 + h * (k1b + 2.0 * k2b + 2.0 * k3b + k4b) / 6.0
+    return x1, x2
+
+
+# ------------------------------------------------------------ controller
+
+
+@dataclass
+class ControllerArrays:
+    """``ControllerState`` for N scenarios; the reference is shared, so prev_yd is a float."""
+
+    k: int
+    x1_hat: np.ndarray
+    x2_hat: np.ndarray
+    theta1_hat: np.ndarray
+    theta2_hat: np.ndarray
+    D1_hat: np.ndarray
+    xi_hat: np.ndarray
+    Xi_hat: np.ndarray
+    prev_D1_hat: np.ndarray
+    prev_yd: float
+    prev_dyd: float
+    saturated: np.ndarray
+
+
+def controller_init(cfg: ControllerConfig, n: int) -> ControllerArrays:
+    def full(x):
+        return np.full(n, float(x))
+    return ControllerArrays(
+        k=0, x1_hat=full(cfg.x_hat0[0]), x2_hat=full(cfg.x_hat0[1]),
+        theta1_hat=full(cfg.theta_hat0[0]), theta2_hat=full(cfg.theta_hat0[1]),
+        D1_hat=full(cfg.D1_hat0), xi_hat=full(cfg.xi_hat0), Xi_hat=full(cfg.Xi_hat0),
+        prev_D1_hat=full(cfg.D1_hat0), prev_yd=0.0, prev_dyd=0.0,
+        saturated=np.zeros(n, dtype=bool))
+
+
+def _sech2(x: np.ndarray) -> np.ndarray:
+    big = np.abs(x) > 40.0
+    c = np.cosh(np.where(big, 0.0, x))
+    return np.where(big, 0.0, 1.0 / (c * c))
+
+
+def _alpha1(cfg: ControllerConfig, e: np.ndarray, mu: float, rate: float, D1: np.ndarray,
+            width: np.ndarray, dyd: float):
+    """Virtual control (31), as ``controller._alpha1``."""
+    z_lim = 1.0 - cfg.barrier_guard
+    z1 = mu * e
+    clamped = (z1 > z_lim) | (z1 < -z_lim)
+    if clamped.any():
+        z1 = np.where(clamped, np.copysign(z_lim, z1), z1)
+        e = np.where(clamped, z1 / mu, e)
+    chi = 1.0 / (1.0 - z1 * z1)
+    s = mu * mu * e * chi
+    th = np.tanh(s / width)
+    alpha = -cfg.c1 * e * (1.0 - z1 * z1) - rate * e - th * D1 + dyd
+    ds_de = mu * mu * (1.0 + z1 * z1) * chi * chi
+    dalpha_de = (-cfg.c1 * (1.0 - 3.0 * z1 * z1) - rate
+                 - D1 * _sech2(s / width) * ds_de / width)
+    return alpha, dalpha_de, s, th
+
+
+def evaluate_law(cfg: ControllerConfig, t: float, y: np.ndarray, ref: tuple[float, float, float],
+                 st: ControllerArrays, h: float, first: bool):
+    """The discrete law of ``controller.evaluate_law``; returns (v, v_applied, rates)."""
+    yd, dyd, ddyd = ref
+    mu = funnel(cfg.funnel, t)[0]
+    e = y - yd
+
+    rate = min(funnel_log_rate(cfg.funnel, t), cfg.startup_rate_max)
+    width = np.maximum(cfg.m, h * st.D1_hat * mu * mu / cfg.kappa_outer)
+    alpha1, dalpha_dx1, s, th = _alpha1(cfg, e, mu, rate, st.D1_hat, width, dyd)
+    D1_rate = cfg.gamma12 * s * th - cfg.sigma12 * cfg.gamma12 * st.D1_hat
+
+    if first:
+        delta1 = ddyd
+    else:
+        t_prev = t - h
+        mu_p = funnel(cfg.funnel, t_prev)[0]
+        rate_p = min(funnel_log_rate(cfg.funnel, t_prev), cfg.startup_rate_max)
+        width_p = np.maximum(cfg.m, h * st.prev_D1_hat * mu_p * mu_p / cfg.kappa_outer)
+        alpha_prev = _alpha1(cfg, y - st.prev_yd, mu_p, rate_p, st.prev_D1_hat, width_p,
+                             st.prev_dyd)[0]
+        delta1 = (alpha1 - alpha_prev) / h
+
+    phi_a = st.x2_hat
+    phi_b = np.tanh(cfg.regressor_friction_slope * st.x2_hat)
+    theta_phi = st.theta1_hat * phi_a + st.theta2_hat * phi_b
+    z2 = st.x2_hat - alpha1
+    tz2 = np.tanh(z2 / cfg.m)
+    beta = (cfg.c2 * z2 + s - delta1 + theta_phi - dalpha_dx1 * st.x2_hat + tz2 * st.Xi_hat
+            + 0.5 * z2 * (cfg.L2 * cfg.L2 + 2.0 * dalpha_dx1 * dalpha_dx1))
+    gain2 = st.xi_hat * st.xi_hat * beta * beta
+    eta = np.maximum(cfg.eta, h * cfg.input_gain_nominal * gain2 / cfg.kappa_inner)
+    v = -z2 * gain2 / np.sqrt(gain2 * z2 * z2 + eta * eta)
+    v_applied = v
+    if cfg.output_limit is not None:
+        v_applied = np.where(np.abs(v) > cfg.output_limit, np.copysign(cfg.output_limit, v), v)
+
+    xi_rate = cfg.gamma2 * z2 * beta - cfg.gamma2 * cfg.sigma2 * st.xi_hat
+    Xi_rate = cfg.gamma3 * z2 * tz2 - cfg.gamma3 * cfg.sigma3 * st.Xi_hat
+    innovation = y - st.x1_hat
+    theta_gain = 2.0 * cfg.gamma0 * cfg.p21 * innovation
+    theta1_rate = theta_gain * phi_a - cfg.sigma0 * st.theta1_hat
+    theta2_rate = theta_gain * phi_b - cfg.sigma0 * st.theta2_hat
+    lim = cfg.adapt_rate_max
+    D1_rate = np.clip(D1_rate, -lim, lim)
+    xi_rate = np.clip(xi_rate, -lim, lim)
+    Xi_rate = np.clip(Xi_rate, -lim, lim)
+    theta1_rate = np.clip(theta1_rate, -lim, lim)
+    theta2_rate = np.clip(theta2_rate, -lim, lim)
+    rates = (st.x2_hat + cfg.L1 * innovation,
+             cfg.input_gain_nominal * v_applied + theta_phi + cfg.L2 * innovation,
+             theta1_rate, theta2_rate, D1_rate, xi_rate, Xi_rate)
+    return v, v_applied, rates
+
+
+def controller_step(cfg: ControllerConfig, st: ControllerArrays, y: np.ndarray,
+                    ref: tuple[float, float, float]):
+    """One sample for every scenario, as ``controller.controller_step``."""
+    h = 1.0 / cfg.fs_hz
+    v, v_applied, r = evaluate_law(cfg, st.k * h, y, ref, st, h, first=st.k == 0)
+    tb = cfg.theta_bound
+    nxt = ControllerArrays(
+        k=st.k + 1,
+        x1_hat=st.x1_hat + h * r[0],
+        x2_hat=st.x2_hat + h * r[1],
+        theta1_hat=np.clip(st.theta1_hat + h * r[2], -tb, tb),
+        theta2_hat=np.clip(st.theta2_hat + h * r[3], -tb, tb),
+        D1_hat=np.clip(st.D1_hat + h * r[4], 0.0, cfg.D1_max),
+        xi_hat=np.clip(st.xi_hat + h * r[5], cfg.xi_min, cfg.xi_max),
+        Xi_hat=np.clip(st.Xi_hat + h * r[6], 0.0, cfg.Xi_max),
+        prev_D1_hat=st.D1_hat, prev_yd=ref[0], prev_dyd=ref[1],
+        saturated=v_applied != v)
+    return v_applied, nxt
+
+
+# ------------------------------------------------------------------ loop
+
+
+@dataclass
+class _Accumulators:
+    """The figures of ``metrics.run_metrics``, gathered while the loop runs."""
+
+    max_ratio: np.ndarray
+    ratio_finite: np.ndarray
+    settling: np.ndarray
+    steady_max: np.ndarray
+    abs_error_sum: np.ndarray
+    peak_v: np.ndarray
+    v2_sum: np.ndarray
+    v_count: np.ndarray
+    saturated: np.ndarray
+    diverged_at: np.ndarray     # NaN while running
+
+    @classmethod
+    def zeros(cls, n: int) -> "_Accumulators":
+        z = np.zeros(n)
+        return cls(z.copy(), np.ones(n, bool), z.copy(), z.copy(), z.copy(), z.copy(), z.copy(),
+                   np.zeros(n, np.int64), np.zeros(n, np.int64), np.full(n, math.nan))
+
+
+@dataclass(frozen=True)
+class VectorResult:
+    metrics: list[dict]          # one ``run_metrics``-shaped dict per scenario
+    y: np.ndarray | None         # (samples, N) when recorded, else None
+    wall_s: float
+    steps: int                   # control samples per scenario
+
+
+def _noise_blocks(p: PlantArrays, n_samples: int, block: int):
+    """The white-noise samples of ``simulate`` (one seeded generator per scenario), in blocks."""
+    gens = [np.random.default_rng(int(s)) if std > 0 else None
+            for s, std in zip(p.seed, p.noise_std)]
+    for start in range(0, n_samples, block):
+        size = min(block, n_samples - start)
+        out = np.zeros((size, p.n))
+        for i, g in enumerate(gens):
+            if g is not None:
+                out[:, i] = g.normal(0.0, p.noise_std[i], size)
+        yield out
+
+
+def simulate(ctrl: ControllerConfig, plants: PlantArrays, ref: ReferenceConfig, x0: np.ndarray,
+             duration_s: float, substeps: int | None = None, record_y: bool = False,
+             progress=None, noise_block: int = 1000) -> VectorResult:
+    """N closed loops of ``simulate.simulate`` at once; x0 has shape (N, 2).
+
+    Sensor noise is not modelled here (the sweep does not draw it).  A scenario
+    that diverges is frozen at that sample, as the scalar loop stops there.
+    """
+    c0 = time.perf_counter()
+    h = ctrl.period_s
+    n = int(round(duration_s * ctrl.fs_hz)) + 1
+    substeps = substeps or default_substeps(ctrl.fs_hz)
+    eps = ctrl.funnel.epsilon
+    x1 = np.array(x0[:, 0], dtype=float)
+    x2 = np.array(x0[:, 1], dtype=float)
+    st = controller_init(ctrl, plants.n)
+    acc = _Accumulators.zeros(plants.n)
+    alive = np.ones(plants.n, dtype=bool)
+    ys = np.full((n, plants.n), math.nan) if record_y else None
+    report_every = max(1, n // 200)
+    noise_iter = _noise_blocks(plants, n, noise_block)
+    block, block_start = next(noise_iter), 0
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        for k in range(n):
+            if k - block_start >= len(block):
+                block, block_start = next(noise_iter), k
+            noise = block[k - block_start]
+            t = k * h
+            r = reference(ref, t)
+            v, st_next = controller_step(ctrl, st, x1, r)
+            mu = funnel(ctrl.funnel, t)[0]
+            _accumulate(acc, alive, t, x1 - r[0], mu, v, st_next.saturated, eps)
+            if ys is not None:
+                ys[k] = np.where(alive, x1, math.nan)
+            ok = np.isfinite(v) & (np.abs(x1) < DIVERGENCE_LIMIT) & (np.abs(x2) < DIVERGENCE_LIMIT)
+            newly = alive & ~ok
+            acc.diverged_at[newly] = t
+            alive &= ok
+            st = st_next
+            if k < n - 1:
+                n1, n2 = plant_step(plants, t, x1, x2, v, h, substeps, noise)
+                x1, x2 = np.where(alive, n1, x1), np.where(alive, n2, x2)
+            if progress is not None and k % report_every == 0:
+                progress(k / n)
+    if progress is not None:
+        progress(1.0)
+    wall = time.perf_counter() - c0
+    metrics = _finish(acc, h, n, duration_s, wall / n / plants.n)
+    return VectorResult(metrics, ys, wall, n)
+
+
+def _accumulate(acc: _Accumulators, alive: np.ndarray, t: float, e: np.ndarray, mu: float,
+                v: np.ndarray, saturated: np.ndarray, eps: float) -> None:
+    ae = np.abs(e)
+    ratio = np.abs(mu * e)
+    acc.ratio_finite &= ~alive | np.isfinite(ratio)
+    acc.max_ratio = np.where(alive, np.fmax(acc.max_ratio, ratio), acc.max_ratio)
+    acc.settling = np.where(alive & (ae > eps), t, acc.settling)
+    if t >= STEADY_FROM_S:
+        acc.steady_max = np.where(alive, np.fmax(acc.steady_max, ae), acc.steady_max)
+    acc.abs_error_sum += np.where(alive & np.isfinite(e), ae, 0.0)
+    fin = alive & np.isfinite(v)
+    acc.peak_v = np.where(fin, np.fmax(acc.peak_v, np.abs(v)), acc.peak_v)
+    acc.v2_sum += np.where(fin, v * v, 0.0)
+    acc.v_count += fin
+    acc.saturated += alive & saturated
+
+
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _finish(acc: _Accumulators, h: float, n: int, duration_s: float, step_s: float) -> list[dict]:
+    """Per-scenario dicts with the keys and meaning of ``metrics.run_metrics``."""
+    out = []
+    for i in range(len(acc.max_ratio)):
+        diverged = not math.isnan(acc.diverged_at[i])
+        completed = not diverged
+        count = int(acc.v_count[i])
+        out.append({
+            "inside_funnel": bool(completed and acc.ratio_finite[i] and acc.max_ratio[i] < 1.0),
+            "max_funnel_ratio": _num(acc.max_ratio[i]),
+            "settling_time_s": float(acc.settling[i]) if completed else None,
+            "steady_max_abs_error": (_num(acc.steady_max[i])
+                                     if completed and (n - 1) * h >= STEADY_FROM_S else None),
+            "iae": _num(acc.abs_error_sum[i] * h),
+            "peak_command": _num(acc.peak_v[i]) if count else None,
+            "rms_command": _num(math.sqrt(acc.v2_sum[i] / count)) if count else None,
+            "saturated_samples": int(acc.saturated[i]),
+            "diverged_at_s": float(acc.diverged_at[i]) if diverged else None,
+            "completed_s": float((n - 1) * h) if completed else float(acc.diverged_at[i]),
+            "duration_s": duration_s,
+            "step_us": round(1e6 * step_s, 3),
+        })
+    return out
+
