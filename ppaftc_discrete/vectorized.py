@@ -22,9 +22,9 @@ vectorised tanh/sin/cos may differ from libm's by an ulp, and the closed loop
 carries those ulps along; the measured gap is far below the tolerance.)
 
 One deliberate difference: the time-only parts of the plant (fault gain, bias
-and disturbance at a given instant) and the dead zone of the held command are
-computed once per RK4 stage time and once per period instead of in every call
-of the derivative; they are the same numbers.
+and disturbance at an instant) are computed for all RK4 stage times of a
+period in one call, and the dead zone of the held command once per period,
+instead of in every call of the derivative; they are the same numbers.
 """
 from __future__ import annotations
 
@@ -134,8 +134,11 @@ def disturbance(p: PlantArrays, t: float, noise: np.ndarray) -> np.ndarray:
     return d
 
 
-def time_terms(p: PlantArrays, t: float, noise: np.ndarray):
-    """(B(t), Jb(t), Delta(t)): what the derivative needs that depends on t alone."""
+def time_terms(p: PlantArrays, t, noise: np.ndarray):
+    """(B(t), Jb(t), Delta(t)): what the derivative needs that depends on t alone.
+
+    ``t`` may be a column of times (shape (M, 1)); the terms then have shape (M, N).
+    """
     return gain_fault(p, t), bias_fault(p, t), disturbance(p, t, noise)
 
 
@@ -150,14 +153,22 @@ def plant_derivative(p: PlantArrays, terms, h_v: np.ndarray, x2: np.ndarray):
 
 def plant_step(p: PlantArrays, t: float, x1: np.ndarray, x2: np.ndarray, v: np.ndarray,
                period: float, substeps: int, noise: np.ndarray):
-    """RK4 over one control period with v held, as ``plant.plant_step``."""
+    """RK4 over one control period with v held, as ``plant.plant_step``.
+
+    The time-only terms of all 3 * substeps stage times (the same floats the
+    scalar code forms) are computed in one broadcast call.
+    """
     h = period / substeps
     h_v = dead_zone(p, v)
+    times = []
     for i in range(substeps):
         ti = t + i * h
-        at_start = time_terms(p, ti, noise)
-        at_mid = time_terms(p, ti + 0.5 * h, noise)
-        at_end = time_terms(p, ti + h, noise)
+        times += [ti, ti + 0.5 * h, ti + h]
+    gain, bias, dist = time_terms(p, np.array(times)[:, None], noise)
+    for i in range(substeps):
+        at_start = (gain[3 * i], bias[3 * i], dist[3 * i])
+        at_mid = (gain[3 * i + 1], bias[3 * i + 1], dist[3 * i + 1])
+        at_end = (gain[3 * i + 2], bias[3 * i + 2], dist[3 * i + 2])
         k1a, k1b = plant_derivative(p, at_start, h_v, x2)
         k2a, k2b = plant_derivative(p, at_mid, h_v, x2 + 0.5 * h * k1b)
         k3a, k3b = plant_derivative(p, at_mid, h_v, x2 + 0.5 * h * k2b)

@@ -1,0 +1,13 @@
+"""``python -m benchmarks``: the same as ``ppaftc bench``."""
+import argparse
+import sys
+
+from ppaftc_discrete.cli import _Parser
+
+from .cli import add_arguments, run
+
+if __name__ == "__main__":
+    parser: argparse.ArgumentParser = _Parser(prog="python -m benchmarks",
+                                              description="ppaftc benchmarks (see ppaftc bench --help)")
+    add_arguments(parser)
+    sys.exit(run(parser.parse_args()))

@@ -1,0 +1,172 @@
+"""The measurements of ``ppaftc bench``, each a function that returns rows.
+
+A row is (figure, value, unit); ``value`` is None when the figure is not
+available here (for example the fixed-point model before it is installed).
+Every timing is wall-clock on this machine, in this process, one after another,
+so ratios between rows of one run compare like with like.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from ppaftc_discrete.arithmetic import get_arithmetic
+from ppaftc_discrete.baselines import BASELINES, baseline_arithmetic
+from ppaftc_discrete.controller import ControllerConfig, controller_init, controller_step
+from ppaftc_discrete.errors import ParameterError
+from ppaftc_discrete.plant import plant_derivative
+from ppaftc_discrete.reference import ReferenceConfig, reference
+from ppaftc_discrete.scenario import load_case
+from ppaftc_discrete.simulate import simulate
+from ppaftc_discrete.sweep import draw_scenarios, run_vectorized
+
+Row = tuple[str, "float | None", str]
+
+
+def controller_step_rows(fs_hz: float, duration_s: float) -> list[Row]:
+    """Mean wall time of one controller step inside the case-1 closed loop."""
+    spec = load_case(1).runs[0]
+    ctrl = spec.controller(fs_hz)
+    rows: list[Row] = []
+    tr = simulate(ctrl, spec.plant, spec.reference, spec.x0, duration_s)
+    rows.append(("PPAFTC float controller step", tr.step_us, "us"))
+    try:
+        fixed = get_arithmetic("fixed")
+    except ParameterError:
+        rows.append(("PPAFTC fixed-point controller step (firmware_model)", None, "us"))
+    else:
+        tr = simulate(ctrl, spec.plant, spec.reference, spec.x0, duration_s, arithmetic=fixed)
+        rows.append(("PPAFTC fixed-point controller step (firmware_model)", tr.step_us, "us"))
+    for name in BASELINES:
+        tr = simulate(ctrl, spec.plant, spec.reference, spec.x0, duration_s,
+                      arithmetic=baseline_arithmetic(name))
+        what = " (one OSQP solve)" if name == "mpc" else ""
+        rows.append((f"{name} baseline step{what}", tr.step_us, "us"))
+    return rows
+
+
+def solve_ivp_loop(ctrl: ControllerConfig, plant, x0, duration_s: float) -> np.ndarray:
+    """The closed loop as a user would write it with scipy: at each sample the
+    controller computes v, then ``solve_ivp`` (RK45, default tolerances)
+    integrates the plant over that one period with v held.  Returns y per sample."""
+    h = ctrl.period_s
+    n = int(round(duration_s * ctrl.fs_hz)) + 1
+    rng = np.random.default_rng(plant.disturbance.seed)
+    std = plant.disturbance.noise_std
+    noise = rng.normal(0.0, std, n) if std > 0 else np.zeros(n)
+    st = controller_init(ctrl)
+    x = np.array(x0, dtype=float)
+    ys = np.empty(n)
+    for k in range(n):
+        t = k * h
+        ys[k] = x[0]
+        v, st = controller_step(ctrl, st, float(x[0]), reference(ReferenceConfig(), t))
+        if k < n - 1:
+            sol = solve_ivp(lambda tt, xx, v=v, d=noise[k]: plant_derivative(
+                plant, tt, xx[0], xx[1], v, d), (t, t + h), x)
+            x = sol.y[:, -1]
+    return ys
+
+
+def sweep_rows(fs_hz: float, n_vectorized: int, vec_duration_s: float, n_ivp: int,
+               ivp_duration_s: float) -> list[Row]:
+    """Vectorised sweep throughput against the scalar loop and against solve_ivp,
+    on the same random scenarios (seed 1)."""
+    ctrl = ControllerConfig(fs_hz=fs_hz)
+    scenarios = draw_scenarios(n_vectorized, seed=1)
+    steps_vec = int(round(vec_duration_s * fs_hz)) + 1
+    c0 = time.perf_counter()
+    run_vectorized(scenarios, ctrl, vec_duration_s)
+    vec_per_step = (time.perf_counter() - c0) / (n_vectorized * steps_vec)
+
+    few = scenarios[:n_ivp]
+    steps_ivp = int(round(ivp_duration_s * fs_hz)) + 1
+    c0 = time.perf_counter()
+    for s in few:
+        simulate(ctrl, s.plant, ReferenceConfig(), s.x0, ivp_duration_s)
+    scalar_per_step = (time.perf_counter() - c0) / (n_ivp * steps_ivp)
+    c0 = time.perf_counter()
+    for s in few:
+        solve_ivp_loop(ctrl, s.plant, s.x0, ivp_duration_s)
+    ivp_per_step = (time.perf_counter() - c0) / (n_ivp * steps_ivp)
+    per_scenario = 20.0 * fs_hz       # samples of a 20 s scenario
+    return [
+        (f"vectorised sweep ({n_vectorized} scenarios x {vec_duration_s:g} s)",
+         1.0 / vec_per_step, "scenario-steps/s"),
+        ("  = per 20 s scenario", vec_per_step * per_scenario, "s"),
+        (f"scalar simulate() loop, one scenario at a time ({n_ivp} x {ivp_duration_s:g} s)",
+         1.0 / scalar_per_step, "scenario-steps/s"),
+        (f"solve_ivp per period, RK45 default tol ({n_ivp} x {ivp_duration_s:g} s)",
+         1.0 / ivp_per_step, "scenario-steps/s"),
+        ("  = per 20 s scenario", ivp_per_step * per_scenario, "s"),
+        ("speed-up of the vectorised sweep over solve_ivp, per scenario",
+         ivp_per_step / vec_per_step, "x"),
+        ("speed-up of the vectorised sweep over the scalar loop, per scenario",
+         scalar_per_step / vec_per_step, "x"),
+    ]
+
+
+def optional_rows() -> list[Row]:
+    """Rows of ``benchmarks.firmware`` and ``benchmarks.hil`` where those exist.
+
+    Contract: such a module exposes ``collect() -> list[tuple[str, float | None, str]]``.
+    """
+    rows: list[Row] = []
+    for module_name, what in (("benchmarks.firmware", "fixed-point model figures"),
+                              ("benchmarks.hil", "HIL figures")):
+        try:
+            module = __import__(module_name, fromlist=["collect"])
+        except ModuleNotFoundError as exc:
+            if exc.name and module_name.startswith(exc.name):
+                rows.append((f"{what} ({module_name})", None, ""))
+                continue
+            raise
+        collect = getattr(module, "collect", None)
+        if collect is None:
+            rows.append((f"{what} ({module_name} has no collect())", None, ""))
+        else:
+            rows.extend(collect())
+    return rows
+
+
+def machine() -> str:
+    import os
+    import platform
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return (f"{cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+            f"numpy {np.__version__}")
+
+
+def run_all(quick: bool = False, fs_hz: float = 1000.0, progress=None) -> list[Row]:
+    """Every figure, measured one after another in this process."""
+    plan = [
+        lambda: controller_step_rows(fs_hz, 1.0 if quick else 5.0),
+        lambda: sweep_rows(fs_hz, 100 if quick else 1000, 0.5 if quick else 2.0,
+                           1 if quick else 2, 0.2 if quick else 1.0),
+        optional_rows,
+    ]
+    rows: list[Row] = []
+    for i, part in enumerate(plan):
+        rows.extend(part())
+        if progress is not None:
+            progress((i + 1) / len(plan))
+    return rows
+
+
+def format_rows(rows: list[Row]) -> str:
+    width = max(len(r[0]) for r in rows)
+    lines = [f"{'figure':<{width}}  {'value':>12}  unit", "-" * (width + 22)]
+    for name, value, unit in rows:
+        shown = "not available" if value is None else f"{value:12.4g}"
+        lines.append(f"{name:<{width}}  {shown:>12}  {unit}")
+    return "\n".join(lines)

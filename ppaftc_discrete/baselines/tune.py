@@ -1,0 +1,104 @@
+"""Fair tuning of the baselines: one cost, one small grid per controller.
+
+    python -m ppaftc_discrete.baselines.tune [--duration 5] [--fs 1000]
+
+Cost of a run, the same for every baseline:
+
+    J = IAE + LAMBDA * RMS(v)     over the first ``duration`` seconds of case 2
+
+(IAE = integral of |y - y_d|; a run that diverges costs +inf).  Every point of
+``GRIDS[name]`` is simulated through the same plant, dead zone and faults as
+PPAFTC, and the point of least J is printed; those values are the defaults of
+the Config classes (docs/baselines.md records the grid and the result).  The
+funnel is not part of the cost: staying inside it is what the comparison then
+checks, not what the tuning was told to achieve.  PPAFTC is not tuned; its
+parameters are the paper's.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import sys
+from dataclasses import replace
+
+from ..runner import run_scenario
+from ..scenario import load_case
+from . import BASELINES, baseline_arithmetic
+
+LAMBDA = 1e-3
+
+GRIDS: dict[str, dict[str, tuple]] = {
+    "pid": {"kp": (500.0, 1000.0, 2000.0, 4000.0), "ki": (0.0, 2500.0, 10000.0, 40000.0),
+            "kd": (50.0, 100.0, 200.0, 400.0)},
+    "smc": {"lam": (10.0, 20.0, 40.0, 80.0), "switching_gain": (5.0, 10.0, 20.0, 40.0),
+            "boundary_layer": (0.1, 0.5, 2.0)},
+    "nussbaum": {"c1": (10.0, 20.0, 40.0), "c2": (10.0, 20.0, 40.0, 80.0),
+                 "gamma": (1e-4, 1e-3, 1e-2)},
+    "mpc": {"q_position": (1e4, 1e5, 1e6, 1e7), "q_speed": (0.0, 1e2, 1e4),
+            "omega_obs": (50.0, 100.0, 200.0)},
+}
+
+
+def cost(metrics: dict) -> float:
+    if metrics["diverged_at_s"] is not None or metrics["iae"] is None or metrics["rms_command"] is None:
+        return math.inf
+    return metrics["iae"] + LAMBDA * metrics["rms_command"]
+
+
+def grid_points(name: str):
+    grid = GRIDS[name]
+    keys = list(grid)
+    for values in itertools.product(*(grid[k] for k in keys)):
+        yield dict(zip(keys, values))
+
+
+def tune(name: str, fs_hz: float, duration_s: float, progress=None) -> list[dict]:
+    """Every grid point of baseline ``name`` with its cost, best first."""
+    config_cls = BASELINES[name][0]
+    scenario = load_case(2)
+    points = list(grid_points(name))
+    out = []
+    for i, point in enumerate(points):
+        cfg = replace(config_cls(), **point)
+        m = run_scenario(scenario, fs_hz, duration_s=duration_s,
+                         arithmetic=baseline_arithmetic(name, cfg))[0].metrics
+        out.append({"params": point, "cost": cost(m), "iae": m["iae"],
+                    "rms_command": m["rms_command"], "inside_funnel": m["inside_funnel"]})
+        if progress is not None:
+            progress((i + 1) / len(points))
+    return sorted(out, key=lambda r: r["cost"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ..cli import _Parser, _progress_bar, positive_float
+    p = _Parser(prog="python -m ppaftc_discrete.baselines.tune",
+                description="Grid-tune the case-2 baselines on J = IAE + "
+                            f"{LAMBDA:g} RMS(v) (docs/baselines.md).")
+    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ")
+    p.add_argument("--duration", type=positive_float, default=5.0, metavar="S",
+                   help="simulated seconds of case 2 per grid point (default 5)")
+    p.add_argument("--only", choices=tuple(GRIDS), help="tune one baseline only")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    report = {}
+    for name in ([args.only] if args.only else GRIDS):
+        update, close = _progress_bar(sys.stderr.isatty(), f"tune {name}")
+        try:
+            ranked = tune(name, args.fs, args.duration, update)
+        finally:
+            close()
+        report[name] = ranked
+        if not args.json:
+            print(f"{name}: {len(ranked)} grid points, best first (J = IAE + {LAMBDA:g} RMS v)")
+            for r in ranked[:5]:
+                print(f"  J={r['cost']:.5f}  IAE={r['iae']:.5f}  rms v={r['rms_command']:.3g}  "
+                      f"inside={r['inside_funnel']}  {r['params']}")
+    if args.json:
+        print(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
