@@ -64,8 +64,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def _print_sweep(r: dict) -> None:
     print(f"sweep  n={r['n']}  seed={r['seed']}  fs={r['fs_hz']:g} Hz  arith={r['arith']} "
-          f"({r['mode']})  duration={r['duration_s']:g} s  wall={r['wall_s']:.1f} s  "
-          f"({r['scenario_steps_per_s']:,} scenario-steps/s)")
+          f"({r['mode']})  duration={r['duration_s']:g} s  wall={r['wall_s']:.1f} s "
+          f"(sweep {r['sweep_wall_s']:.1f} s, {r['scenario_steps_per_s']:,} scenario-steps/s)")
     print(f"funnel violations: {r['violations']} of {r['n']} ({100 * r['violation_rate']:.2f} %), "
           f"diverged: {r['diverged']}")
     q = r["settling_time_s"]
@@ -76,14 +76,20 @@ def _print_sweep(r: dict) -> None:
         f"[{b['from_s']:g},{'inf' if b['to_s'] is None else format(b['to_s'], 'g')}):{b['count']}"
         for b in r["settling_histogram"]))
     print(f"{'rank':>4} {'index':>6} {'inside':>6} {'max mu|e|':>10} {'settle s':>9} "
-          f"{'IAE':>8} {'peak |v|':>10}  file")
+          f"{'IAE':>8} {'peak |v|':>10} {'vec dev':>8}  file")
     for w in r["worst"]:
         m = w["metrics"]
         ratio = "-" if m["max_funnel_ratio"] is None else f"{m['max_funnel_ratio']:.4f}"
         settle = "-" if m["settling_time_s"] is None else f"{m['settling_time_s']:.3f}"
         peak = "-" if m["peak_command"] is None else f"{m['peak_command']:.3g}"
+        dev = w.get("max_rel_deviation", "n/a")
+        dev = "differs" if dev is None else dev if isinstance(dev, str) else f"{dev:.1e}"
         print(f"{w['rank']:>4} {w['index']:>6} {'yes' if m['inside_funnel'] else 'NO':>6} "
-              f"{ratio:>10} {settle:>9} {m['iae'] or 0:8.4f} {peak:>10}  {w['file'] or '-'}")
+              f"{ratio:>10} {settle:>9} {m['iae'] or 0:8.4f} {peak:>10} {dev:>8}  "
+              f"{w['file'] or '-'}")
+    if r["mode"] == "vectorized":
+        print("worst cases re-run one by one through the scalar loop (what a replay runs); "
+              "'vec dev' = largest relative difference from the vectorised metrics")
 
 
 def register(sub) -> None:

@@ -197,11 +197,30 @@ def summarise(metrics: list[dict], worst: int) -> dict:
     }
 
 
+def max_relative_deviation(a: dict, b: dict) -> float:
+    """The largest relative difference between the numeric metrics of two runs;
+    inf when one has a metric the other lacks, or they disagree on the funnel."""
+    worst = 0.0
+    for key in ("max_funnel_ratio", "settling_time_s", "steady_max_abs_error", "iae",
+                "peak_command", "rms_command"):
+        x, y = a[key], b[key]
+        if x is None or y is None:
+            if x is not y:
+                return math.inf
+            continue
+        scale = max(abs(x), abs(y))
+        if scale > 0:
+            worst = max(worst, abs(x - y) / scale)
+    if a["inside_funnel"] != b["inside_funnel"]:
+        return math.inf
+    return worst
+
+
 def save_worst(scenarios: list[SweepScenario], metrics: list[dict], indices: list[int],
-               out_dir: Path, duration_s: float, fs_hz: float) -> list[dict]:
-    """Write each worst case as a replayable scenario file; returns their entries."""
+               out_dir: Path, duration_s: float, fs_hz: float) -> list[Path]:
+    """Write each worst case as a replayable scenario file."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    entries = []
+    paths = []
     for rank, i in enumerate(indices, 1):
         s = scenarios[i]
         path = out_dir / f"worst{rank:02d}-seed{s.seed}-index{s.index}.toml"
@@ -211,34 +230,55 @@ def save_worst(scenarios: list[SweepScenario], metrics: list[dict], indices: lis
         tmp = path.with_suffix(".toml.tmp")
         tmp.write_text(scenario_toml(s, duration_s, fs_hz, note), encoding="utf-8")
         tmp.replace(path)        # a killed run never leaves half a file
-        entries.append({"rank": rank, "index": s.index, "file": str(path), "metrics": m})
-    return entries
+        paths.append(path)
+    return paths
 
 
 def sweep(n: int, fs_hz: float, seed: int, duration_s: float, arithmetic: Arithmetic = FLOAT,
           worst: int = 5, out_dir: Path | None = None, progress=None,
           bounds: SweepBounds = SweepBounds()) -> tuple[dict, list[dict]]:
-    """The whole campaign: (the JSON object of ``ppaftc sweep --json``, per-scenario metrics)."""
+    """The whole campaign: (the JSON object of ``ppaftc sweep --json``, per-scenario metrics).
+
+    With the float controller all scenarios run vectorised; the worst cases are
+    then run again, one by one, through the scalar loop that ``ppaftc simulate
+    --scenario FILE`` uses, and reported with the metrics of that run (so a
+    replay gives exactly them) next to the vectorised ones and the largest
+    relative difference between the two.
+    """
     c0 = time.perf_counter()
     scenarios = draw_scenarios(n, seed, bounds)
-    if arithmetic is FLOAT:
+    vectorized = arithmetic is FLOAT
+    share = 0.85 if vectorized else 1.0
+    main_progress = None if progress is None else (lambda f: progress(share * f))
+    if vectorized:
         metrics = run_vectorized(scenarios, ControllerConfig(fs_hz=fs_hz), duration_s,
-                                 progress).metrics
-        mode = "vectorized"
+                                 main_progress).metrics
     else:
-        metrics = run_one_by_one(scenarios, fs_hz, duration_s, arithmetic, progress)
-        mode = "one by one"
-    wall = time.perf_counter() - c0
-    report = {"n": n, "fs_hz": fs_hz, "arith": arithmetic.name, "mode": mode, "seed": seed,
+        metrics = run_one_by_one(scenarios, fs_hz, duration_s, arithmetic, main_progress)
+    sweep_wall = time.perf_counter() - c0
+    report = {"n": n, "fs_hz": fs_hz, "arith": arithmetic.name,
+              "mode": "vectorized" if vectorized else "one by one", "seed": seed,
               "duration_s": duration_s, **summarise(metrics, worst)}
     indices = report.pop("worst_indices")
-    if out_dir is not None:
-        report["worst"] = save_worst(scenarios, metrics, indices, out_dir, duration_s, fs_hz)
-    else:
-        report["worst"] = [{"rank": r, "index": i, "file": None, "metrics": metrics[i]}
-                           for r, i in enumerate(indices, 1)]
-    report["wall_s"] = round(wall, 2)
-    report["scenario_steps_per_s"] = round(n * (round(duration_s * fs_hz) + 1) / wall)
+    paths = (save_worst(scenarios, metrics, indices, out_dir, duration_s, fs_hz)
+             if out_dir is not None else [None] * len(indices))
+    entries = []
+    for rank, (i, path) in enumerate(zip(indices, paths), 1):
+        entry = {"rank": rank, "index": i, "file": None if path is None else str(path)}
+        if vectorized:
+            sub = None if progress is None else (
+                lambda f, r=rank: progress(share + (1 - share) * (r - 1 + f) / len(indices)))
+            scalar = run_one_by_one([scenarios[i]], fs_hz, duration_s, arithmetic, sub)[0]
+            deviation = max_relative_deviation(scalar, metrics[i])
+            entry.update(metrics=scalar, vectorized_metrics=metrics[i],
+                         max_rel_deviation=deviation if math.isfinite(deviation) else None)
+        else:
+            entry["metrics"] = metrics[i]
+        entries.append(entry)
+    report["worst"] = entries
+    report["wall_s"] = round(time.perf_counter() - c0, 2)
+    report["sweep_wall_s"] = round(sweep_wall, 2)
+    report["scenario_steps_per_s"] = round(n * (round(duration_s * fs_hz) + 1) / sweep_wall)
     return report, metrics
 
 

@@ -147,7 +147,7 @@ def step(cfg: MPCConfig, st: MPCState, y: float, ref: tuple[float, float, float]
     q = plan.Gamma.T @ (plan.Qbar @ (plan.Phi @ z - r)) - cfg.r_input * v_ref
     solver = st.workspace
     solver.update(q=q)
-    result = solver.solve()
+    result = solver.solve(raise_error=False)   # a failure is handled below, not raised
     failures = st.qp_failures
     if result.info.status == "solved":
         v_qp = float(result.x[0])

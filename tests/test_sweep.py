@@ -1,0 +1,149 @@
+"""The robustness sweep: vectorised == scalar, replayable worst cases, CLI errors."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ppaftc_discrete import vectorized
+from ppaftc_discrete.cli import main
+from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.metrics import run_metrics
+from ppaftc_discrete.plant import MotorConfig, PlantConfig
+from ppaftc_discrete.reference import ReferenceConfig
+from ppaftc_discrete.runner import run_scenario
+from ppaftc_discrete.scenario import load_scenario
+from ppaftc_discrete.simulate import simulate
+from ppaftc_discrete.sweep import draw_scenario, draw_scenarios, run_one_by_one, sweep
+
+# numpy's SIMD tanh differs from libm's math.tanh by an ulp at some arguments.
+# Over the first 0.5 s that leaves y equal to 1e-12 rad; later the loop can
+# amplify such ulps for a while (steep friction tanh(700 x2) near x2 = 0, the
+# high-gain law), measured up to ~4e-9 rad in some scenarios before they decay
+# again.  A wrong term in either copy of the law gives > 1e-4 within a few samples.
+Y_TOL_START = 1e-12
+Y_TOL = 1e-7
+# Metrics agree to 1e-6 relative (the same ulp story, plus sample-by-sample sums
+# in the vectorised loop against numpy's pairwise sums of the stored trace).
+REL = 1e-6
+EXACT = ("inside_funnel", "saturated_samples", "diverged_at_s", "completed_s", "duration_s")
+CLOSE = ("max_funnel_ratio", "settling_time_s", "steady_max_abs_error", "iae", "peak_command",
+         "rms_command")
+
+
+def assert_same_metrics(a: dict, b: dict, rel: float = REL) -> None:
+    for key in EXACT:
+        assert a[key] == b[key], key
+    for key in CLOSE:
+        if a[key] is None or b[key] is None:
+            assert a[key] is b[key], key
+        else:
+            assert a[key] == pytest.approx(b[key], rel=rel, abs=1e-12), key
+
+
+def test_vectorised_equals_scalar_simulate_for_random_scenarios():
+    ctrl = ControllerConfig(fs_hz=1000.0)
+    scenarios = draw_scenarios(4, seed=11)
+    # a fifth plant with a far larger input gain than the law assumes, so the
+    # loop diverges and the freeze-at-divergence path is compared as well
+    wild = PlantConfig(motor=MotorConfig(torque_constant=60.0, inertia=0.05))
+    plants = [s.plant for s in scenarios] + [wild]
+    x0 = np.array([s.x0 for s in scenarios] + [(0.5, 0.1)])
+    duration = 6.0
+    # noise_block=7 puts many block boundaries of the noise draw inside the run
+    res = vectorized.simulate(ctrl, vectorized.PlantArrays.from_configs(plants), ReferenceConfig(),
+                              x0, duration, record_y=True, noise_block=7)
+    diverged = 0
+    for i, plant in enumerate(plants):
+        tr = simulate(ctrl, plant, ReferenceConfig(), tuple(x0[i]), duration)
+        steps = len(tr.y)
+        gap = np.abs(tr.y - res.y[:steps, i])
+        assert np.max(gap[:500]) <= Y_TOL_START
+        assert np.max(gap) <= Y_TOL
+        assert np.all(np.isnan(res.y[steps:, i]))
+        assert_same_metrics(run_metrics(tr, ctrl.funnel.epsilon, duration), res.metrics[i])
+        diverged += tr.diverged_at_s is not None
+    assert diverged == 1, "the wild plant was meant to diverge"
+    assert any(s.plant.disturbance.noise_std > 0 for s in scenarios)
+
+
+def test_scenario_i_does_not_depend_on_n():
+    assert draw_scenarios(6, seed=3)[4] == draw_scenario(3, 4)
+    assert draw_scenario(3, 4) != draw_scenario(3, 5)
+    assert draw_scenario(3, 4) != draw_scenario(4, 4)
+
+
+def test_replaying_each_worst_case_gives_the_sweep_metrics(tmp_path):
+    report, metrics = sweep(8, 1000.0, seed=5, duration_s=6.0, worst=3, out_dir=tmp_path)
+    assert report["n"] == 8 and len(report["worst"]) == 3
+    assert 0.0 <= report["violation_rate"] <= 1.0
+    assert sum(b["count"] for b in report["settling_histogram"]) == sum(
+        m["settling_time_s"] is not None for m in metrics)
+    ratios = [w["metrics"]["max_funnel_ratio"] for w in report["worst"]]
+    vec_ratios = [w["vectorized_metrics"]["max_funnel_ratio"] for w in report["worst"]]
+    assert vec_ratios == sorted(vec_ratios, reverse=True)
+    assert vec_ratios[0] == max(m["max_funnel_ratio"] for m in metrics)
+    assert ratios == pytest.approx(vec_ratios, rel=REL)
+    for w in report["worst"]:
+        replay = run_scenario(load_scenario(w["file"]), 1000.0)[0].metrics
+        replay.pop("step_us"), w["metrics"].pop("step_us")
+        assert replay == w["metrics"]                      # exactly: the same scalar loop
+        assert_same_metrics(replay, w["vectorized_metrics"])
+        assert w["max_rel_deviation"] <= REL
+
+
+def test_replay_through_the_command_line(tmp_path, capsys):
+    report, _ = sweep(3, 1000.0, seed=2, duration_s=1.0, worst=1, out_dir=tmp_path)
+    worst = report["worst"][0]
+    code = main(["simulate", "--scenario", worst["file"], "--fs", "1000", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == (0 if worst["metrics"]["inside_funnel"] else 1)
+    assert_same_metrics(out["runs"][0], worst["metrics"], rel=0.0)
+
+
+def test_one_by_one_path_equals_vectorised():
+    """The path --arith fixed takes, run with the float controller."""
+    from ppaftc_discrete.sweep import run_vectorized
+    scenarios = draw_scenarios(3, seed=9)
+    vec = run_vectorized(scenarios, ControllerConfig(fs_hz=1000.0), 1.5).metrics
+    one = run_one_by_one(scenarios, 1000.0, 1.5)
+    for a, b in zip(one, vec):
+        assert_same_metrics(a, b)
+
+
+def test_sweep_json_and_exit_code(capsys, tmp_path):
+    code = main(["sweep", "--n", "4", "--duration", "0.5", "--seed", "3", "--json",
+                 "--out", str(tmp_path), "--worst", "2", "--plot", str(tmp_path / "s.png")])
+    report = json.loads(capsys.readouterr().out)
+    assert code == (0 if report["violations"] == 0 else 1)
+    assert {"violation_rate", "settling_time_s", "worst", "wall_s", "diverged"} <= set(report)
+    assert len(list(tmp_path.glob("worst*.toml"))) == 2
+    assert (tmp_path / "s.png").stat().st_size > 5000
+    assert all(math.isfinite(w["metrics"]["iae"]) for w in report["worst"])
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["sweep", "--n", "0"], "expected a whole number >= 1"),
+    (["sweep"], "required"),
+    (["sweep", "--n", "5", "--fs", "0"], "positive number"),
+    (["sweep", "--n", "5", "--arith", "double"], "invalid choice"),
+])
+def test_bad_sweep_input_gives_one_line_and_exit_2(capsys, argv, fragment):
+    with pytest.raises(SystemExit) as info:
+        raise SystemExit(main(argv))
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert fragment in err and len(err.strip().splitlines()) == 1
+
+
+def test_fixed_arithmetic_without_the_firmware_model_is_one_line(capsys):
+    pytest.importorskip("ppaftc_discrete")  # always present; the check below decides
+    try:
+        import firmware_model  # noqa: F401
+    except ImportError:
+        code = main(["sweep", "--n", "2", "--arith", "fixed"])
+        err = capsys.readouterr().err
+        assert code == 2 and "fixed-point model is not available" in err
+        assert len(err.strip().splitlines()) == 1
+    else:
+        pytest.skip("firmware_model is installed; --arith fixed runs")
