@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -14,15 +13,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ppaftc_discrete.cli import EXIT_OK, _progress_bar
+    from ppaftc_discrete.cli import EXIT_OK
+    from ppaftc_discrete.cli_campaign import with_progress
 
     from .core import format_rows, machine, run_all
-    show = not args.no_progress and sys.stderr.isatty()
-    update, close = _progress_bar(show, "benchmarks")
-    try:
-        rows = run_all(quick=args.quick, progress=update)
-    finally:
-        close()
+    rows = with_progress(args, "benchmarks", lambda update: run_all(quick=args.quick,
+                                                                    progress=update))
     if args.json:
         print(json.dumps({"machine": machine(), "quick": args.quick,
                           "rows": [{"figure": f, "value": v, "unit": u} for f, v, u in rows]},

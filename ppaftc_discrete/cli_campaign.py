@@ -21,16 +21,22 @@ def positive_int(text: str) -> int:
     return value
 
 
+def with_progress(args: argparse.Namespace, desc: str, work):
+    """Run ``work(progress)`` under a progress bar on stderr (unless --no-progress or not a tty)."""
+    update, close = _progress_bar(not args.no_progress and sys.stderr.isatty(), desc)
+    try:
+        return work(update)
+    finally:
+        close()
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     from .compare import compare_controllers, format_table, plot_comparison
     scenario = load_selected_scenario(args)
-    show = not args.no_progress and sys.stderr.isatty()
-    update, close = _progress_bar(show, f"compare on {scenario.name} at {args.fs:g} Hz")
-    try:
-        rows = compare_controllers(scenario, args.fs, case=args.case, duration_s=args.duration,
-                                   progress=update)
-    finally:
-        close()
+    rows = with_progress(args, f"compare on {scenario.name} at {args.fs:g} Hz",
+                         lambda update: compare_controllers(
+                             scenario, args.fs, case=args.case, duration_s=args.duration,
+                             progress=update))
     if args.plot:
         plot_comparison(rows, args.plot, f"{scenario.name}: PPAFTC and the baselines, "
                                          f"{args.fs:g} Hz, same plant, dead zone and faults")
@@ -45,13 +51,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from .arithmetic import get_arithmetic
     from .sweep import plot_sweep, sweep
     arithmetic = get_arithmetic(args.arith)
-    show = not args.no_progress and sys.stderr.isatty()
-    update, close = _progress_bar(show, f"sweep {args.n} scenarios at {args.fs:g} Hz")
-    try:
-        report, metrics = sweep(args.n, args.fs, args.seed, args.duration, arithmetic, worst=args.worst,
-                       out_dir=args.out, progress=update)
-    finally:
-        close()
+    report, metrics = with_progress(
+        args, f"sweep {args.n} scenarios at {args.fs:g} Hz",
+        lambda update: sweep(args.n, args.fs, args.seed, args.duration, arithmetic,
+                             worst=args.worst, out_dir=args.out, progress=update))
     if args.plot:
         plot_sweep(metrics, args.plot, f"sweep of {args.n} scenarios, seed {args.seed}, "
                                        f"{args.fs:g} Hz, {args.arith}")

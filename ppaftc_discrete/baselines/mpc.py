@@ -48,7 +48,7 @@ class MPCConfig:
     q_position: float = 1e6       # weight of (x1 - y_d)^2
     q_speed: float = 1e2          # weight of (x2 - y_d')^2
     r_input: float = 1.0          # weight of (v - v_ref)^2
-    omega_obs: float = 100.0      # rad/s, observer bandwidth
+    omega_obs: float = 400.0      # rad/s, observer bandwidth
     a_nom: float = 2.0            # D/J
     b_nom: float = 0.36           # k psi / J
     v_max: float = 100.0          # V, the input constraint

@@ -30,7 +30,7 @@ def nussbaum_gain(zeta: float) -> float:
 @dataclass(frozen=True)
 class NussbaumConfig:
     c1: float = 20.0
-    c2: float = 20.0
+    c2: float = 160.0
     gamma: float = 1e-3
     sigma: float = 0.1           # 1/s, leakage of zeta towards zeta0
     zeta0: float = math.pi

@@ -21,9 +21,9 @@ from ._common import VelocityFilter, baseline_telemetry, saturate, validate_posi
 
 @dataclass(frozen=True)
 class PIDConfig:
-    kp: float = 2000.0
-    ki: float = 10000.0
-    kd: float = 100.0
+    kp: float = 4000.0
+    ki: float = 40000.0
+    kd: float = 200.0
     tau_d: float = 0.002          # s, low pass of the speed estimate
     tracking_time: float = 0.01   # s, anti-windup back-calculation Tt
     v_max: float = 100.0          # V, symmetric command limit

@@ -21,8 +21,8 @@ from ._common import VelocityFilter, baseline_telemetry, saturate, validate_posi
 @dataclass(frozen=True)
 class SMCConfig:
     lam: float = 20.0            # 1/s, slope of the sliding surface
-    switching_gain: float = 20.0  # K, rad/s^2
-    boundary_layer: float = 0.5  # phi, rad/s
+    switching_gain: float = 80.0  # K, rad/s^2
+    boundary_layer: float = 0.1  # phi, rad/s
     a_nom: float = 2.0           # D/J of the nominal model
     b_nom: float = 0.36          # k psi / J of the nominal model
     tau_d: float = 0.002         # s, low pass of the speed estimate
