@@ -70,42 +70,46 @@ def solve_ivp_loop(ctrl: ControllerConfig, plant, x0, duration_s: float) -> np.n
     return ys
 
 
+def _timed(work) -> tuple[float, float]:
+    """(wall s, CPU s of this process) of ``work()``; CPU time is what the other
+    users of a shared machine do not take away."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    work()
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
 def sweep_rows(fs_hz: float, n_vectorized: int, vec_duration_s: float, n_ivp: int,
                ivp_duration_s: float) -> list[Row]:
     """Vectorised sweep throughput against the scalar loop and against solve_ivp,
-    on the same random scenarios (seed 1)."""
+    on the same random scenarios (seed 1), in wall and in CPU time."""
     ctrl = ControllerConfig(fs_hz=fs_hz)
     scenarios = draw_scenarios(n_vectorized, seed=1)
-    steps_vec = int(round(vec_duration_s * fs_hz)) + 1
-    c0 = time.perf_counter()
-    run_vectorized(scenarios, ctrl, vec_duration_s)
-    vec_per_step = (time.perf_counter() - c0) / (n_vectorized * steps_vec)
-
     few = scenarios[:n_ivp]
-    steps_ivp = int(round(ivp_duration_s * fs_hz)) + 1
-    c0 = time.perf_counter()
-    for s in few:
-        simulate(ctrl, s.plant, ReferenceConfig(), s.x0, ivp_duration_s)
-    scalar_per_step = (time.perf_counter() - c0) / (n_ivp * steps_ivp)
-    c0 = time.perf_counter()
-    for s in few:
-        solve_ivp_loop(ctrl, s.plant, s.x0, ivp_duration_s)
-    ivp_per_step = (time.perf_counter() - c0) / (n_ivp * steps_ivp)
-    per_scenario = 20.0 * fs_hz       # samples of a 20 s scenario
-    return [
-        (f"vectorised sweep ({n_vectorized} scenarios x {vec_duration_s:g} s)",
-         1.0 / vec_per_step, "scenario-steps/s"),
-        ("  = per 20 s scenario", vec_per_step * per_scenario, "s"),
-        (f"scalar simulate() loop, one scenario at a time ({n_ivp} x {ivp_duration_s:g} s)",
-         1.0 / scalar_per_step, "scenario-steps/s"),
-        (f"solve_ivp per period, RK45 default tol ({n_ivp} x {ivp_duration_s:g} s)",
-         1.0 / ivp_per_step, "scenario-steps/s"),
-        ("  = per 20 s scenario", ivp_per_step * per_scenario, "s"),
-        ("speed-up of the vectorised sweep over solve_ivp, per scenario",
-         ivp_per_step / vec_per_step, "x"),
-        ("speed-up of the vectorised sweep over the scalar loop, per scenario",
-         scalar_per_step / vec_per_step, "x"),
-    ]
+    vec = _timed(lambda: run_vectorized(scenarios, ctrl, vec_duration_s))
+    scalar = _timed(lambda: [simulate(ctrl, s.plant, ReferenceConfig(), s.x0, ivp_duration_s)
+                             for s in few])
+    ivp = _timed(lambda: [solve_ivp_loop(ctrl, s.plant, s.x0, ivp_duration_s) for s in few])
+    vec_steps = n_vectorized * (int(round(vec_duration_s * fs_hz)) + 1)
+    few_steps = n_ivp * (int(round(ivp_duration_s * fs_hz)) + 1)
+    per_scenario = 20.0 * fs_hz + 1          # samples of a 20 s scenario
+    rows: list[Row] = []
+    for j, clock in enumerate(("wall", "CPU")):
+        vec_step, scalar_step, ivp_step = vec[j] / vec_steps, scalar[j] / few_steps, ivp[j] / few_steps
+        rows += [
+            (f"vectorised sweep, {n_vectorized} scenarios x {vec_duration_s:g} s ({clock})",
+             1.0 / vec_step, "scenario-steps/s"),
+            (f"  = per 20 s scenario ({clock})", vec_step * per_scenario, "s"),
+            (f"scalar simulate(), {n_ivp} scenarios one at a time x {ivp_duration_s:g} s ({clock})",
+             1.0 / scalar_step, "scenario-steps/s"),
+            (f"solve_ivp per period, RK45 default tol, same {n_ivp} scenarios ({clock})",
+             1.0 / ivp_step, "scenario-steps/s"),
+            (f"  = per 20 s scenario ({clock})", ivp_step * per_scenario, "s"),
+            (f"speed-up of the vectorised sweep over solve_ivp, per scenario ({clock})",
+             ivp_step / vec_step, "x"),
+            (f"speed-up of the vectorised sweep over scalar simulate(), per scenario ({clock})",
+             scalar_step / vec_step, "x"),
+        ]
+    return rows
 
 
 def optional_rows() -> list[Row]:
@@ -151,8 +155,8 @@ def run_all(quick: bool = False, fs_hz: float = 1000.0, progress=None) -> list[R
     """Every figure, measured one after another in this process."""
     plan = [
         lambda: controller_step_rows(fs_hz, 1.0 if quick else 5.0),
-        lambda: sweep_rows(fs_hz, 100 if quick else 1000, 0.5 if quick else 2.0,
-                           1 if quick else 2, 0.2 if quick else 1.0),
+        lambda: sweep_rows(fs_hz, 100 if quick else 2000, 0.5 if quick else 1.0,
+                           1 if quick else 3, 0.2 if quick else 1.0),
         optional_rows,
     ]
     rows: list[Row] = []

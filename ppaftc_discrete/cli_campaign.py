@@ -21,6 +21,13 @@ def positive_int(text: str) -> int:
     return value
 
 
+def output_dir(text: str) -> Path:
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} exists and is not a directory")
+    return path
+
+
 def with_progress(args: argparse.Namespace, desc: str, work):
     """Run ``work(progress)`` under a progress bar on stderr (unless --no-progress or not a tty)."""
     update, close = _progress_bar(not args.no_progress and sys.stderr.isatty(), desc)
@@ -142,7 +149,7 @@ def register(sub) -> None:
                    help="simulated seconds per scenario (default 20, as the paper's cases)")
     p.add_argument("--worst", type=positive_int, default=5, metavar="K",
                    help="how many worst cases to report and save (default 5)")
-    p.add_argument("--out", type=Path, default=Path("out/sweep"), metavar="DIR",
+    p.add_argument("--out", type=output_dir, default=Path("out/sweep"), metavar="DIR",
                    help="directory for the worst-case scenario files (default out/sweep)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", type=writable_file, metavar="FILE",

@@ -22,9 +22,11 @@ vectorised tanh/sin/cos may differ from libm's by an ulp, and the closed loop
 carries those ulps along; the measured gap is far below the tolerance.)
 
 One deliberate difference: the time-only parts of the plant (fault gain, bias
-and disturbance at an instant) are computed for all RK4 stage times of a
-period in one call, and the dead zone of the held command once per period,
-instead of in every call of the derivative; they are the same numbers.
+and disturbance at an instant) are computed for all distinct RK4 stage times
+of a period in one call, and the dead zone of the held command once per
+period, instead of in every call of the derivative.  The switching parts (fault
+onset, bias steps, pulse edges) are tested time by time only for the scenarios
+with a switch inside the period.  They are the same numbers.
 """
 from __future__ import annotations
 
@@ -113,33 +115,81 @@ def dead_zone(p: PlantArrays, v: np.ndarray) -> np.ndarray:
                     np.where(v <= p.b_right, p.slope * (v - p.b_right), 0.0))
 
 
-def gain_fault(p: PlantArrays, t: float) -> np.ndarray:
-    return np.where(t < p.onset_s, 1.0, p.gain_offset + p.gain_amplitude * np.sin(p.gain_omega * t))
+# Pulse edges closer than this to a period's stage times are decided time by
+# time; it must exceed the rounding of (t - pulse_start), ~1e-15 s at t = 20 s.
+PHASE_MARGIN = 1e-9
 
 
-def bias_fault(p: PlantArrays, t: float) -> np.ndarray:
-    bias = p.bias_offset + p.bias_amplitude * np.sin(p.bias_omega * t)
+@dataclass(frozen=True)
+class StageTimes:
+    """The distinct RK4 stage times of one control period, as a column, and their range."""
+
+    col: np.ndarray     # shape (U, 1)
+    first: float
+    last: float
+
+    @classmethod
+    def of(cls, times: list[float]) -> "StageTimes":
+        return cls(np.array(times)[:, None], min(times), max(times))
+
+
+def reached(ts: StageTimes, threshold: np.ndarray) -> np.ndarray:
+    """``t >= threshold`` at every stage time: shape (N,) where one answer holds
+    for the whole period (t >= x is monotone in t, so agreeing at the first and
+    the last stage time means agreeing at all), else (U, N)."""
+    at_first = ts.first >= threshold
+    changing = at_first != (ts.last >= threshold)
+    if not changing.any():
+        return at_first
+    out = np.repeat(at_first[None, :], len(ts.col), axis=0)
+    cols = np.flatnonzero(changing)
+    out[:, cols] = ts.col >= threshold[cols]
+    return out
+
+
+def in_pulse(p: PlantArrays, ts: StageTimes) -> np.ndarray:
+    """``(t - start) % period < width`` at every stage time (the scalar test),
+    evaluated time by time only for scenarios with a pulse edge near this period."""
+    phase0 = np.mod(ts.first - p.pulse_start_s, p.pulse_period_s)
+    reach = phase0 + (ts.last - ts.first) + PHASE_MARGIN
+    on = (phase0 >= PHASE_MARGIN) & (reach < p.pulse_width_s)
+    off = (phase0 >= p.pulse_width_s + PHASE_MARGIN) & (reach < p.pulse_period_s)
+    edge = ~(on | off)
+    if not edge.any():
+        return on
+    out = np.repeat(on[None, :], len(ts.col), axis=0)
+    cols = np.flatnonzero(edge)
+    out[:, cols] = np.mod(ts.col - p.pulse_start_s[cols], p.pulse_period_s[cols]) < p.pulse_width_s[cols]
+    return out
+
+
+def gain_fault(p: PlantArrays, ts: StageTimes, started: np.ndarray) -> np.ndarray:
+    return np.where(started, p.gain_offset + p.gain_amplitude * np.sin(p.gain_omega * ts.col), 1.0)
+
+
+def bias_fault(p: PlantArrays, ts: StageTimes, started: np.ndarray) -> np.ndarray:
+    bias = p.bias_offset + p.bias_amplitude * np.sin(p.bias_omega * ts.col)
     for j in range(p.bias_step_time.shape[1]):
-        bias = bias + np.where(t >= p.bias_step_time[:, j], p.bias_step_height[:, j], 0.0)
-    return np.where(t < p.onset_s, 0.0, bias)
+        bias = bias + np.where(reached(ts, p.bias_step_time[:, j]), p.bias_step_height[:, j], 0.0)
+    return np.where(started, bias, 0.0)
 
 
-def disturbance(p: PlantArrays, t: float, noise: np.ndarray) -> np.ndarray:
+def disturbance(p: PlantArrays, ts: StageTimes, noise: np.ndarray) -> np.ndarray:
     d = noise
-    with np.errstate(invalid="ignore"):
-        phase = np.mod(t - p.pulse_start_s, p.pulse_period_s)
-    on = (p.pulse_amplitude != 0.0) & (t >= p.pulse_start_s) & (phase < p.pulse_width_s)
+    on = (p.pulse_amplitude != 0.0) & reached(ts, p.pulse_start_s) & in_pulse(p, ts)
     d = d + np.where(on, p.pulse_amplitude, 0.0)
-    d = d + np.where(p.cos_amplitude != 0.0, p.cos_amplitude * np.cos(p.cos_omega * t), 0.0)
+    # the scalar code skips this term when cos_amplitude == 0; adding 0 * cos = +-0.0
+    # leaves d unchanged, so no mask is needed
+    d = d + p.cos_amplitude * np.cos(p.cos_omega * ts.col)
     return d
 
 
-def time_terms(p: PlantArrays, t, noise: np.ndarray):
-    """(B(t), Jb(t), Delta(t)): what the derivative needs that depends on t alone.
-
-    ``t`` may be a column of times (shape (M, 1)); the terms then have shape (M, N).
-    """
-    return gain_fault(p, t), bias_fault(p, t), disturbance(p, t, noise)
+def time_terms(p: PlantArrays, ts: StageTimes, noise: np.ndarray):
+    """(B(t), Jb(t), Delta(t)) at every stage time, each of shape (U, N): what
+    the derivative needs that depends on t alone.  ``t < onset`` of the scalar
+    code is ``not reached(onset)``."""
+    started = reached(ts, p.onset_s)
+    return gain_fault(p, ts, started), bias_fault(p, ts, started), disturbance(p, ts, noise)
 
 
 def plant_derivative(p: PlantArrays, terms, h_v: np.ndarray, x2: np.ndarray):
@@ -155,8 +205,9 @@ def plant_step(p: PlantArrays, t: float, x1: np.ndarray, x2: np.ndarray, v: np.n
                period: float, substeps: int, noise: np.ndarray):
     """RK4 over one control period with v held, as ``plant.plant_step``.
 
-    The time-only terms of all 3 * substeps stage times (the same floats the
-    scalar code forms) are computed in one broadcast call.
+    The time-only terms of the 3 * substeps stage times (the same floats the
+    scalar code forms; about a quarter of them coincide) are computed in one
+    broadcast call over the distinct ones.
     """
     h = period / substeps
     h_v = dead_zone(p, v)
@@ -164,11 +215,12 @@ def plant_step(p: PlantArrays, t: float, x1: np.ndarray, x2: np.ndarray, v: np.n
     for i in range(substeps):
         ti = t + i * h
         times += [ti, ti + 0.5 * h, ti + h]
-    gain, bias, dist = time_terms(p, np.array(times)[:, None], noise)
+    distinct = list(dict.fromkeys(times))
+    row = {x: j for j, x in enumerate(distinct)}
+    gain, bias, dist = time_terms(p, StageTimes.of(distinct), noise)
+    terms = [(gain[row[x]], bias[row[x]], dist[row[x]]) for x in times]
     for i in range(substeps):
-        at_start = (gain[3 * i], bias[3 * i], dist[3 * i])
-        at_mid = (gain[3 * i + 1], bias[3 * i + 1], dist[3 * i + 1])
-        at_end = (gain[3 * i + 2], bias[3 * i + 2], dist[3 * i + 2])
+        at_start, at_mid, at_end = terms[3 * i:3 * i + 3]
         k1a, k1b = plant_derivative(p, at_start, h_v, x2)
         k2a, k2b = plant_derivative(p, at_mid, h_v, x2 + 0.5 * h * k1b)
         k3a, k3b = plant_derivative(p, at_mid, h_v, x2 + 0.5 * h * k2b)

@@ -54,6 +54,7 @@ def test_bench_quick_json_has_every_figure(capsys):
     assert code == 0 and report["machine"]
     rows = {r["figure"]: r for r in report["rows"]}
     assert rows["PPAFTC float controller step"]["value"] > 0
-    ratio = next(r for name, r in rows.items() if name.startswith("speed-up of the vectorised sweep over solve_ivp"))
+    ratio = next(r for name, r in rows.items()
+                 if name.startswith("speed-up of the vectorised sweep over solve_ivp"))
     assert ratio["unit"] == "x" and math.isfinite(ratio["value"]) and ratio["value"] > 0
     assert any("fixed-point" in name for name in rows)
