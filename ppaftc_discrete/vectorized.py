@@ -192,12 +192,10 @@ def time_terms(p: PlantArrays, ts: StageTimes, noise: np.ndarray):
     return gain_fault(p, ts, started), bias_fault(p, ts, started), disturbance(p, ts, noise)
 
 
-def plant_derivative(p: PlantArrays, terms, h_v: np.ndarray, x2: np.ndarray):
-    """(x1', x2') for the held command whose dead-zone output is h_v."""
-    gain, bias, dist = terms
-    u = gain * h_v + bias
+def plant_derivative(p: PlantArrays, drive: np.ndarray, dist: np.ndarray, x2: np.ndarray):
+    """(x1', x2'); ``drive`` = k u for the held command at this stage time, ``dist`` = Delta(t)."""
     friction = p.coulomb_friction * np.tanh(p.coulomb_slope * x2)
-    torque = p.torque_constant * u - p.viscous_friction * x2 - friction + dist
+    torque = drive - p.viscous_friction * x2 - friction + dist
     return x2, torque / p.inertia
 
 
@@ -207,7 +205,9 @@ def plant_step(p: PlantArrays, t: float, x1: np.ndarray, x2: np.ndarray, v: np.n
 
     The time-only terms of the 3 * substeps stage times (the same floats the
     scalar code forms; about a quarter of them coincide) are computed in one
-    broadcast call over the distinct ones.
+    broadcast call over the distinct ones, and so is k u = k (B H(v) + Jb), which
+    with v held depends on the stage time alone (the scalar code forms the same
+    product, in the same order, inside each derivative call).
     """
     h = period / substeps
     h_v = dead_zone(p, v)
@@ -218,13 +218,14 @@ def plant_step(p: PlantArrays, t: float, x1: np.ndarray, x2: np.ndarray, v: np.n
     distinct = list(dict.fromkeys(times))
     row = {x: j for j, x in enumerate(distinct)}
     gain, bias, dist = time_terms(p, StageTimes.of(distinct), noise)
-    terms = [(gain[row[x]], bias[row[x]], dist[row[x]]) for x in times]
+    drive = p.torque_constant * (gain * h_v + bias)
+    terms = [(drive[row[x]], dist[row[x]]) for x in times]
     for i in range(substeps):
         at_start, at_mid, at_end = terms[3 * i:3 * i + 3]
-        k1a, k1b = plant_derivative(p, at_start, h_v, x2)
-        k2a, k2b = plant_derivative(p, at_mid, h_v, x2 + 0.5 * h * k1b)
-        k3a, k3b = plant_derivative(p, at_mid, h_v, x2 + 0.5 * h * k2b)
-        k4a, k4b = plant_derivative(p, at_end, h_v, x2 + h * k3b)
+        k1a, k1b = plant_derivative(p, *at_start, x2)
+        k2a, k2b = plant_derivative(p, *at_mid, x2 + 0.5 * h * k1b)
+        k3a, k3b = plant_derivative(p, *at_mid, x2 + 0.5 * h * k2b)
+        k4a, k4b = plant_derivative(p, *at_end, x2 + h * k3b)
         x1 = x1 + h * (k1a + 2.0 * k2a + 2.0 * k3a + k4a) / 6.0
         x2 = x2 + h * (k1b + 2.0 * k2b + 2.0 * k3b + k4b) / 6.0
     return x1, x2
