@@ -10,18 +10,22 @@ and is omitted).  Two laws share this code:
 
 * ``law="literal"``: equations (13), (24), (31)-(33), (50), (52), (55) with
   forward-Euler updates.  It diverges when sampled (docs/discrete-law.md).
-* ``law="discrete"``: the same equations with three sample-aware bounds, each
-  of which vanishes as the sample period h -> 0:
+* ``law="discrete"``: the same equations with five changes
+  (docs/discrete-law.md section 3).  Three depend on the sample period h and
+  vanish as h -> 0:
 
-  1. the start-up cancellation mu'/mu is capped at ``kappa_startup / h``;
-  2. the tanh width of the D1 term grows so that its slope in e stays below
+  1. the tanh width of the D1 term grows so that its slope in e stays below
      ``kappa_outer / h``;
-  3. the smoothing width eta of (52) grows so that the secant gain |v / z2|
+  2. the smoothing width eta of (52) grows so that the secant gain |v / z2|
      never exceeds ``kappa_inner / (h * b_nom)``: one sample never
-     over-corrects z2.
+     over-corrects z2;
+  3. Delta1 (the known part of alpha1') is a one-sample difference of alpha1
+     with y held, so it includes every bound exactly.
 
-  and Delta1 (the known part of alpha1') is a one-sample difference of alpha1
-  with y held, so it includes every bound exactly.
+  Two do not depend on h and define the continuous-time limit (mode
+  "continuous", integrated by ``continuous.py``): the start-up cancellation
+  mu'/mu is capped at ``startup_rate_max``, and each adaptive law's rate is
+  limited to ``adapt_rate_max``.
 
 The observer is driven by the controller's own command through a nominal gain
 ``input_gain_nominal`` (the actuator output u cannot be measured).
@@ -38,6 +42,7 @@ from .errors import ParameterError
 from .funnel import FunnelConfig, funnel, funnel_log_rate
 
 LAWS = ("discrete", "literal")
+MODES = ("literal", "discrete", "continuous")
 THETA_LAWS = ("corrected", "paper")
 
 
@@ -214,6 +219,17 @@ def _sech2(x: float) -> float:
     return 1.0 / (c * c)
 
 
+def _barrier(cfg: ControllerConfig, e: float, mu: float) -> tuple[float, float, float]:
+    """(e, z1, chi) with |z1| clamped to 1 - barrier_guard, so chi = 1/(1 - z1^2) stays finite
+    and positive even when a sample falls outside the funnel."""
+    z_lim = 1.0 - cfg.barrier_guard
+    z1 = mu * e
+    if z1 > z_lim or z1 < -z_lim:
+        z1 = math.copysign(z_lim, z1)
+        e = z1 / mu
+    return e, z1, 1.0 / (1.0 - z1 * z1)
+
+
 def _alpha1(cfg: ControllerConfig, e: float, mu: float, rate: float, D1: float,
             width: float, dyd: float) -> tuple[float, float, float, float]:
     """Virtual control (31) with phi1 = 0.
@@ -221,12 +237,7 @@ def _alpha1(cfg: ControllerConfig, e: float, mu: float, rate: float, D1: float,
     Returns (alpha1, d alpha1/d x1, s = z1 chi mu, tanh(s / width)).  The error
     is clamped so that |z1| <= 1 - barrier_guard before the barrier chi is formed.
     """
-    z_lim = 1.0 - cfg.barrier_guard
-    z1 = mu * e
-    if z1 > z_lim or z1 < -z_lim:
-        z1 = math.copysign(z_lim, z1)
-        e = z1 / mu
-    chi = 1.0 / (1.0 - z1 * z1)
+    e, z1, chi = _barrier(cfg, e, mu)
     s = mu * mu * e * chi
     th = math.tanh(s / width)
     alpha = -cfg.c1 * e * (1.0 - z1 * z1) - rate * e - th * D1 + dyd
@@ -237,25 +248,27 @@ def _alpha1(cfg: ControllerConfig, e: float, mu: float, rate: float, D1: float,
 
 
 def _literal_delta1(cfg: ControllerConfig, e: float, mu: float, dmu: float, ddmu: float,
-                    D1: float, D1_rate: float, dyd: float, ddyd: float) -> float:
-    """Known part Delta1 of alpha1' for the literal law, by the chain rule."""
+                    D1: float, D1_rate: float, dyd: float, ddyd: float,
+                    rate_capped: bool = False) -> float:
+    """Known part Delta1 of alpha1' in continuous time, by the chain rule.
+
+    With ``rate_capped`` the cancellation rate is the constant startup_rate_max,
+    so the mu and mu' derivatives of mu'/mu drop out.
+    """
     if mu <= 0.0:
         return ddyd
-    z_lim = 1.0 - cfg.barrier_guard
-    z1 = mu * e
-    if abs(z1) > z_lim:
-        z1 = math.copysign(z_lim, z1)
-        e = z1 / mu
-    one_minus = 1.0 - z1 * z1
-    chi = 1.0 / one_minus
+    e, z1, chi = _barrier(cfg, e, mu)
     s = mu * mu * e * chi
     sech2 = _sech2(s / cfg.m)
-    rate = dmu / mu
+    rate = cfg.startup_rate_max if rate_capped else dmu / mu
     ds_de = mu * mu * (1.0 + z1 * z1) * chi * chi
     ds_dmu = 2.0 * mu * e * chi * chi
     dA_de = -cfg.c1 * (1.0 - 3.0 * z1 * z1) - rate - D1 * sech2 * ds_de / cfg.m
-    dA_dmu = 2.0 * cfg.c1 * mu * e ** 3 + dmu * e / (mu * mu) - D1 * sech2 * ds_dmu / cfg.m
-    dA_ddmu = -e / mu
+    dA_dmu = 2.0 * cfg.c1 * mu * e ** 3 - D1 * sech2 * ds_dmu / cfg.m
+    dA_ddmu = 0.0
+    if not rate_capped:
+        dA_dmu += dmu * e / (mu * mu)
+        dA_ddmu = -e / mu
     dA_dD1 = -math.tanh(s / cfg.m)
     return dA_de * (-dyd) + dA_dmu * dmu + dA_ddmu * ddmu + dA_dD1 * D1_rate + ddyd
 
@@ -273,29 +286,36 @@ class LawOutput:
 
 
 def evaluate_law(cfg: ControllerConfig, t: float, y: float, ref: tuple[float, float, float],
-                 est: tuple[float, ...], *, discrete: bool, h: float,
+                 est: tuple[float, ...], *, mode: str, h: float,
                  prev: tuple[float, float, float] | None = None) -> LawOutput:
     """The control law at time t for estimates ``est`` (ordered as in LawOutput.rates).
 
-    ``discrete`` selects the sample-aware law for period h; ``prev`` holds the
-    previous sample's (D1_hat, y_d, y_d') for its Delta1, None at the first
-    sample.  With ``discrete=False`` this is the paper's continuous-time law,
-    used by both the literal step (forward Euler) and the solve_ivp reference;
-    h then only sets where mu'/mu is read at t = 0.
+    ``mode`` is one of MODES:
+
+    * ``"literal"``: the paper's continuous-time law; the sampled literal step
+      integrates it by forward Euler (h only sets where mu'/mu is read at t = 0);
+    * ``"discrete"``: the sample-aware law for period h; ``prev`` holds the
+      previous sample's (D1_hat, y_d, y_d') for its Delta1, None at the first sample;
+    * ``"continuous"``: the limit of "discrete" as h -> 0, i.e. the literal
+      law plus the two bounds that do not depend on h (start-up cap of mu'/mu,
+      rate limits of the adaptive laws).  The solve_ivp reference integrates it.
     """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}")
+    discrete = mode == "discrete"
+    bounded = mode != "literal"
     x1_hat, x2_hat, theta1_hat, theta2_hat, D1_hat, xi_hat, Xi_hat = est
     yd, dyd, ddyd = ref
     mu, dmu, ddmu = funnel(cfg.funnel, t)
     e = y - yd
 
     # Step 1: virtual control alpha1 and the D1 bound estimate (31), (33).
-    if discrete:
-        rate = min(funnel_log_rate(cfg.funnel, t), cfg.startup_rate_max)
-        width = max(cfg.m, h * D1_hat * mu * mu / cfg.kappa_outer)
-    else:
-        # mu'/mu is infinite at t = 0; the literal law reads it at the first sample time.
-        rate = funnel_log_rate(cfg.funnel, max(t, h))
-        width = cfg.m
+    # mu'/mu is infinite at t = 0; the literal law reads it at the first sample time.
+    rate = funnel_log_rate(cfg.funnel, max(t, h))
+    rate_capped = bounded and rate > cfg.startup_rate_max
+    if rate_capped:
+        rate = cfg.startup_rate_max
+    width = max(cfg.m, h * D1_hat * mu * mu / cfg.kappa_outer) if discrete else cfg.m
     alpha1, dalpha_dx1, s, th = _alpha1(cfg, e, mu, rate, D1_hat, width, dyd)
     D1_rate = cfg.gamma12 * s * th - cfg.sigma12 * cfg.gamma12 * D1_hat
 
@@ -311,7 +331,7 @@ def evaluate_law(cfg: ControllerConfig, t: float, y: float, ref: tuple[float, fl
             alpha_prev = _alpha1(cfg, y - prev_yd, mu_p, rate_p, prev_D1, width_p, prev_dyd)[0]
             delta1 = (alpha1 - alpha_prev) / h
     else:
-        delta1 = _literal_delta1(cfg, e, mu, dmu, ddmu, D1_hat, D1_rate, dyd, ddyd)
+        delta1 = _literal_delta1(cfg, e, mu, dmu, ddmu, D1_hat, D1_rate, dyd, ddyd, rate_capped)
 
     # Step 2: z2, beta (50), the smooth-sign law (52).
     phi_a = x2_hat
@@ -337,7 +357,7 @@ def evaluate_law(cfg: ControllerConfig, t: float, y: float, ref: tuple[float, fl
     theta_gain = 2.0 * cfg.gamma0 * cfg.p21 * innovation
     theta1_rate = theta_gain * phi_a - cfg.sigma0 * theta1_hat
     theta2_rate = theta_gain * phi_b - cfg.sigma0 * theta2_hat
-    if discrete:
+    if bounded:
         lim = cfg.adapt_rate_max
         D1_rate = _clamp(D1_rate, -lim, lim)
         xi_rate = _clamp(xi_rate, -lim, lim)
@@ -360,7 +380,7 @@ def controller_step(cfg: ControllerConfig, st: ControllerState, y: float,
     h = 1.0 / cfg.fs_hz
     est = (st.x1_hat, st.x2_hat, st.theta1_hat, st.theta2_hat, st.D1_hat, st.xi_hat, st.Xi_hat)
     prev = None if st.k == 0 else (st.prev_D1_hat, st.prev_yd, st.prev_dyd)
-    out = evaluate_law(cfg, st.k * h, y, ref, est, discrete=cfg.law == "discrete", h=h, prev=prev)
+    out = evaluate_law(cfg, st.k * h, y, ref, est, mode=cfg.law, h=h, prev=prev)
     r = out.rates
     tb = cfg.theta_bound
     nxt = ControllerState(
