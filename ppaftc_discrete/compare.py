@@ -40,6 +40,14 @@ def compare_controllers(scenario: Scenario, fs_hz: float, case: int | None = Non
     return out
 
 
+def comparison_figure(path: str | Path, fs_hz: float = 1000.0,
+                      duration_s: float | None = None) -> Path:
+    """Figure 5 of the paper (case 2), as ``ppaftc figures`` draws it."""
+    from .scenario import load_case
+    rows = compare_controllers(load_case(2), fs_hz, case=2, duration_s=duration_s)
+    return plot_comparison(rows, path, f"Fig. 5: PPAFTC and the baselines, case 2 ({fs_hz:g} Hz)")
+
+
 def format_table(rows: list[Comparison]) -> str:
     def fmt(x, spec):
         width = int(spec.split(".")[0])

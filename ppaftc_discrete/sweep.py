@@ -202,7 +202,7 @@ def max_relative_deviation(a: dict, b: dict) -> float:
     inf when one has a metric the other lacks, or they disagree on the funnel."""
     worst = 0.0
     for key in ("max_funnel_ratio", "settling_time_s", "steady_max_abs_error", "iae",
-                "peak_command", "rms_command"):
+                "peak_command", "rms_command", "steady_peak_command"):
         x, y = a[key], b[key]
         if x is None or y is None:
             if x is not y:

@@ -8,7 +8,8 @@ y_d(t)) stays a Python float and comes from the scalar modules, unchanged.
 
 This file restates, on arrays, the code of three scalar functions:
 
-* ``controller._alpha1``, ``controller.evaluate_law`` (``discrete=True`` only)
+* ``controller._barrier``, ``controller._alpha1``, ``controller.evaluate_law``
+  (``mode="discrete"`` only)
   and ``controller.controller_step``;
 * ``plant.dead_zone`` ... ``plant.plant_step``;
 * the loop of ``simulate.simulate`` and the figures of ``metrics.run_metrics``,
@@ -269,16 +270,21 @@ def _sech2(x: np.ndarray) -> np.ndarray:
     return np.where(big, 0.0, 1.0 / (c * c))
 
 
-def _alpha1(cfg: ControllerConfig, e: np.ndarray, mu: float, rate: float, D1: np.ndarray,
-            width: np.ndarray, dyd: float):
-    """Virtual control (31), as ``controller._alpha1``."""
+def _barrier(cfg: ControllerConfig, e: np.ndarray, mu: float):
+    """(e, z1, chi) with |z1| clamped to 1 - barrier_guard, as ``controller._barrier``."""
     z_lim = 1.0 - cfg.barrier_guard
     z1 = mu * e
     clamped = (z1 > z_lim) | (z1 < -z_lim)
     if clamped.any():
         z1 = np.where(clamped, np.copysign(z_lim, z1), z1)
         e = np.where(clamped, z1 / mu, e)
-    chi = 1.0 / (1.0 - z1 * z1)
+    return e, z1, 1.0 / (1.0 - z1 * z1)
+
+
+def _alpha1(cfg: ControllerConfig, e: np.ndarray, mu: float, rate: float, D1: np.ndarray,
+            width: np.ndarray, dyd: float):
+    """Virtual control (31), as ``controller._alpha1``."""
+    e, z1, chi = _barrier(cfg, e, mu)
     s = mu * mu * e * chi
     th = np.tanh(s / width)
     alpha = -cfg.c1 * e * (1.0 - z1 * z1) - rate * e - th * D1 + dyd
@@ -295,7 +301,9 @@ def evaluate_law(cfg: ControllerConfig, t: float, y: np.ndarray, ref: tuple[floa
     mu = funnel(cfg.funnel, t)[0]
     e = y - yd
 
-    rate = min(funnel_log_rate(cfg.funnel, t), cfg.startup_rate_max)
+    rate = funnel_log_rate(cfg.funnel, max(t, h))
+    if rate > cfg.startup_rate_max:
+        rate = cfg.startup_rate_max
     width = np.maximum(cfg.m, h * st.D1_hat * mu * mu / cfg.kappa_outer)
     alpha1, dalpha_dx1, s, th = _alpha1(cfg, e, mu, rate, st.D1_hat, width, dyd)
     D1_rate = cfg.gamma12 * s * th - cfg.sigma12 * cfg.gamma12 * st.D1_hat
@@ -376,6 +384,7 @@ class _Accumulators:
     steady_max: np.ndarray
     abs_error_sum: np.ndarray
     peak_v: np.ndarray
+    steady_peak_v: np.ndarray
     v2_sum: np.ndarray
     v_count: np.ndarray
     saturated: np.ndarray
@@ -385,7 +394,7 @@ class _Accumulators:
     def zeros(cls, n: int) -> "_Accumulators":
         z = np.zeros(n)
         return cls(z.copy(), np.ones(n, bool), z.copy(), z.copy(), z.copy(), z.copy(), z.copy(),
-                   np.zeros(n, np.int64), np.zeros(n, np.int64), np.full(n, math.nan))
+                   z.copy(), np.zeros(n, np.int64), np.zeros(n, np.int64), np.full(n, math.nan))
 
 
 @dataclass(frozen=True)
@@ -469,6 +478,8 @@ def _accumulate(acc: _Accumulators, alive: np.ndarray, t: float, e: np.ndarray, 
     acc.settling = np.where(alive & (ae > eps), t, acc.settling)
     if t >= STEADY_FROM_S:
         acc.steady_max = np.where(alive, np.fmax(acc.steady_max, ae), acc.steady_max)
+        acc.steady_peak_v = np.where(alive, np.fmax(acc.steady_peak_v, np.abs(v)),
+                                     acc.steady_peak_v)
     acc.abs_error_sum += np.where(alive & np.isfinite(e), ae, 0.0)
     fin = alive & np.isfinite(v)
     acc.peak_v = np.where(fin, np.fmax(acc.peak_v, np.abs(v)), acc.peak_v)
@@ -484,6 +495,7 @@ def _num(x: float) -> float | None:
 def _finish(acc: _Accumulators, h: float, n: int, duration_s: float, step_s: float) -> list[dict]:
     """Per-scenario dicts with the keys and meaning of ``metrics.run_metrics``."""
     out = []
+    steady = (n - 1) * h >= STEADY_FROM_S
     for i in range(len(acc.max_ratio)):
         diverged = not math.isnan(acc.diverged_at[i])
         completed = not diverged
@@ -493,10 +505,11 @@ def _finish(acc: _Accumulators, h: float, n: int, duration_s: float, step_s: flo
             "max_funnel_ratio": _num(acc.max_ratio[i]),
             "settling_time_s": float(acc.settling[i]) if completed else None,
             "steady_max_abs_error": (_num(acc.steady_max[i])
-                                     if completed and (n - 1) * h >= STEADY_FROM_S else None),
+                                     if completed and steady else None),
             "iae": _num(acc.abs_error_sum[i] * h),
             "peak_command": _num(acc.peak_v[i]) if count else None,
             "rms_command": _num(math.sqrt(acc.v2_sum[i] / count)) if count else None,
+            "steady_peak_command": _num(acc.steady_peak_v[i]) if completed and steady else None,
             "saturated_samples": int(acc.saturated[i]),
             "diverged_at_s": float(acc.diverged_at[i]) if diverged else None,
             "completed_s": float((n - 1) * h) if completed else float(acc.diverged_at[i]),

@@ -28,10 +28,14 @@ Y_TOL = 1e-7
 REL = 1e-6
 EXACT = ("inside_funnel", "saturated_samples", "diverged_at_s", "completed_s", "duration_s")
 CLOSE = ("max_funnel_ratio", "settling_time_s", "steady_max_abs_error", "iae", "peak_command",
-         "rms_command")
+         "rms_command", "steady_peak_command")
 
 
 def assert_same_metrics(a: dict, b: dict, rel: float = REL) -> None:
+    # a new metric must be added to the vectorised loop too (step_us is a timing;
+    # label and x0 are what simulate --json adds to each run)
+    extra = {"step_us", "label", "x0"}
+    assert set(a) - extra == set(b) - extra
     for key in EXACT:
         assert a[key] == b[key], key
     for key in CLOSE:
