@@ -56,6 +56,17 @@ def test_mpc_respects_its_input_constraint_at_every_step():
     assert st.qp_failures == 0
 
 
+def test_mpc_falls_back_to_the_clipped_unconstrained_optimum_when_osqp_fails():
+    """One OSQP iteration never converges: every step must still give a finite
+    command inside the box, and count the failure."""
+    cfg = mpc.MPCConfig(v_max=5.0, max_iter=1)
+    st = mpc.init(cfg, 1000.0)
+    for k in range(20):
+        v, st = mpc.step(cfg, st, 0.5, reference(ReferenceConfig(), k * 1e-3))
+        assert math.isfinite(v) and abs(v) <= cfg.v_max
+    assert st.qp_failures == 20
+
+
 def test_mpc_unconstrained_would_exceed_the_box():
     """Sanity of the previous test: the same start with a wide box asks for more than 5 V."""
     cfg = mpc.MPCConfig(v_max=1e4)

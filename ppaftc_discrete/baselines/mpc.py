@@ -53,12 +53,15 @@ class MPCConfig:
     b_nom: float = 0.36           # k psi / J
     v_max: float = 100.0          # V, the input constraint
     eps: float = 1e-7             # OSQP absolute and relative tolerance
+    max_iter: int = 4000          # OSQP iteration limit per solve (OSQP's default)
 
     def __post_init__(self) -> None:
         validate_positive(self, "mpc", ("q_position", "r_input", "omega_obs", "b_nom", "v_max",
                                         "eps"))
         if not isinstance(self.horizon, int) or isinstance(self.horizon, bool) or self.horizon < 1:
             raise ParameterError(f"mpc.horizon must be an integer >= 1, got {self.horizon!r}")
+        if not isinstance(self.max_iter, int) or isinstance(self.max_iter, bool) or self.max_iter < 1:
+            raise ParameterError(f"mpc.max_iter must be an integer >= 1, got {self.max_iter!r}")
         if self.q_speed < 0:
             raise ParameterError(f"mpc.q_speed must be >= 0, got {self.q_speed}")
 
@@ -129,7 +132,8 @@ def init(cfg: MPCConfig, fs_hz: float) -> MPCState:
     solver = osqp.OSQP()
     solver.setup(sp.csc_matrix(np.triu(plan.H)), np.zeros(n), sp.identity(n, format="csc"),
                  -cfg.v_max * np.ones(n), cfg.v_max * np.ones(n), verbose=False,
-                 warm_starting=True, polishing=False, eps_abs=cfg.eps, eps_rel=cfg.eps)
+                 warm_starting=True, polishing=False, eps_abs=cfg.eps, eps_rel=cfg.eps,
+                 max_iter=cfg.max_iter)
     return MPCState(plan, solver, None)
 
 
