@@ -69,8 +69,17 @@ def format_table(rows: list[Comparison]) -> str:
     return "\n".join(lines)
 
 
+def worst_run(row: Comparison) -> RunResult:
+    """The run of ``row`` with the largest mu|e| (a diverged run counts as worst)."""
+    def badness(r: RunResult) -> tuple:
+        ratio = r.metrics["max_funnel_ratio"]
+        return (r.metrics["diverged_at_s"] is not None, ratio if ratio is not None else float("inf"))
+    return max(row.results, key=badness)
+
+
 def plot_comparison(rows: list[Comparison], path: str | Path, title: str) -> Path:
-    """Output, error in the funnel (linear and log |e|) and command of each controller."""
+    """Output, error in the funnel (linear and log |e|) and command of each
+    controller, each in its worst run when the scenario has several."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -79,18 +88,21 @@ def plot_comparison(rows: list[Comparison], path: str | Path, title: str) -> Pat
     from .plotting import funnel_bound
 
     fig, axes = plt.subplots(4, 1, figsize=(9, 11), sharex=True)
-    trace0 = rows[0].results[0].trace
+    several = len(rows[0].results) > 1
+    shown = [(row, worst_run(row)) for row in rows]
+    trace0 = shown[0][1].trace
     axes[0].plot(trace0.t, trace0.yd, "k--", lw=0.8, label="y_d")
     bound = funnel_bound(trace0.mu, 1.0)
     for ax in axes[1:3]:
         ax.plot(trace0.t, bound, "k:", lw=0.9, label="funnel 1/mu")
     axes[1].plot(trace0.t, -bound, "k:", lw=0.9)
-    for row in rows:
-        tr = row.results[0].trace
-        axes[0].plot(tr.t, tr.y, lw=1.0, label=row.controller)
-        axes[1].plot(tr.t, tr.error, lw=0.9, label=row.controller)
-        axes[2].semilogy(tr.t, np.maximum(np.abs(tr.error), 1e-7), lw=0.8, label=row.controller)
-        axes[3].plot(tr.t, tr.v, lw=0.7, label=row.controller)
+    for row, run in shown:
+        tr = run.trace
+        label = f"{row.controller} ({run.spec.label})" if several else row.controller
+        axes[0].plot(tr.t, tr.y, lw=1.0, label=label)
+        axes[1].plot(tr.t, tr.error, lw=0.9, label=label)
+        axes[2].semilogy(tr.t, np.maximum(np.abs(tr.error), 1e-7), lw=0.8, label=label)
+        axes[3].plot(tr.t, tr.v, lw=0.7, label=label)
     axes[0].set_ylabel("y [rad]")
     axes[1].set_ylabel("e [rad]")
     axes[1].set_ylim(-0.6, 0.6)
@@ -98,7 +110,8 @@ def plot_comparison(rows: list[Comparison], path: str | Path, title: str) -> Pat
     axes[2].set_ylim(1e-6, 2.0)
     axes[3].set_ylabel("v [V]")
     late = trace0.t >= 0.1
-    peak = max(float(np.nanmax(np.abs(r.results[0].trace.v[late]))) for r in rows) if late.any() else 1.0
+    peak = max(float(np.nanmax(np.abs(run.trace.v[run.trace.t >= 0.1])))
+               for _, run in shown) if late.any() else 1.0
     axes[3].set_ylim(-1.1 * peak, 1.1 * peak)
     axes[3].text(0.01, 0.95, "axis scaled to t >= 0.1 s; PPAFTC's start-up transient is larger",
                  transform=axes[3].transAxes, fontsize=7, va="top")

@@ -24,9 +24,10 @@ def test_compare_case2_json_returns_five_controllers_with_finite_metrics(capsys)
         assert r["case"] == 2 and r["fs_hz"] == 1000.0 and not r["diverged"]
 
 
-def test_compare_table_and_plot(capsys, tmp_path):
+@pytest.mark.parametrize("case", ["2", "1"])   # case 1 has two runs: the worst is plotted
+def test_compare_table_and_plot(capsys, tmp_path, case):
     plot = tmp_path / "cmp.png"
-    code = main(["compare", "--case", "2", "--duration", "0.5", "--plot", str(plot)])
+    code = main(["compare", "--case", case, "--duration", "0.5", "--plot", str(plot)])
     out = capsys.readouterr().out
     assert code == 0
     for name in ("ppaftc", "nussbaum", "pid", "mpc", "smc", "settle s", "IAE", "inside"):
