@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from .arithmetic import ARITHMETICS
-from .cli import (EXIT_OK, EXIT_VIOLATION, _progress_bar, add_scenario_arguments,
+from .cli import (EXIT_OK, EXIT_VIOLATION, UsageError, _progress_bar, add_scenario_arguments,
                   load_selected_scenario, positive_float, writable_file)
 
 
@@ -58,6 +58,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from .arithmetic import get_arithmetic
     from .sweep import plot_sweep, sweep
     arithmetic = get_arithmetic(args.arith)
+    try:  # before the long run, so that its results are never lost to a bad --out
+        args.out.mkdir(parents=True, exist_ok=True)
+        probe = args.out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(f"cannot write the worst cases to {args.out}: {exc.strerror or exc}")
     report, metrics = with_progress(
         args, f"sweep {args.n} scenarios at {args.fs:g} Hz",
         lambda update: sweep(args.n, args.fs, args.seed, args.duration, arithmetic,
