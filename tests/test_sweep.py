@@ -143,7 +143,6 @@ def test_bad_sweep_input_gives_one_line_and_exit_2(capsys, argv, fragment):
 
 
 def test_fixed_arithmetic_without_the_firmware_model_is_one_line(capsys):
-    pytest.importorskip("ppaftc_discrete")  # always present; the check below decides
     try:
         import firmware_model  # noqa: F401
     except ImportError:

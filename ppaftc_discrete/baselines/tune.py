@@ -16,7 +16,6 @@ parameters are the paper's.
 """
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import math
