@@ -118,6 +118,19 @@ class PlantConfig:
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
 
 
+def actuator_gain_lower_bound(motor: MotorConfig, gain_min: float, slope_min: float) -> float:
+    """a0 = inf (k/J) B psi: the weakest input gain of a fault envelope.
+
+    The controller's observer assumes the input gain ``input_gain_nominal``;
+    the loop keeps its funnel when that does not exceed the weakest actual
+    gain by much (docs/discrete-law.md section 6), so a0 is the value to use
+    for an envelope with weak actuators.
+    """
+    if not (0 < gain_min and 0 < slope_min):
+        raise ParameterError("gain_min and slope_min must be positive")
+    return motor.torque_constant / motor.inertia * gain_min * slope_min
+
+
 def dead_zone(cfg: DeadZoneConfig, v: float) -> float:
     """H(v): zero between the break points, slope psi outside them."""
     if v >= cfg.b_left:

@@ -7,17 +7,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model import FIXED
-from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.metrics import run_metrics
 from ppaftc_discrete.reference import ReferenceConfig
 from ppaftc_discrete.simulate import simulate
-from test_closed_loop_properties import plants, unit
+from test_closed_loop_properties import envelope_controller, plants, unit
 
 
 @settings(max_examples=max(4, settings.default.max_examples // 3))
 @given(x1=unit, x2=unit, plant=plants(), fs=st.sampled_from([1000.0, 10000.0]))
 def test_fixed_point_closed_loop_stays_inside_the_funnel(x1, x2, plant, fs):
-    ctrl = ControllerConfig(fs_hz=fs)
+    ctrl = envelope_controller(fs)
     trace = simulate(ctrl, plant, ReferenceConfig(), (x1, x2), duration_s=6.0, arithmetic=FIXED)
     m = run_metrics(trace, ctrl.funnel.epsilon, 6.0)
     assert m["inside_funnel"], (m["max_funnel_ratio"], x1, x2, plant)
