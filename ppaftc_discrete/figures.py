@@ -133,13 +133,13 @@ def make_figures(out: str | Path, fs_hz: float = 1000.0, show_progress: bool = T
         bar.update(done + len(scenarios[c].runs) - bar.n)
     bar.close()
     paths = [draw(results[case], out, fs_hz) for _, (case, draw) in sorted(FIGURES.items())]
-    comparison = _comparison_figure(out, fs_hz)
+    comparison = _comparison_figure(out, fs_hz, duration_s)
     if comparison is not None:
         paths.insert(2, comparison)
     return paths
 
 
-def _comparison_figure(out: Path, fs_hz: float) -> Path | None:
+def _comparison_figure(out: Path, fs_hz: float, duration_s: float | None) -> Path | None:
     """Figure 5 needs the baseline controllers; drawn only where they are installed."""
     try:
         from .compare import comparison_figure
@@ -147,4 +147,4 @@ def _comparison_figure(out: Path, fs_hz: float) -> Path | None:
         print("figures: Figure 5 (case 2) needs the baseline controllers, which this "
               "installation lacks; skipped", file=sys.stderr)
         return None
-    return comparison_figure(out / "fig5_comparison.png", fs_hz)
+    return comparison_figure(out / "fig5_comparison.png", fs_hz, duration_s)
