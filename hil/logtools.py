@@ -64,8 +64,8 @@ def _with_gaps(k: np.ndarray, values: np.ndarray):
 
 
 def plot_log(log: Path, out: Path, dbc: Path | None = None, fs_hz: float = 1000.0) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
+    from ppaftc_discrete.plotting import save_figure  # selects the non-interactive backend
+
     import matplotlib.pyplot as plt
     series = log_series(log, dbc)
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
@@ -86,8 +86,4 @@ def plot_log(log: Path, out: Path, dbc: Path | None = None, fs_hz: float = 1000.
     for bound in (-1.0, 1.0):
         axes[2].axhline(bound, color="k", ls="--", lw=0.6)
     axes[2].set_xlabel(f"sample time k / fs [s] (fs = {fs_hz:g} Hz)")
-    fig.suptitle(f"CAN log {Path(log).name}", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return Path(out)
+    return save_figure(fig, out, f"CAN log {Path(log).name}", dpi=120)

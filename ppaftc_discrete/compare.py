@@ -85,7 +85,7 @@ def plot_comparison(rows: list[Comparison], path: str | Path, title: str) -> Pat
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from .plotting import funnel_bound
+    from .plotting import funnel_bound, save_figure
 
     fig, axes = plt.subplots(4, 1, figsize=(9, 11), sharex=True)
     several = len(rows[0].results) > 1
@@ -119,9 +119,4 @@ def plot_comparison(rows: list[Comparison], path: str | Path, title: str) -> Pat
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right", ncol=3)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, title)

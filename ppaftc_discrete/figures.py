@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .plotting import funnel_bound  # noqa: E402
+from .plotting import funnel_bound, save_figure  # noqa: E402
 from .runner import RunResult, run_scenario  # noqa: E402
 from .scenario import load_case  # noqa: E402
 
@@ -47,11 +47,7 @@ def _output_panel(ax, results: list[RunResult], t_max: float | None = None) -> N
 
 
 def _save(fig, out: Path, name: str) -> Path:
-    fig.tight_layout()
-    path = out / name
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / name)
 
 
 def fig3_observer(results, out, fs):

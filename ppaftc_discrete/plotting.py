@@ -10,6 +10,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def save_figure(fig, path: str | Path, title: str | None = None, dpi: int = 110) -> Path:
+    """Title, tight layout, write, close: every figure of the project ends here."""
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def funnel_bound(mu: np.ndarray, cap: float) -> np.ndarray:
     """1/mu, capped for display (it is infinite at t = 0)."""
     with np.errstate(divide="ignore"):
@@ -49,9 +60,4 @@ def plot_runs(results, path: str | Path, title: str) -> Path:
     axes[2].grid(alpha=0.3)
     axes[2].text(0.01, 0.95, "axis scaled to t >= 0.1 s; the start-up transient is larger",
                  transform=axes[2].transAxes, fontsize=7, va="top")
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, title)

@@ -284,8 +284,8 @@ def sweep(n: int, fs_hz: float, seed: int, duration_s: float, arithmetic: Arithm
 
 def plot_sweep(metrics: list[dict], path: str | Path, title: str) -> Path:
     """Histograms of the settling time and of max mu|e| (1 = the funnel's edge)."""
-    import matplotlib
-    matplotlib.use("Agg")
+    from .plotting import save_figure  # selects the non-interactive backend
+
     import matplotlib.pyplot as plt
     settle = [m["settling_time_s"] for m in metrics if m["settling_time_s"] is not None]
     ratio = [m["max_funnel_ratio"] for m in metrics if m["max_funnel_ratio"] is not None]
@@ -299,9 +299,4 @@ def plot_sweep(metrics: list[dict], path: str | Path, title: str) -> Path:
     axes[1].legend(fontsize=8)
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, title)
