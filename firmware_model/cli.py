@@ -5,8 +5,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from ppaftc_discrete.cli import (EXIT_OK, UsageError, _progress_bar, load_selected_scenario,
-                                 positive_float)
+from ppaftc_discrete.cli import (EXIT_OK, UsageError, _progress_bar, add_fs_argument,
+                                 load_selected_scenario, positive_float)
 from ppaftc_discrete.controller import ControllerConfig
 
 
@@ -29,8 +29,7 @@ def register(subparsers) -> None:
         epilog="Example: ppaftc export --out build/fw --fs 1000 --case 1")
     p.add_argument("--out", type=output_dir, required=True, metavar="DIR",
                    help="output directory (created if missing)")
-    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
-                   help="controller sample rate in Hz (default 1000)")
+    add_fs_argument(p)
     src = p.add_mutually_exclusive_group()
     src.add_argument("--case", type=int, metavar="N",
                      help="one of the paper's cases 1-7: its controller and golden vectors")

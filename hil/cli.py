@@ -10,7 +10,7 @@ from pathlib import Path
 import can
 
 from ppaftc_discrete.arithmetic import ARITHMETICS
-from ppaftc_discrete.cli import (EXIT_OK, EXIT_USAGE, add_scenario_arguments,
+from ppaftc_discrete.cli import (EXIT_OK, EXIT_USAGE, add_fs_argument, add_scenario_arguments,
                                  load_selected_scenario, positive_float, writable_file)
 from ppaftc_discrete.controller import LAWS
 from ppaftc_discrete.errors import ParameterError
@@ -83,8 +83,7 @@ def add_fault_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """What the launcher and both nodes share: rate, watchdog, priority, bus, faults."""
-    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
-                   help="sample rate in Hz (default 1000)")
+    add_fs_argument(p, "sample rate in Hz (default 1000)")
     p.add_argument("--watchdog", type=positive_int, default=20, metavar="N",
                    help="periods without a valid command before the emulator drives zero "
                         "(default 20)")
@@ -288,7 +287,6 @@ def register(subparsers) -> None:
                        description="Plot the position, the command and the telemetry of a log.")
     p.add_argument("log", type=existing_file, metavar="LOG")
     p.add_argument("--out", type=writable_file, metavar="FILE", help="image (default LOG.png)")
-    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
-                   help="sample rate, to put the sequence numbers on a time axis")
+    add_fs_argument(p, "sample rate, to put the sequence numbers on a time axis")
     p.add_argument("--dbc", type=Path, help="DBC file (default: the bundled one)")
     p.set_defaults(handler=cmd_plot)

@@ -57,6 +57,14 @@ def writable_file(text: str) -> Path:
     return path
 
 
+DEFAULT_FS_HZ = 1000.0
+
+
+def add_fs_argument(p, help: str = "controller sample rate in Hz (default 1000)") -> None:
+    """--fs HZ, the sample rate option every command shares."""
+    p.add_argument("--fs", type=positive_float, default=DEFAULT_FS_HZ, metavar="HZ", help=help)
+
+
 def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     """--case N | --scenario FILE, shared by every command that runs a scenario."""
     src = p.add_mutually_exclusive_group(required=True)
@@ -156,8 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "Multi-run cases report the worst run first, then each run.",
         epilog="Example: ppaftc simulate --case 1 --fs 1000 --json")
     add_scenario_arguments(p)
-    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
-                   help="controller sample rate in Hz (default 1000)")
+    add_fs_argument(p)
     p.add_argument("--x0", type=float_pair, metavar="X1,X2",
                    help="initial plant state (angle rad, speed rad/s) for every run")
     p.add_argument("--law", choices=LAWS, default="discrete",
@@ -181,8 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulate the paper's cases and write Figures 3-10 as PNG files.")
     p.add_argument("--out", type=Path, default=Path("docs/figures"), metavar="DIR",
                    help="output directory (created if missing; default docs/figures)")
-    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
-                   help="controller sample rate in Hz (default 1000)")
+    add_fs_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_figures)
 

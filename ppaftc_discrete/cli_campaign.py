@@ -7,8 +7,8 @@ import sys
 from pathlib import Path
 
 from .arithmetic import ARITHMETICS
-from .cli import (EXIT_OK, EXIT_VIOLATION, UsageError, _progress_bar, add_scenario_arguments,
-                  load_selected_scenario, positive_float, writable_file)
+from .cli import (EXIT_OK, EXIT_VIOLATION, UsageError, _progress_bar, add_fs_argument,
+                  add_scenario_arguments, load_selected_scenario, positive_float, writable_file)
 
 
 def positive_int(text: str) -> int:
@@ -120,8 +120,7 @@ def register(sub) -> None:
         epilog="Example: ppaftc compare --case 2 --plot fig5.png.  Exit codes: 0 done (whichever "
                "controller left the funnel), 2 bad input.")
     add_scenario_arguments(p)
-    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
-                   help="sample rate of every controller in Hz (default 1000)")
+    add_fs_argument(p, "sample rate of every controller in Hz (default 1000)")
     p.add_argument("--duration", type=positive_float, metavar="S",
                    help="simulated time in seconds (default: the scenario's)")
     p.add_argument("--json", action="store_true",
@@ -146,8 +145,7 @@ def register(sub) -> None:
                "violation, 1 some scenario left the funnel or diverged, 2 bad input.")
     p.add_argument("--n", type=positive_int, required=True, metavar="N",
                    help="number of random scenarios")
-    p.add_argument("--fs", type=positive_float, default=1000.0, metavar="HZ",
-                   help="controller sample rate in Hz (default 1000)")
+    add_fs_argument(p)
     p.add_argument("--arith", choices=ARITHMETICS, default="float",
                    help="'float' (default, vectorised) or 'fixed' (one by one)")
     p.add_argument("--seed", type=int, default=1, metavar="S",
