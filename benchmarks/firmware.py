@@ -2,6 +2,10 @@
 
     python -m benchmarks.firmware [--steps N]
 
+Every figure is given for the ideal drive of the paper and for the physical
+drive of docs/drive.md (24 V limit, 4096-count encoder, one-sample delay),
+whose kernel is built with the drive law.
+
 1. The x86-64 build of the exported kernel (gcc -O2) runs N steps of case 1
    (1 kHz, golden inputs) under ``valgrind --tool=callgrind
    --toggle-collect=ppaftc_step``: instructions counted inside ppaftc_step
@@ -17,7 +21,7 @@ per ppaftc_step counted in QEMU (-icount, SysTick), the executed multiplies
 and a cycle estimate from a QEMU execution trace of the first --trace-steps
 steps (the model is in firmware_model/qemu.py), and .text at -O2 and -Os.
 With --validate: every golden step of the seven cases at 1 kHz and of case 1
-at 10 kHz, replayed on both emulated cores; the mismatching words of each run
+at 10 kHz, ideal and with the physical drive, replayed on both emulated cores; the mismatching words of each run
 (exit status 1 if any).
 
 A figure whose tool is missing is reported as such.  Benchmarks only print;
@@ -31,6 +35,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from firmware_model import qemu
@@ -38,7 +43,17 @@ from firmware_model.ckernel import ARM_FLAGS, CFLAGS, host_compiler
 from firmware_model.export import golden_rows, write_controller_files
 from firmware_model.ckernel import fixed_init, fixed_step
 from ppaftc_discrete.controller import controller_init, controller_step
+from ppaftc_discrete.drive import DriveConfig, controller_fields
 from ppaftc_discrete.scenario import load_case
+
+# the drive of the issue's goals; (name, drive overrides) of the measured variants
+PHYSICAL_DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
+DRIVES = (("ideal drive", {}), ("physical drive", PHYSICAL_DRIVE))
+
+
+def drive_flags(overrides: dict) -> list[str]:
+    return [arg for name, value in overrides.items()
+            for arg in (f"--{name.replace('_', '-')}", f"{value:g}")]
 
 DRIVER = r"""
 #include <stdio.h>
@@ -105,10 +120,12 @@ def python_step_us(cfg, rows) -> tuple[float, float]:
     return run(fixed_init, fixed_step), run(controller_init, controller_step)
 
 
-def measure(steps: int) -> dict:
-    """Every figure of this benchmark for the first ``steps`` steps of case 1 at 1 kHz."""
+def measure(steps: int, drive: dict) -> dict:
+    """Every figure of this benchmark for the first ``steps`` steps of case 1 at 1 kHz
+    with the drive overrides ``drive``."""
     spec = load_case(1).runs[0]
-    cfg = spec.controller(1000.0)
+    spec = replace(spec, drive=DriveConfig(**drive))
+    cfg = spec.controller(1000.0, **controller_fields(spec.drive))
     rows = golden_rows(cfg, spec, (steps - 1) / 1000.0)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -122,14 +139,17 @@ def measure(steps: int) -> dict:
 
 def collect(quick: bool = False) -> list[tuple[str, float | None, str]]:
     """Rows for ``python -m benchmarks``: (figure, value, unit)."""
-    m = measure(500 if quick else 5000)
-    arm = m["arm"] or {}
-    return [("C kernel, x86-64 instructions per ppaftc_step (callgrind)", m["instructions_per_step"],
-             "instructions"),
-            ("C kernel, Cortex-M4 .text", arm.get("text"), "bytes"),
-            ("C kernel, Cortex-M4 .rodata (tables)", arm.get("rodata"), "bytes"),
-            ("Python fixed-point step / float step", m["python_fixed_us"] / m["python_float_us"], "x"),
-            *cortex_m_rows(cortex_m_figures(201 if quick else 2001, 100))]
+    rows = []
+    for label, drive in DRIVES:
+        m = measure(500 if quick else 5000, drive)
+        arm = m["arm"] or {}
+        rows += [(f"C kernel, x86-64 instructions per ppaftc_step (callgrind), {label}",
+                  m["instructions_per_step"], "instructions"),
+                 (f"C kernel, Cortex-M4 .text, {label}", arm.get("text"), "bytes"),
+                 (f"Python fixed-point step / float step, {label}",
+                  m["python_fixed_us"] / m["python_float_us"], "x")]
+    rows.append(("C kernel, Cortex-M4 .rodata (tables)", arm.get("rodata"), "bytes"))
+    return [*rows, *cortex_m_rows(cortex_m_figures(201 if quick else 2001, 100))]
 
 
 def cortex_m_rows(figures: dict | None) -> list[tuple[str, float | None, str]]:
@@ -146,9 +166,10 @@ def cortex_m_rows(figures: dict | None) -> list[tuple[str, float | None, str]]:
     return rows
 
 
-def export_case(out: Path, case: int, fs_hz: float, golden_s: float | None) -> list[Path]:
-    """``ppaftc export --target cortex-m4`` of one case (golden_s None: its whole duration);
-    the run directories."""
+def export_case(out: Path, case: int, fs_hz: float, golden_s: float | None,
+                drive: dict | None = None) -> list[Path]:
+    """``ppaftc export --target cortex-m4`` of one case (golden_s None: its whole duration)
+    with the drive overrides ``drive``; the run directories."""
     from contextlib import redirect_stdout
     from io import StringIO
 
@@ -157,6 +178,7 @@ def export_case(out: Path, case: int, fs_hz: float, golden_s: float | None) -> l
             "--target", "cortex-m4", "--no-progress"]
     if golden_s is not None:
         argv += ["--golden-duration", f"{golden_s:g}"]
+    argv += drive_flags(drive or {})
     with redirect_stdout(StringIO()):
         if ppaftc(argv) != 0:
             raise RuntimeError(f"ppaftc {' '.join(argv)} failed")
@@ -166,13 +188,13 @@ def export_case(out: Path, case: int, fs_hz: float, golden_s: float | None) -> l
 MULTIPLIES = ("umull", "smull", "umlal", "smlal", "mul", "mla")
 
 
-def cortex_m_figures(steps: int, trace_steps: int) -> dict | None:
+def cortex_m_figures(steps: int, trace_steps: int, drive: dict | None = None) -> dict | None:
     """QEMU figures of case 1 at 1 kHz on both cores (None without the tools)."""
     if qemu.missing_tools() is not None:
         return None
     figures = {}
     with tempfile.TemporaryDirectory() as tmp:
-        run_dir = export_case(Path(tmp), 1, 1000.0, (steps - 1) / 1000.0)[0]
+        run_dir = export_case(Path(tmp), 1, 1000.0, (steps - 1) / 1000.0, drive)[0]
         rows = (run_dir / "golden_vectors.csv").read_text().splitlines(keepends=True)
         short = run_dir / "trace_prefix.csv"
         short.write_text("".join(rows[:trace_steps + 1]))
@@ -219,7 +241,8 @@ def print_cortex_m(figures: dict | None) -> None:
               f"of the call); per step {mults}")
 
 
-VALIDATION = [(case, 1000.0) for case in range(1, 8)] + [(1, 10000.0)]
+VALIDATION = [(case, fs, drive) for _, drive in DRIVES
+              for case, fs in [(c, 1000.0) for c in range(1, 8)] + [(1, 10000.0)]]
 
 
 def validate() -> int:
@@ -229,10 +252,10 @@ def validate() -> int:
         print("Cortex-M in QEMU:", missing)
         return 1
     total_steps = total_wrong = 0
-    for case, fs in VALIDATION:
+    for case, fs, drive in VALIDATION:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            run_dirs = export_case(Path(tmp), case, fs, None)
+            run_dirs = export_case(Path(tmp), case, fs, None, drive)
             export_s = time.perf_counter() - t0
             for run_dir in run_dirs:
                 for target in sorted(qemu.TARGETS):
@@ -241,7 +264,8 @@ def validate() -> int:
                     ok = r.exit_status == 0 and r.mismatching_words == 0
                     total_steps += r.steps or 0
                     total_wrong += r.mismatching_words if r.mismatching_words is not None else 1
-                    print(f"case {case} {fs:g} Hz {run_dir.name} {target}: {r.steps} steps, "
+                    print(f"case {case} {fs:g} Hz {' '.join(drive_flags(drive)) or 'ideal'} "
+                          f"{run_dir.name} {target}: {r.steps} steps, "
                           f"{r.mismatching_words} mismatching words, "
                           f"{r.instructions_per_step:.1f} instructions per step, exit "
                           f"{r.exit_status} ({'ok' if ok else 'FAILED'}; QEMU "
@@ -265,20 +289,23 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.validate:
         return validate()
-    m = measure(args.steps)
-    n = m["steps"]
-    ins = m["instructions_per_step"]
-    print("x86-64 callgrind:", "valgrind or gcc missing" if ins is None
-          else f"{ins:.0f} instructions per step (mean over {n} steps)")
-    arm = m["arm"]
-    print("Cortex-M4 object:", "arm-none-eabi-gcc missing" if arm is None else
-          f".text {arm['text']} bytes, .rodata {arm['rodata']} bytes (tanh, reciprocal and rsqrt "
-          f"tables), " + ("no warnings" if not arm["warnings"] else "WARNINGS: " + arm["warnings"]))
-    fixed_us, float_us = m["python_fixed_us"], m["python_float_us"]
-    print(f"Python step: fixed {fixed_us:.1f} us/step, float {float_us:.1f} us/step, "
-          f"ratio {fixed_us / float_us:.2f}")
-    if args.cortex_m:
-        print_cortex_m(cortex_m_figures(args.steps, min(args.trace_steps, args.steps)))
+    for label, drive in DRIVES:
+        print(f"== {label} {' '.join(drive_flags(drive))}".rstrip())
+        m = measure(args.steps, drive)
+        n = m["steps"]
+        ins = m["instructions_per_step"]
+        print("x86-64 callgrind:", "valgrind or gcc missing" if ins is None
+              else f"{ins:.0f} instructions per step (mean over {n} steps)")
+        arm = m["arm"]
+        print("Cortex-M4 object:", "arm-none-eabi-gcc missing" if arm is None else
+              f".text {arm['text']} bytes, .rodata {arm['rodata']} bytes (tanh, reciprocal and "
+              f"rsqrt tables), " + ("no warnings" if not arm["warnings"]
+                                    else "WARNINGS: " + arm["warnings"]))
+        fixed_us, float_us = m["python_fixed_us"], m["python_float_us"]
+        print(f"Python step: fixed {fixed_us:.1f} us/step, float {float_us:.1f} us/step, "
+              f"ratio {fixed_us / float_us:.2f}")
+        if args.cortex_m:
+            print_cortex_m(cortex_m_figures(args.steps, min(args.trace_steps, args.steps), drive))
     return 0
 
 

@@ -201,7 +201,7 @@ def fixed_telemetry(st: FixedState) -> Telemetry:
                      c.theta1_hat / 2.0 ** F["theta"], c.theta2_hat / 2.0 ** F["theta"],
                      c.D1_hat / 2.0 ** F["theta"], c.xi_hat / 2.0 ** F["xi"],
                      c.Xi_hat / 2.0 ** F["theta"], c.z1 / 2.0 ** F["y"],
-                     c.z2 / 2.0 ** F["x2"], bool(c.saturated))
+                     c.z2 / 2.0 ** F["x2"], bool(c.saturated), c.omega / 2.0 ** F["y"])
 
 
 def fixed_batch_init(cfg: ControllerConfig, n: int) -> FixedBatch:

@@ -2,14 +2,17 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
-from ppaftc_discrete.cliargs import (EXIT_OK, UsageError, add_command, add_duration_argument,
-                                     add_fs_argument, add_no_progress_argument,
+from ppaftc_discrete.cliargs import (EXIT_OK, UsageError, add_command, add_drive_arguments,
+                                     add_duration_argument, add_fs_argument,
+                                     add_no_progress_argument, drive_overrides,
                                      add_out_dir_argument, add_scenario_arguments,
                                      checked_duration, load_selected_scenario, make_output_dir,
                                      progress_bar, show_progress)
 from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.drive import DriveConfig, controller_fields
 
 
 DESCRIPTION = """
@@ -19,7 +22,10 @@ same as JSON, the C99 reference kernel (ppaftc_kernel.h/.c: ppaftc_init /
 ppaftc_step, int32/int64 only) and, with --case or --scenario, golden vectors
 (every step's integer inputs, output and state) for each run, one
 sub-directory per run; with --target, a bare-metal harness that replays them
-in QEMU.  See docs/porting.md.
+in QEMU.  The drive flags (or the scenario's [drive] table) build the
+kernel's drive law: the voltage limit, the encoder's half-count centring and
+gain bounds, and the delay line; the golden vectors then run with that drive.
+See docs/porting.md.
 """
 
 
@@ -39,6 +45,7 @@ def register(subparsers) -> None:
                    help="also write a bare-metal harness for this core and run_qemu.sh, which "
                         "builds it with arm-none-eabi-gcc and replays the golden vectors in "
                         "qemu-system-arm (mps2-an386 / mps2-an385)")
+    add_drive_arguments(p)
 
 
 def write_run_files(run_dir: Path, cfg: ControllerConfig, target: str | None) -> list[Path]:
@@ -53,19 +60,23 @@ def write_run_files(run_dir: Path, cfg: ControllerConfig, target: str | None) ->
 
 def cmd_export(args: argparse.Namespace) -> int:
     from .export import GOLDEN_NAME, golden_rows, write_golden
+    overrides = drive_overrides(args)
     if args.case is None and args.scenario is None:
-        cfg = checked_coefficients(ControllerConfig(fs_hz=args.fs))
+        cfg = checked_coefficients(ControllerConfig(
+            fs_hz=args.fs, **controller_fields(DriveConfig(**overrides))))
         make_output_dir(args.out)
         for path in write_run_files(args.out, cfg, args.target):
             print(path)
         return EXIT_OK
     scenario = load_selected_scenario(args)
     duration = checked_duration(args.golden_duration, scenario, args.fs, "--golden-duration")
-    configs = [checked_coefficients(spec.controller(args.fs)) for spec in scenario.runs]
+    specs = [replace(spec, drive=replace(spec.drive, **overrides)) for spec in scenario.runs]
+    configs = [checked_coefficients(spec.controller(args.fs, **controller_fields(spec.drive)))
+               for spec in specs]
     make_output_dir(args.out)
     show = show_progress(args)
-    n = len(scenario.runs)
-    for i, (spec, cfg) in enumerate(zip(scenario.runs, configs), start=1):
+    n = len(specs)
+    for i, (spec, cfg) in enumerate(zip(specs, configs), start=1):
         run_dir = args.out / f"run{i}"
         for path in write_run_files(run_dir, cfg, args.target):
             print(path)

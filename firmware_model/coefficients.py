@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.errors import ParameterError
 
+from .layout import DELAY_SLOTS
 from .qmath import INT32_MAX, tanh_table
 
 # name -> (fraction bits, what it is).  Word length is 32 for every signal.
@@ -38,10 +39,6 @@ SIGNAL_FORMATS: dict[str, tuple[int, str]] = {
 }
 F = {name: frac for name, (frac, _) in SIGNAL_FORMATS.items()}
 MAX_COEF_FRAC = 50
-# ControllerConfig fields of the physical-drive law and their ideal-drive values
-DRIVE_LAW_FIELDS = {"output_limit": None, "pwm_lsb": 0.0, "encoder_count_rad": 0.0,
-                    "delay_samples": 0, "inner_gain_max": None, "outer_slope_max": None, "error_deadband": 0.0,
-                    "innovation_deadband": 0.0, "encoder_interpolation": False}
 
 
 def q_label(frac: int, word: int = 32) -> str:
@@ -93,6 +90,8 @@ class FixedCoefficients:
     tanh: tuple[int, ...]
     funnel_form: str            # "rational" or "polynomial"
     funnel_p: int
+    # compile-time switches of the kernel's drive law: (name, integer value, what)
+    flags: tuple[tuple[str, int, str], ...] = ()
     q: dict = field(init=False, repr=False, compare=False)   # name -> integer
     f: dict = field(init=False, repr=False, compare=False)   # name -> fraction bits
 
@@ -113,15 +112,12 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     """Integer constants of the fixed-point controller for ``cfg`` (validated)."""
     if cfg.law != "discrete":
         raise ParameterError("the fixed-point controller implements the discrete law only")
-    # The kernel has a plain clamp of v but none of the physical-drive law (funnel
-    # widening, anti-windup, encoder, delay, gain bounds): refuse rather than run a
-    # different law than the float one.
-    missing = [name for name, ideal in DRIVE_LAW_FIELDS.items() if getattr(cfg, name) != ideal]
-    if missing:
-        raise ParameterError(
-            "the fixed-point kernel does not implement the physical-drive law yet "
-            f"(controller.{', controller.'.join(missing)}): use --arith float, or the ideal "
-            "drive (no --voltage-limit, --encoder-cpr, --delay-samples, --pwm-bits)")
+    if cfg.delay_samples > DELAY_SLOTS:
+        raise ParameterError(f"the fixed-point kernel delays commands by at most {DELAY_SLOTS} "
+                             f"samples, got controller.delay_samples = {cfg.delay_samples}")
+    if cfg.pwm_lsb > 0.0 and cfg.output_limit is None:
+        raise ParameterError("controller.pwm_lsb needs controller.output_limit (the PWM spans "
+                             "-limit..+limit)")
     fc = cfg.funnel
     h = cfg.period_s
     fs = cfg.fs_hz
@@ -167,9 +163,18 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     add("gamma3_sigma3", cfg.gamma3 * cfg.sigma3, "gamma3 sigma3")
     add("h", h, "sample period h = 1/fs, s")
     add("fs", fs, "sample rate fs, Hz")
-    add("width_gain", h / cfg.kappa_outer, "h / kappa_outer of the tanh width bound")
+    # Both bounds of the D1 term's tanh width are D1 mu^2 times a constant, and both
+    # bounds of the secant gain |v/z2| are constants: each pair folds into one (the max).
+    width_gain = h / cfg.kappa_outer
+    if cfg.outer_slope_max is not None:
+        width_gain = max(width_gain, 1.0 / cfg.outer_slope_max)
+    add("width_gain", width_gain,
+        "max(h / kappa_outer, 1 / outer_slope_max) of the tanh width bound")
     kappa = cfg.kappa_inner / (h * cfg.input_gain_nominal)
-    add("secant_gain", kappa, "K = kappa_inner / (h b_nom), the largest secant gain |v/z2|")
+    if cfg.inner_gain_max is not None:
+        kappa = min(kappa, cfg.inner_gain_max)
+    add("secant_gain", kappa, "K = min(kappa_inner / (h b_nom), inner_gain_max), the largest "
+        "secant gain |v/z2|")
     add("inv_secant_gain", 1.0 / kappa, "1/K")
     add_fixed("eta", cfg.eta, "x2", "smoothing width eta of (52)")
     add_fixed("m", cfg.m, "mu", "smallest tanh width m")
@@ -180,8 +185,27 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     add_fixed("Xi_bound", cfg.Xi_max, "theta", "upper projection bound of Xi_hat (Xi_max)")
     add_fixed("xi_min", cfg.xi_min, "xi", "lower projection bound of xi_hat")
     add_fixed("xi_max", cfg.xi_max, "xi", "upper projection bound of xi_hat")
+    # the drive (docs/drive.md); the ideal drive's values leave the kernel as in the paper
     add_fixed("output_limit", cfg.output_limit or 0.0, "beta",
-              "symmetric limit of v (0: none, as in the paper)")
+              "voltage limit of the H-bridge (0: none, as in the paper)")
+    add_fixed("encoder_count", cfg.encoder_count_rad, "y", "one encoder count, rad (0: exact)")
+    add_fixed("encoder_half_count", 0.5 * cfg.encoder_count_rad, "y",
+              "half a count: the law uses the centre of the counter's interval")
+    add_fixed("error_deadband", cfg.error_deadband, "y", "deadband of e in step 1")
+    add_fixed("innovation_deadband", cfg.innovation_deadband, "y",
+              "deadband of the observer's innovation")
+    if cfg.output_limit is not None:
+        zc = cfg.widening_z_cap
+        coefs.append(Coef("widen_z_cap_q44", int(round(zc * 2.0 ** 44)), 44, zc,
+                          "input-constrained funnel: mu_eff |e| cap, Q44 (compared with mu e)",
+                          wide=True))
+        add("widen_z_cap", zc, "input-constrained funnel: mu_eff |e| cap")
+        add("widen_decay", cfg.widening_decay, "decay rate of the widening, 1/s")
+        add_fixed("widen_return", cfg.widening_return_rate, "y",
+                  "constant return rate of the widening, rad/s")
+    if cfg.pwm_lsb > 0.0:
+        add("pwm_lsb", cfg.pwm_lsb, "PWM step of the bridge, V")
+        add("pwm_inv_lsb", 1.0 / cfg.pwm_lsb, "1 / PWM step, 1/V")
     z_lim = 1.0 - cfg.barrier_guard
     coefs.append(Coef("z_lim", int(round(z_lim * 2.0 ** 44)), 44, z_lim,
                       "|z1| clamp 1 - barrier_guard, Q44 (int64: compared with mu e)", wide=True))
@@ -217,5 +241,17 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     for c in coefs:
         if not c.wide and abs(c.q) > INT32_MAX:
             raise ParameterError(f"controller constant {c.name} = {c.real:g} does not fit int32")
+    limited = cfg.output_limit is not None
+    flags = (("drive_limit", limited, "clamp v to +-output_limit"),
+             ("drive_widening", limited, "input-constrained funnel (needs the limit)"),
+             ("anti_windup", limited and cfg.anti_windup,
+              "freeze the adaptive laws on saturated samples"),
+             ("drive_pwm", cfg.pwm_lsb > 0.0, "round v to the PWM step"),
+             ("drive_deadbands", cfg.error_deadband > 0.0 or cfg.innovation_deadband > 0.0,
+              "deadbands of e and of the innovation"),
+             ("encoder_interpolation", cfg.encoder_interpolation and cfg.encoder_count_rad > 0.0,
+              "step 1 uses x1_hat projected onto the counter's interval"),
+             ("delay_samples", cfg.delay_samples, "samples between a command and the motor"))
     return FixedCoefficients(coefs=tuple(coefs), tanh=tanh_table(), funnel_form=fc.form,
-                             funnel_p=int(fc.p))
+                             funnel_p=int(fc.p),
+                             flags=tuple((name, int(value), doc) for name, value, doc in flags))

@@ -59,6 +59,8 @@ def header_text(cfg: ControllerConfig, coef: FixedCoefficients) -> str:
         f"#define PPAFTC_RSQRT_ITERATIONS {RSQRT_ITERATIONS}",
         f"#define PPAFTC_TANH_STEP_BITS {TANH_STEP_BITS}  /* table step 2^-{TANH_STEP_BITS} */",
         f"#define PPAFTC_TANH_SEGMENTS {TANH_SEGMENTS}  /* table covers [0, {TANH_X_MAX}] */",
+        "", "/* The drive law: compile-time switches (all 0: the paper's ideal actuator). */",
+        *(f"#define {macro(name)} {value}  /* {doc} */" for name, value, doc in coef.flags),
         "",
     ]
     for c in coef.coefs:
@@ -88,6 +90,7 @@ def coefficients_json(cfg: ControllerConfig, coef: FixedCoefficients) -> dict:
         "fs_hz": cfg.fs_hz,
         "funnel_form": coef.funnel_form,
         "funnel_p": coef.funnel_p,
+        "drive": {name: value for name, value, _ in coef.flags},
         "word_bits": 32,
         "signal_formats": {name: {"frac_bits": frac, "what": what}
                            for name, (frac, what) in SIGNAL_FORMATS.items()},
@@ -164,11 +167,13 @@ def write_controller_files(out: Path, cfg: ControllerConfig) -> list[Path]:
 
 def golden_rows(cfg: ControllerConfig, spec: RunSpec, duration_s: float, progress=None):
     """Golden rows of one run of a scenario: (step, inputs, v, next state) of every
-    step of the compiled kernel in the closed loop, in integers."""
+    step of the compiled kernel in the closed loop (with the run's drive), in integers.
+    ``cfg`` is the controller of ``spec`` including its drive (drive.controller_fields)."""
     from .ckernel import recording_fixed
     recorder, rows = recording_fixed()
     simulate(cfg, spec.plant, spec.reference, spec.x0, duration_s,
-             sensor_noise_std=spec.sensor_noise_std, progress=progress, arithmetic=recorder)
+             sensor_noise_std=spec.sensor_noise_std, progress=progress, arithmetic=recorder,
+             drive=None if spec.drive.is_ideal else spec.drive)
     return rows
 
 

@@ -29,16 +29,24 @@ STATE_FIELDS: tuple[Field, ...] = (
     Field("prev_D1_hat", "theta", "D1_hat of the previous sample (Delta1)"),
     Field("prev_yd", "y", "y_d of the previous sample"),
     Field("prev_dyd", "y", "y_d' of the previous sample"),
-    Field("prev_mu", "mu", "mu of the previous sample"),
-    Field("prev_rate", "mu", "capped mu'/mu of the previous sample"),
+    Field("prev_mu", "mu", "enforced funnel mu_eff of the previous sample"),
+    Field("prev_rate", "mu", "mu'/mu of the previous sample over its widening, capped"),
     Field("prev_inv_width", "invw", "1 / tanh width of the previous sample"),
     Field("sat_events", None, "saturation events since init (stops at INT32_MAX)"),
     Field("z1", "y", "diagnostics of the last step: mu e"),
     Field("z2", "x2", "z2 = x2_hat - alpha1"),
     Field("beta", "beta", "beta of (50)"),
     Field("v_unlimited", "beta", "command before the output limit"),
-    Field("saturated", None, "1 when the output limit acted"),
+    Field("saturated", None, "1 when the command exceeded the voltage limit"),
+    Field("omega", "y", "widening of the enforced funnel, 1/mu_eff - 1/mu (rad)"),
+    # the delay line of a drive that applies a command delay_samples periods later
+    # (oldest first; as many slots as PPAFTC_DELAY_SAMPLES uses, at most DELAY_SLOTS)
+    Field("v_line0", "beta", "command in flight, oldest"),
+    Field("v_line1", "beta", "command in flight"),
+    Field("v_line2", "beta", "command in flight"),
+    Field("v_line3", "beta", "command in flight, newest with a delay of 4"),
 )
+DELAY_SLOTS = 4
 
 INPUT_FIELDS: tuple[Field, ...] = (
     Field("y", "y", "measured output"),
@@ -64,6 +72,7 @@ DIAGNOSTIC_FIELDS: tuple[Field, ...] = (
     Field("z2", "x2", "z2 = x2_hat - alpha1"),
     Field("beta", "beta", "beta of (50)"),
     Field("v_unlimited", "beta", "command before the output limit"),
+    Field("omega", "y", "widening of the enforced funnel (rad)"),
 )
 
 

@@ -1,5 +1,6 @@
 """Properties of the drive-aware law over the drive box (limit 12-48 V, 1024-65536 counts,
-delay 0-1 sample), on the paper's plant from both initial conditions of case 1."""
+delay 0-1 sample), on the paper's plant from both initial conditions of case 1, in float64
+and in the fixed-point C kernel."""
 import math
 
 import numpy as np
@@ -7,6 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from firmware_model.ckernel import FIXED, host_compiler
+from ppaftc_discrete.arithmetic import FLOAT
 from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.drive import DriveConfig, controller_fields
 from ppaftc_discrete.plant import PlantConfig
@@ -18,9 +21,10 @@ drives = st.builds(DriveConfig, voltage_limit=st.floats(12.0, 48.0),
 starts = st.sampled_from([(0.5, 0.1), (-0.5, -0.1)])
 
 
-def run(drive, x0, fs_hz, duration_s):
+def run(drive, x0, fs_hz, duration_s, arithmetic=FLOAT):
     ctrl = ControllerConfig(fs_hz=fs_hz, **controller_fields(drive))
-    return ctrl, simulate(ctrl, PlantConfig(), ReferenceConfig(), x0, duration_s, drive=drive)
+    return ctrl, simulate(ctrl, PlantConfig(), ReferenceConfig(), x0, duration_s, drive=drive,
+                          arithmetic=arithmetic)
 
 
 def return_time_s(ctrl: ControllerConfig, omega: float) -> float:
@@ -58,4 +62,12 @@ def test_bounded_command_and_effective_funnel_at_1khz(drive, x0):
 @given(drive=drives, x0=starts)
 def test_bounded_command_and_effective_funnel_at_10khz(drive, x0):
     ctrl, tr = run(drive, x0, 10000.0, 1.5)
+    check(ctrl, drive, tr)
+
+
+@pytest.mark.skipif(host_compiler() is None, reason="no C compiler for the fixed-point kernel")
+@settings(max_examples=6, deadline=None)
+@given(drive=drives, x0=starts)
+def test_bounded_command_and_effective_funnel_in_fixed_point_at_1khz(drive, x0):
+    ctrl, tr = run(drive, x0, 1000.0, 3.0, FIXED)
     check(ctrl, drive, tr)

@@ -11,12 +11,14 @@ documented approximations of the primitives (docs/fixed-point.md): tanh table
 6e-6 absolute, reciprocal and rsqrt below 4e-9 relative.
 """
 import math
+from dataclasses import replace
 
 import pytest
 
 from firmware_model.ckernel import host_compiler, kernel_for, recording_fixed
 from firmware_model.coefficients import F
 from ppaftc_discrete.controller import ControllerState, controller_update
+from ppaftc_discrete.drive import controller_fields
 from ppaftc_discrete.runner import run_scenario
 from ppaftc_discrete.scenario import load_case
 
@@ -29,7 +31,7 @@ def lsb(fmt: str) -> float:
     return 2.0 ** -F[fmt]
 
 
-def float_state(c) -> ControllerState:
+def float_state(c, delay_samples: int = 0) -> ControllerState:
     """The kernel's state as the float law's state (exact: every field is dyadic)."""
     def real(name: str, fmt: str) -> float:
         return getattr(c, name) * lsb(fmt)
@@ -38,20 +40,37 @@ def float_state(c) -> ControllerState:
         theta1_hat=real("theta1_hat", "theta"), theta2_hat=real("theta2_hat", "theta"),
         D1_hat=real("D1_hat", "theta"), xi_hat=real("xi_hat", "xi"),
         Xi_hat=real("Xi_hat", "theta"), prev_D1_hat=real("prev_D1_hat", "theta"),
-        prev_yd=real("prev_yd", "y"), prev_dyd=real("prev_dyd", "y"))
+        prev_yd=real("prev_yd", "y"), prev_dyd=real("prev_dyd", "y"),
+        saturated=bool(c.saturated), omega=real("omega", "y"),
+        v_line=tuple(real(f"v_line{i}", "beta") for i in range(delay_samples)))
 
 
 def tolerances(cfg, st: ControllerState, out) -> dict[str, float]:
     """First-order error bound of each intermediate (see the module docstring)."""
     tol = {"mu": 8 * lsb("mu") + 1e-7 * out.mu,
            "rate": 4 * lsb("mu"),
+           "omega": 4 * lsb("y") + 1e-7 * out.omega,
            "s": 4 * lsb("s") + 1e-6 * abs(out.s),
            "inv_width": 8 * lsb("invw") + 2e-6 / out.width}
+    alpha_extra = 0.0
+    if st.omega > 0.0 or out.omega > 0.0:
+        # The widened funnel mu_eff = mu / (1 + mu omega) inherits omega's error times
+        # d mu_eff / d omega = -mu_eff^2, plus a reciprocal and two roundings; s = mu z1 chi
+        # (z1 = mu e) then moves by at most 4 chi |s| / mu per unit of mu, 1/width by
+        # 2 / (width mu) (width ~ mu^2), alpha1's c1 and rate terms through e z1 and e.
+        mu, e = out.mu, out.z1 / max(out.mu, 1e-300)
+        chi = 1.0 / max(1.0 - min(out.z1 ** 2, (1 - cfg.barrier_guard) ** 2), 1e-12)
+        d_mu = tol["mu"] + mu * mu * tol["omega"]
+        tol["mu"] = d_mu
+        tol["rate"] += 4 * lsb("mu") + 1e-7 * out.rate + (out.rate + 1.0) * mu * tol["omega"]
+        tol["s"] += 4.0 * chi * abs(out.s) / mu * d_mu
+        tol["inv_width"] += 2.0 / (out.width * mu) * d_mu
+        alpha_extra = abs(e) * (tol["rate"] + 2.0 * cfg.c1 * abs(out.z1) * d_mu / mu)
     # alpha1: its own rounding, plus D1_hat times the error of tanh(s / width): the
     # table's, and its argument's (the errors of s and of 1/width; tanh' <= 1)
     tanh_arg = tol["s"] / out.width + abs(out.s) * tol["inv_width"]
     tol["alpha1"] = (16 * lsb("alpha") + (TANH_ERR + tanh_arg) * st.D1_hat
-                     + 1e-6 * abs(out.alpha1))
+                     + 1e-6 * abs(out.alpha1) + alpha_extra)
     tol["dalpha_dx1"] = 16 * lsb("s") + 1e-4 * abs(out.dalpha_dx1)
     # Delta1 = (alpha1 - alpha1 of the previous sample) fs: both alpha errors, times fs
     tol["delta1"] = 8 * lsb("s") + 2 * cfg.fs_hz * (tol["alpha1"] + TANH_ERR * st.prev_D1_hat)
@@ -69,33 +88,65 @@ def tolerances(cfg, st: ControllerState, out) -> dict[str, float]:
     return tol
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("case", range(1, 8))
-def test_each_intermediate_within_its_error_bound(case):
-    scenario = load_case(case)
+FMTS = {"mu": "mu", "rate": "mu", "inv_width": "invw", "s": "s", "alpha1": "alpha",
+        "dalpha_dx1": "s", "delta1": "s", "z2": "x2", "beta": "beta", "v_unlimited": "beta",
+        "omega": "y"}
+
+
+def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, float], dict]:
+    """Step the kernel along its recorded closed loop and compare each intermediate
+    with the float law's from the same state: the worst error / tolerance of each,
+    and how many steps saturated and ran on a widened funnel."""
     recorder, rows = recording_fixed()
-    run_scenario(scenario, FS, duration_s=2.0, arithmetic=recorder)
+    run_scenario(scenario, FS, duration_s=2.0, arithmetic=recorder,
+                 drive_overrides=drive_overrides)
     runs = iter(scenario.runs)
     worst: dict[str, float] = {}
+    seen = {"saturated": 0, "widened": 0}
     for row in rows:
         if row[0] == 0:
-            cfg = next(runs).controller(FS)
+            spec = next(runs)
+            drive = spec.drive if not drive_overrides else replace(spec.drive, **drive_overrides)
+            cfg = spec.controller(FS, **controller_fields(drive))
             kernel = kernel_for(cfg)
             c = kernel.init()
         inputs = row[1:5]
-        st = float_state(c)
+        st = float_state(c, cfg.delay_samples)
         y, ref = inputs[0] * lsb("y"), tuple(x * lsb("y") for x in inputs[1:])
         out, _ = controller_update(cfg, st, y, ref)
         diag, c = kernel.step(c, inputs)
+        seen["saturated"] += bool(c.saturated)
+        seen["widened"] += c.omega > 0
         floats = {"mu": out.mu, "rate": out.rate, "inv_width": 1.0 / out.width, "s": out.s,
                   "alpha1": out.alpha1, "dalpha_dx1": out.dalpha_dx1, "delta1": out.delta1,
-                  "z2": out.z2, "beta": out.beta, "v_unlimited": out.v}
-        fmts = {"mu": "mu", "rate": "mu", "inv_width": "invw", "s": "s", "alpha1": "alpha",
-                "dalpha_dx1": "s", "delta1": "s", "z2": "x2", "beta": "beta",
-                "v_unlimited": "beta"}
+                  "z2": out.z2, "beta": out.beta, "v_unlimited": out.v, "omega": out.omega}
         tol = tolerances(cfg, st, out)
         for name, value in floats.items():
-            err = abs(getattr(diag, name) * lsb(fmts[name]) - value)
+            err = abs(getattr(diag, name) * lsb(FMTS[name]) - value)
             assert math.isfinite(value) and err <= tol[name], (name, row[0], value, err, tol[name])
             worst[name] = max(worst.get(name, 0.0), err / tol[name])
-    assert set(worst) == set(fmts)      # every intermediate was compared
+        # the saturation flag and the applied command follow the float law's
+        # wherever v is not within its own tolerance of the limit
+        if cfg.output_limit is not None and abs(abs(out.v) - cfg.output_limit) > tol["v_unlimited"]:
+            assert bool(c.saturated) == bool(out.saturated), row[0]
+            assert abs(diag.v * lsb("beta") - out.v_applied) <= tol["v_unlimited"], row[0]
+    return worst, seen
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", range(1, 8))
+def test_each_intermediate_within_its_error_bound(case):
+    worst, _ = compare_intermediates(load_case(case))
+    assert set(worst) == set(FMTS)      # every intermediate was compared
+
+
+# the physical drive of the issue's goals: the widening, anti-windup, encoder centring,
+# the gain bounds of the encoder and the delay line all run
+DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
+
+
+@pytest.mark.parametrize("case", [1, 5])
+def test_each_drive_law_intermediate_within_its_error_bound(case):
+    worst, seen = compare_intermediates(load_case(case), DRIVE)
+    assert set(worst) == set(FMTS)
+    assert seen["saturated"] > 0 and seen["widened"] > 0, seen   # the drive law ran

@@ -122,11 +122,94 @@ def test_export_rejects_a_config_that_does_not_fit_the_formats():
         derive_coefficients(ControllerConfig(barrier_guard=1e-5))
 
 
-def test_the_drive_law_is_refused_until_the_kernel_has_it():
+def test_the_kernel_refuses_what_its_drive_law_cannot_hold():
     from ppaftc_discrete.errors import ParameterError
-    for extra in ({"output_limit": 24.0}, {"encoder_count_rad": 1e-3}, {"delay_samples": 1}):
-        with pytest.raises(ParameterError, match="physical-drive law"):
-            derive_coefficients(ControllerConfig(**extra))
+    with pytest.raises(ParameterError, match="at most 4 samples"):
+        derive_coefficients(ControllerConfig(delay_samples=5))
+    with pytest.raises(ParameterError, match="pwm_lsb needs controller.output_limit"):
+        derive_coefficients(ControllerConfig(pwm_lsb=0.01))
+
+
+# every compile-time switch of the drive law, alone and together
+DRIVE_CONFIGS = {
+    "limit": dict(output_limit=24.0),
+    "limit-no-anti-windup": dict(output_limit=24.0, anti_windup=False),
+    "encoder-delay1": dict(output_limit=24.0, encoder_count_rad=2 * np.pi / 4096,
+                           delay_samples=1, inner_gain_max=5.0, outer_slope_max=100.0),
+    "pwm-deadbands-delay3": dict(output_limit=12.0, pwm_lsb=12.0 / 512, delay_samples=3,
+                                 error_deadband=1e-3, innovation_deadband=1e-3),
+    "interpolation-delay4": dict(output_limit=48.0, encoder_count_rad=2 * np.pi / 1024,
+                                 encoder_interpolation=True, delay_samples=4),
+    "encoder-unlimited-delay2": dict(encoder_count_rad=2 * np.pi / 65536, delay_samples=2,
+                                     inner_gain_max=50.0),
+}
+
+
+@needs_cc
+@pytest.mark.parametrize("extra", DRIVE_CONFIGS.values(), ids=DRIVE_CONFIGS.keys())
+def test_drive_kernels_batch_equals_single_steps_and_hold_the_limit(extra):
+    """Each drive build: batch = single steps bit for bit on hostile inputs, the command
+    never leaves +-limit, the flags report the limit, and the delay line shifts."""
+    cfg = ControllerConfig(**extra)
+    kernel = kernel_for(cfg)
+    limit_q = round((cfg.output_limit or 0.0) * 2 ** 12)
+    streams = [hostile_inputs(800, seed) for seed in range(3)]
+    singles = [kernel.init() for _ in streams]
+    batch = kernel.init_many(len(streams))
+    history: list[list[int]] = [[] for _ in streams]
+    saturated = widened = 0
+    for k in range(800):
+        inputs = np.array([s[k] for s in streams], dtype=INPUT_DTYPE)
+        out, batch = kernel.step_many(batch, inputs)
+        for i, stream in enumerate(streams):
+            one, singles[i] = kernel.step(singles[i], stream[k])
+            assert out["v"][i] == one.v, (k, i)
+            assert tuple(batch[i]) == tuple(state_ints(singles[i]).values()), (k, i)
+            history[i].append(one.v)
+            st = singles[i]
+            if cfg.pwm_lsb:         # 12 V / 512 = 96 LSB of Q19.12: exactly representable
+                assert one.v % round(cfg.pwm_lsb * 2 ** 12) == 0, (k, i, one.v)
+            if cfg.output_limit is not None:
+                assert abs(one.v) <= limit_q, (k, i, one.v)
+                assert st.saturated == (abs(st.v_unlimited) > limit_q), (k, i)
+            else:
+                assert st.saturated == 0
+            saturated += st.saturated
+            widened += st.omega > 0
+            d = cfg.delay_samples
+            line = [getattr(st, f"v_line{j}") for j in range(d)]
+            want = ([0] * d + history[i])[-d:] if d else []
+            assert line == want, (k, i)
+    if cfg.output_limit is not None:
+        assert saturated > 0 and widened > 0     # the drive paths were reached
+
+
+@needs_cc
+def test_drive_golden_vectors_replay_on_the_exported_files(tmp_path, capsys):
+    """``export`` with the issue's drive flags: the port's files alone, built -pedantic,
+    replay the drive's golden vectors bit for bit; the header carries the drive."""
+    out = tmp_path / "fw"
+    assert main(["export", "--out", str(out), "--case", "1", "--golden-duration", "1",
+                 "--no-progress", "--voltage-limit", "24", "--encoder-cpr", "4096",
+                 "--delay-samples", "1"]) == 0
+    header = (out / "run1" / "ppaftc_coefficients.h").read_text()
+    assert "#define PPAFTC_DRIVE_LIMIT 1" in header and "#define PPAFTC_DELAY_SAMPLES 1" in header
+    assert "#define PPAFTC_OUTPUT_LIMIT ((int32_t)98304)" in header      # 24 V in Q19.12
+    data = json.loads((out / "run1" / "ppaftc_coefficients.json").read_text())
+    assert data["drive"]["delay_samples"] == 1 and data["drive"]["anti_windup"] == 1
+    run_dir = out / "run1"
+    lib = run_dir / "lib.so"
+    subprocess.run([host_compiler(), *CFLAGS, "-pedantic", "-fPIC", "-shared", "-o",
+                    str(lib), str(run_dir / "ppaftc_kernel.c")], check=True)
+    kernel = Kernel(lib)
+    st = kernel.init()
+    rows = read_golden(run_dir / "golden_vectors.csv")
+    assert len(rows) == 1001 and max(abs(r["v"]) for r in rows) == 98304
+    assert any(r["saturated"] for r in rows) and any(r["omega"] for r in rows)
+    for row in rows:
+        out_, st = kernel.step(st, (row["y"], row["yd"], row["dyd"], row["ddyd"]))
+        assert out_.v == row["v"]
+        assert state_ints(st) == {name: row[name] for name in names(STATE_FIELDS)}
 
 
 def test_a_missing_compiler_is_one_clear_error(monkeypatch, tmp_path):
@@ -141,9 +224,12 @@ ARM_CC = shutil.which("arm-none-eabi-gcc")
 
 
 @pytest.mark.skipif(ARM_CC is None, reason="arm-none-eabi-gcc not installed")
-def test_kernel_builds_for_cortex_m4_without_float_helpers(tmp_path):
+@pytest.mark.parametrize("extra", [{}, DRIVE_CONFIGS["pwm-deadbands-delay3"],
+                                   DRIVE_CONFIGS["interpolation-delay4"]],
+                         ids=["ideal", "pwm-deadbands-delay3", "interpolation-delay4"])
+def test_kernel_builds_for_cortex_m4_without_float_helpers(tmp_path, extra):
     from firmware_model.export import write_controller_files
-    write_controller_files(tmp_path, ControllerConfig())
+    write_controller_files(tmp_path, ControllerConfig(**extra))
     obj = tmp_path / "ppaftc_kernel.o"
     res = subprocess.run([ARM_CC, *ARM_FLAGS, "-c", "-o", str(obj),
                           str(tmp_path / "ppaftc_kernel.c")], capture_output=True, text=True)

@@ -28,6 +28,16 @@ def case1(tmp_path_factory):
     return out / "run1"
 
 
+@pytest.fixture(scope="module")
+def case1_drive(tmp_path_factory):
+    """The same with the physical drive (24 V, 4096 counts, one-sample delay)."""
+    out = tmp_path_factory.mktemp("fw-drive")
+    assert main(["export", "--out", str(out), "--case", "1", "--fs", "1000", "--golden-duration",
+                 str(GOLDEN_S), "--target", "cortex-m4", "--no-progress", "--voltage-limit", "24",
+                 "--encoder-cpr", "4096", "--delay-samples", "1"]) == 0
+    return out / "run1"
+
+
 def golden_rows(path):
     with path.open(newline="") as fh:
         return list(csv.reader(fh))
@@ -78,8 +88,10 @@ def test_golden_binary_rejects_a_gap_in_the_steps(case1, tmp_path):
 
 
 @needs_tools
+@pytest.mark.parametrize("drive", [False, True], ids=["ideal", "physical-drive"])
 @pytest.mark.parametrize("target", TARGETS)
-def test_kernel_is_bit_exact_on_the_emulated_core(case1, target):
+def test_kernel_is_bit_exact_on_the_emulated_core(request, target, drive):
+    case1 = request.getfixturevalue("case1_drive" if drive else "case1")
     image = qemu.build(case1, target)
     assert image.forbidden_helpers == ()
     assert image.kernel_text > 0 and image.kernel_rodata > 0

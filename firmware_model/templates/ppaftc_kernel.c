@@ -183,7 +183,8 @@ static int32_t hypot_ratio_q30(int64_t x, int64_t c)
     return (int32_t)(x < 0 ? -q : q);
 }
 
-/* (mu, min(mu'/mu, rate_cap)) at sample k, both Q20. */
+/* (mu, mu'/mu) at sample k, both Q20; the rate saturates (uncounted) at the first
+ * samples, where it is far beyond the start-up cap that the caller applies. */
 static void funnel_q(int64_t k, int32_t *mu, int32_t *rate, int32_t *sat)
 {
     int64_t r;
@@ -221,12 +222,50 @@ static void funnel_q(int64_t k, int32_t *mu, int32_t *rate, int32_t *sat)
                      PPAFTC_FRAC_MU + PPAFTC_SETTLING_TIME_F, 0);
     }
 #endif
-    if (*rate > PPAFTC_RATE_CAP) {
-        *rate = PPAFTC_RATE_CAP;
-    }
 }
 
-/* max(m, h D1 mu^2 / kappa_outer), Q20. */
+static int32_t min32(int32_t a, int32_t b)
+{
+    return a < b ? a : b;
+}
+
+#if PPAFTC_DRIVE_DEADBANDS
+/* x - clamp(x, -width, width): zero inside +-width, slope 1 outside. */
+static int32_t deadband(int32_t x, int32_t width)
+{
+    return (int32_t)(x - clamp64(x, -(int64_t)width, width));
+}
+#endif
+
+#if PPAFTC_DRIVE_WIDENING
+/* The input-constrained funnel 1/mu_eff = 1/mu + omega (omega Q24, rad).
+ * Unsaturated, omega decays as omega' = -decay omega - return_rate and reaches 0
+ * in finite time; after a saturated sample it is raised just enough that
+ * mu_eff |e| <= z_cap.  Returns omega; *decay_rate = decay omega_prev + return_rate
+ * and *closing = -omega' while omega decays (0 while it holds or grows), Q24 rad/s. */
+static int32_t widening_q(int64_t mu, int64_t abs_e, int32_t omega_prev, int32_t was_saturated,
+                          int32_t *decay_rate, int32_t *closing, int32_t *sat)
+{
+    int32_t c = sat32((int64_t)mul(PPAFTC_WIDEN_DECAY, omega_prev, PPAFTC_WIDEN_DECAY_F, sat)
+                      + PPAFTC_WIDEN_RETURN, sat);
+    int64_t decayed = (int64_t)omega_prev - mul(PPAFTC_H, c, PPAFTC_H_F, sat);
+    int64_t omega;
+    decayed = decayed > 0 ? decayed : 0;
+    omega = decayed;
+    if (was_saturated) {
+        int64_t excess = mu * abs_e - PPAFTC_WIDEN_Z_CAP_Q44;     /* Q44 */
+        if (excess > 0) {
+            int32_t need = qdiv(excess, PPAFTC_WIDEN_Z_CAP * mu, PPAFTC_WIDEN_Z_CAP_F, sat);
+            omega = need > omega ? need : omega;
+        }
+    }
+    *decay_rate = c;
+    *closing = (omega > 0 && omega <= decayed) ? c : 0;
+    return (int32_t)omega;
+}
+#endif
+
+/* max(m, D1 mu^2 width_gain), Q20; width_gain = max(h / kappa_outer, 1 / outer_slope_max). */
 static int32_t width_q(int64_t D1, int64_t mu, int32_t *sat)
 {
     int32_t mu2 = mul(mu, mu, 2 * PPAFTC_FRAC_MU - PPAFTC_FRAC_MU2, sat);
@@ -299,25 +338,71 @@ void ppaftc_init(ppaftc_state_t *s)
     s->beta = 0;
     s->v_unlimited = 0;
     s->saturated = 0;
+    s->omega = 0;
+    s->v_line0 = 0;
+    s->v_line1 = 0;
+    s->v_line2 = 0;
+    s->v_line3 = 0;
 }
 
 void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *out)
 {
     int32_t sat = 0;
-    const int64_t y = in->y, yd = in->yd, dyd = in->dyd, ddyd = in->ddyd;
+    const int64_t yd = in->yd, dyd = in->dyd, ddyd = in->ddyd;
     const int64_t x1 = s->x1_hat, x2 = s->x2_hat, th1 = s->theta1_hat, th2 = s->theta2_hat;
     const int64_t D1 = s->D1_hat, xi = s->xi_hat, Xi = s->Xi_hat;
-    int32_t mu, rate, e, inv_width, alpha, dalpha = 0, sv = 0, th = 0, D1_rate, delta1;
-    int32_t phi_b, theta_phi, z2, tz2, dal2, beta, a, v, v_unlimited, zb;
+    int32_t mu, rate, rate_scaled, e, e_law, inv_width, alpha, dalpha = 0, sv = 0, th = 0, D1_rate, delta1;
+    int32_t phi_b, theta_phi, z2, tz2, dal2, beta, a, v, v_unlimited, v_motor, zb, saturated = 0;
     int32_t xi_rate, Xi_rate, innov, gain, leak1, leak2, th1_rate, th2_rate, x1_rate, x2_rate;
-    const int64_t lim = PPAFTC_ADAPT_RATE_MAX;
+    int32_t omega = 0, prev_rate = s->prev_rate;
+    int64_t lim = PPAFTC_ADAPT_RATE_MAX;
     int64_t xi_rate64;
+    /* A quadrature counter reading y says the angle lies in [y, y + count): the law
+     * uses the centre of that interval (PPAFTC_ENCODER_HALF_COUNT is 0 without encoder). */
+    const int64_t y = (int64_t)in->y + PPAFTC_ENCODER_HALF_COUNT;
+#if PPAFTC_ENCODER_INTERPOLATION
+    /* step 1 uses the observer's x1_hat projected onto the counter's interval */
+    const int64_t y_step1 = clamp64(x1, in->y, (int64_t)in->y + PPAFTC_ENCODER_COUNT);
+#else
+    const int64_t y_step1 = y;
+#endif
 
-    /* Step 1: alpha1 and the D1 law (31), (33). */
-    funnel_q(s->k, &mu, &rate, &sat);
-    e = sat32(y - yd, &sat);
+    /* Step 1: alpha1 and the D1 law (31), (33), on the enforced funnel mu_eff. */
+    funnel_q(s->k, &mu, &rate_scaled, &sat);
+    e = sat32(y_step1 - yd, &sat);
+#if PPAFTC_DRIVE_WIDENING
+    if (s->omega > 0 || s->saturated) {
+        int32_t decay_rate, closing;
+        omega = widening_q(mu, e < 0 ? -(int64_t)e : e, s->omega, s->saturated, &decay_rate,
+                           &closing, &sat);
+        if (s->omega > 0) {     /* the previous sample's funnel, closing as it is now */
+            prev_rate = min32(sat32((int64_t)prev_rate + mul(s->prev_mu, decay_rate, PPAFTC_FRAC_Y, &sat), &sat),
+                              PPAFTC_RATE_CAP);
+        }
+        if (omega > 0) {        /* 1/mu_eff = 1/mu + omega */
+            int64_t grow = ((int64_t)1 << (PPAFTC_FRAC_MU + PPAFTC_FRAC_Y)) + (int64_t)mu * omega;
+            int32_t inv_grow = qdiv(ONE_Q30, grow, PPAFTC_FRAC_MU + PPAFTC_FRAC_Y, &sat);
+            mu = mul(mu, inv_grow, 30, &sat);
+            rate_scaled = mul(rate_scaled, inv_grow, 30, &sat);
+            rate = sat32((int64_t)rate_scaled + mul(mu, closing, PPAFTC_FRAC_Y, &sat), &sat);
+        } else {
+            rate = rate_scaled;
+        }
+    } else {
+        rate = rate_scaled;
+    }
+#else
+    rate = rate_scaled;
+#endif
+    rate = min32(rate, PPAFTC_RATE_CAP);
+    rate_scaled = min32(rate_scaled, PPAFTC_RATE_CAP);
+#if PPAFTC_DRIVE_DEADBANDS
+    e_law = deadband(e, PPAFTC_ERROR_DEADBAND);
+#else
+    e_law = e;
+#endif
     inv_width = qdiv(ONE_Q30, width_q(D1, mu, &sat), PPAFTC_FRAC_INVW + PPAFTC_FRAC_MU - 30, &sat);
-    alpha = alpha1_q(e, mu, rate, D1, inv_width, dyd, &sat, 1, &dalpha, &sv, &th);
+    alpha = alpha1_q(e_law, mu, rate, D1, inv_width, dyd, &sat, 1, &dalpha, &sv, &th);
     D1_rate = sat32((int64_t)mul(PPAFTC_GAMMA12, mul(sv, th, PPAFTC_FRAC_S + PPAFTC_FRAC_Z1 - PPAFTC_FRAC_MU, &sat),
                                  PPAFTC_GAMMA12_F, &sat)
                     - mul(PPAFTC_GAMMA12_SIGMA12, D1, PPAFTC_GAMMA12_SIGMA12_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat),
@@ -325,7 +410,12 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     if (s->k == 0) {
         delta1 = requant(ddyd, PPAFTC_FRAC_Y - PPAFTC_FRAC_S, &sat);
     } else {
-        int32_t alpha_p = alpha1_q(sat32(y - s->prev_yd, &sat), s->prev_mu, s->prev_rate,
+        int32_t e_p = sat32(y_step1 - s->prev_yd, &sat);
+        int32_t alpha_p;
+#if PPAFTC_DRIVE_DEADBANDS
+        e_p = deadband(e_p, PPAFTC_ERROR_DEADBAND);
+#endif
+        alpha_p = alpha1_q(e_p, s->prev_mu, prev_rate,
                                    s->prev_D1_hat, s->prev_inv_width, s->prev_dyd, &sat,
                                    0, 0, 0, 0);
         delta1 = mul((int64_t)alpha - alpha_p, PPAFTC_FS, PPAFTC_FRAC_ALPHA + PPAFTC_FS_F - PPAFTC_FRAC_S, &sat);
@@ -359,9 +449,41 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
         v = -mul(a, ratio, PPAFTC_FRAC_Z1, &sat);
     }
     v_unlimited = v;
-    if (PPAFTC_OUTPUT_LIMIT > 0) {
-        v = (int32_t)clamp64(v, -(int64_t)PPAFTC_OUTPUT_LIMIT, PPAFTC_OUTPUT_LIMIT);
+#if PPAFTC_DRIVE_LIMIT
+    /* the H-bridge's limit, and its PWM step: the observer integrates what it applies */
+    saturated = v > PPAFTC_OUTPUT_LIMIT || v < -PPAFTC_OUTPUT_LIMIT;
+    v = (int32_t)clamp64(v, -(int64_t)PPAFTC_OUTPUT_LIMIT, PPAFTC_OUTPUT_LIMIT);
+#if PPAFTC_DRIVE_PWM
+    v = requant(rshift_round((int64_t)v * PPAFTC_PWM_INV_LSB, PPAFTC_PWM_INV_LSB_F + PPAFTC_FRAC_BETA)
+                * PPAFTC_PWM_LSB, PPAFTC_PWM_LSB_F - PPAFTC_FRAC_BETA, &sat);
+#endif
+#if PPAFTC_ANTI_WINDUP
+    if (saturated) {            /* anti-windup: no estimate moves on a saturated sample */
+        lim = 0;
     }
+#endif
+#endif
+    /* the command reaching the motor over this period: the oldest one in flight */
+#if PPAFTC_DELAY_SAMPLES == 0
+    v_motor = v;
+#else
+    v_motor = s->v_line0;
+#if PPAFTC_DELAY_SAMPLES == 1
+    s->v_line0 = v;
+#elif PPAFTC_DELAY_SAMPLES == 2
+    s->v_line0 = s->v_line1;
+    s->v_line1 = v;
+#elif PPAFTC_DELAY_SAMPLES == 3
+    s->v_line0 = s->v_line1;
+    s->v_line1 = s->v_line2;
+    s->v_line2 = v;
+#else
+    s->v_line0 = s->v_line1;
+    s->v_line1 = s->v_line2;
+    s->v_line2 = s->v_line3;
+    s->v_line3 = v;
+#endif
+#endif
 
     /* Adaptive laws (55), (24), rate-limited, and the observer (13). */
     zb = mul(z2, beta, PPAFTC_FRAC_X2 + PPAFTC_FRAC_BETA - PPAFTC_FRAC_Z2BETA, &sat);
@@ -372,6 +494,9 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
                     - mul(PPAFTC_GAMMA3_SIGMA3, Xi, PPAFTC_GAMMA3_SIGMA3_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat),
                     &sat);
     innov = sat32(y - x1, &sat);
+#if PPAFTC_DRIVE_DEADBANDS
+    innov = deadband(innov, PPAFTC_INNOVATION_DEADBAND);
+#endif
     gain = mul(PPAFTC_THETA_GAIN, innov, PPAFTC_THETA_GAIN_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_MU, &sat);
     leak1 = mul(PPAFTC_SIGMA0, th1, PPAFTC_SIGMA0_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat);
     leak2 = mul(PPAFTC_SIGMA0, th2, PPAFTC_SIGMA0_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat);
@@ -381,7 +506,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     xi_rate = (int32_t)clamp64(xi_rate64, -lim, lim);
     Xi_rate = (int32_t)clamp64(Xi_rate, -lim, lim);
     x1_rate = sat32(x2 + mul(PPAFTC_L1, innov, PPAFTC_L1_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_MU, &sat), &sat);
-    x2_rate = sat32((int64_t)mul(PPAFTC_B_NOM, v, PPAFTC_B_NOM_F, &sat)
+    x2_rate = sat32((int64_t)mul(PPAFTC_B_NOM, v_motor, PPAFTC_B_NOM_F, &sat)
                     + requant(theta_phi, PPAFTC_FRAC_X2 - PPAFTC_FRAC_BETA, &sat)
                     + mul(PPAFTC_L2, innov, PPAFTC_L2_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_BETA, &sat), &sat);
 
@@ -403,14 +528,15 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     s->prev_yd = (int32_t)yd;
     s->prev_dyd = (int32_t)dyd;
     s->prev_mu = mu;
-    s->prev_rate = rate;
+    s->prev_rate = rate_scaled;
     s->prev_inv_width = inv_width;
     s->sat_events = (int64_t)s->sat_events + sat > INT32_MAX ? INT32_MAX : s->sat_events + sat;
-    s->z1 = sat32(rshift_round(mu * (y - yd), PPAFTC_FRAC_MU), 0);
+    s->z1 = sat32(rshift_round((int64_t)mu * e, PPAFTC_FRAC_MU), 0);
     s->z2 = z2;
     s->beta = beta;
     s->v_unlimited = v_unlimited;
-    s->saturated = v != v_unlimited;
+    s->saturated = saturated;
+    s->omega = omega;
     out->v = v;
 #ifdef PPAFTC_DIAGNOSTICS
     out->mu = mu;
@@ -423,5 +549,6 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     out->z2 = z2;
     out->beta = beta;
     out->v_unlimited = v_unlimited;
+    out->omega = omega;
 #endif
 }
