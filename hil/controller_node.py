@@ -64,6 +64,9 @@ class ControllerCounts:
     before_config: int = 0           # sensor frames before the emulator's hash was seen
     foreign_ids: int = 0             # frames of IDs not in the DBC (also in rejected)
     step_time_s: float = 0.0
+    # [k, omega] of every step whose enforced funnel was widened (omega > 0, rad): the
+    # launcher judges a voltage-limited run against this funnel (sparse: transients only)
+    funnel_widening: list = field(default_factory=list)
 
     @property
     def step_us(self) -> float:
@@ -160,9 +163,12 @@ class _ControllerNode:
         v, self.state = self.arith.step(self.ctrl, self.state, y, r)
         self.counts.step_time_s += time.perf_counter() - c0
         self.counts.steps += 1
-        if self.arith.telemetry(self.state).saturated:
+        tel = self.arith.telemetry(self.state)
+        if tel.saturated:
             self.saturated += 1
             flags |= P.COMMAND_SATURATED
+        if tel.funnel_widening > 0.0:
+            self.counts.funnel_widening.append((k, tel.funnel_widening))
         self.last_command = (k, v, flags)
         self.send_command(k, v, flags)
         if self.counts.steps % self.cfg.telemetry_every == 0:

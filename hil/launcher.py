@@ -393,7 +393,8 @@ def _launch(args) -> int:
                 stats = [json.loads(p.read_text()) for p in session.files.controller_stats
                          if p.exists()]
                 step_us = stats[0]["step_us"] if stats else float("nan")
-                trace = emulator_trace(emu, spec, step_us, outcome.recorder.telemetry)
+                trace = emulator_trace(emu, spec, step_us, outcome.recorder.telemetry,
+                                       stats[0].get("funnel_widening", ()) if stats else ())
                 ran_s = (len(emu.t) - 1) / cfg.fs_hz if emu.interrupted else session.duration
                 metrics = run_metrics(trace, spec.funnel.epsilon, ran_s,
                                       voltage_limited=spec.drive.voltage_limit is not None)
@@ -424,7 +425,8 @@ def _launch(args) -> int:
         print(json.dumps(report, indent=2))
     else:
         _print_summary(report, results_path, plot_path)
-    return EXIT_OK if report["inside_funnel"] else EXIT_VIOLATION
+    # the funnel promised: the prescribed one, or the effective one under a voltage limit
+    return EXIT_OK if report["inside_promised_funnel"] else EXIT_VIOLATION
 
 
 def _report(args, scenario, results, bus_stats, bus: BusSpec, signum) -> dict:

@@ -49,22 +49,30 @@ def empty_telemetry(n: int) -> dict[str, np.ndarray]:
 
 
 def emulator_trace(result: EmulatorResult, spec: RunSpec, step_us: float,
-                   telemetry: dict[str, np.ndarray] | None = None) -> Trace:
+                   telemetry: dict[str, np.ndarray] | None = None,
+                   funnel_widening=()) -> Trace:
     """The emulator's record as a simulation Trace, with the controller's
     internals from its telemetry frames (at the periods it sent them, NaN
     between; x1_hat and x2_hat are not on the bus), so the metrics and plots of
-    ``ppaftc simulate`` apply as they are."""
+    ``ppaftc simulate`` apply as they are.  ``funnel_widening`` holds the
+    controller's (k, omega) pairs of widened steps: with a physical drive the
+    trace carries the funnel it enforced, 1/mu_eff = 1/mu + omega."""
     n = len(result.t)
     yd = np.array([reference(spec.reference, t)[0] for t in result.t])
     mu = np.array([funnel(spec.funnel, t)[0] for t in result.t])
     nan = np.full(n, np.nan)
     tel = {k: v[:n] for k, v in (telemetry or empty_telemetry(n)).items()}
     saturated = (result.command_flags >= 0) & ((result.command_flags & 1) != 0)
+    omega = np.zeros(n)
+    for k, w in funnel_widening:
+        if 0 <= k < n:
+            omega[int(k)] = w
     return Trace(t=result.t, y=result.y, x2=result.x2, yd=yd, mu=mu, v=result.v, x1_hat=nan,
                  x2_hat=nan, z1=tel["z1"], z2=tel["z2"], D1_hat=tel["D1_hat"],
                  xi_hat=tel["xi_hat"], Xi_hat=tel["Xi_hat"],
                  theta_hat=np.column_stack([tel["theta1_hat"], tel["theta2_hat"]]),
-                 saturated=saturated, diverged_at_s=result.diverged_at_s, step_us=step_us)
+                 saturated=saturated, diverged_at_s=result.diverged_at_s, step_us=step_us,
+                 mu_eff=None if spec.drive.is_ideal else mu / (1.0 + mu * omega))
 
 
 def node_link(cfg: RunConfig):

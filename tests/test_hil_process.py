@@ -92,6 +92,32 @@ def test_two_process_lockstep_reproduces_simulate_bit_exactly(hub, key, tmp_path
         assert result.counts.watchdog_trips == 0
 
 
+def test_physical_drive_run_is_judged_on_the_funnel_the_controller_enforced(hub, tmp_path):
+    """The demo's drive (24 V, 4096 counts, one-sample delay) in lockstep: the prescribed
+    funnel is left at start-up while the bridge saturates, the enforced one never, and the
+    launcher's metrics are those of ``simulate`` with the same drive and quantisation."""
+    from dataclasses import replace
+    from ppaftc_discrete.drive import controller_fields
+    from ppaftc_discrete.metrics import run_metrics
+    drive_flags = ["--voltage-limit", "24", "--encoder-cpr", "4096", "--delay-samples", "1"]
+    r = hil("run", "--case", "1", "--duration", "1.5", "--json", "--out", str(tmp_path / "out"),
+            *drive_flags, *hub, timeout=600)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert not report["inside_funnel"] and report["inside_promised_funnel"]
+    for spec, run in zip(load_case(1).runs, report["runs"]):
+        spec = replace(spec, drive=replace(spec.drive, voltage_limit=24.0, encoder_cpr=4096,
+                                           delay_samples=1))
+        trace = simulate(spec.controller(1000.0, **controller_fields(spec.drive)), spec.plant,
+                         spec.reference, spec.x0, 1.5, sensor_quantiser=PROTO.position,
+                         command_quantiser=PROTO.voltage, drive=spec.drive)
+        want = run_metrics(trace, spec.funnel.epsilon, 1.5, voltage_limited=True)
+        for key in ("inside_effective_funnel", "max_effective_funnel_ratio",
+                    "funnel_recovered_s", "peak_command", "max_funnel_ratio"):
+            assert run[key] == want[key], (spec.label, key, run[key], want[key])
+        assert run["peak_command"] == 24.0 and run["max_effective_funnel_ratio"] < 1.0
+
+
 def test_launcher_with_5_percent_frame_loss_reports_it(hub, tmp_path):
     out = tmp_path / "out"
     r = hil("run", "--case", "1", "--mode", "realtime", "--duration", "3", "--drop", "5",
