@@ -203,6 +203,13 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
         add("widen_decay", cfg.widening_decay, "decay rate of the widening, 1/s")
         add_fixed("widen_return", cfg.widening_return_rate, "y",
                   "constant return rate of the widening, rad/s")
+    if cfg.error_integral_gain > 0.0:
+        zone = cfg.error_integral_zone
+        coefs.append(Coef("integral_zone_q44", int(round(zone * 2.0 ** 44)), 44, zone,
+                          "integral action: |mu_eff e| below which c moves, Q44", wide=True))
+        add("integral_gain_h", cfg.error_integral_gain * h, "integral action: gain h, 1/s")
+        add_fixed("integral_limit", cfg.error_integral_limit, "y",
+                  "integral action: largest |c|, rad/s")
     if cfg.pwm_lsb > 0.0:
         add("pwm_lsb", cfg.pwm_lsb, "PWM step of the bridge, V")
         add("pwm_inv_lsb", 1.0 / cfg.pwm_lsb, "1 / PWM step, 1/V")
@@ -251,6 +258,7 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
               "deadbands of e and of the innovation"),
              ("encoder_interpolation", cfg.encoder_interpolation and cfg.encoder_count_rad > 0.0,
               "step 1 uses x1_hat projected onto the counter's interval"),
+             ("error_integral", cfg.error_integral_gain > 0.0, "integral action of step 1"),
              ("delay_samples", cfg.delay_samples, "samples between a command and the motor"))
     return FixedCoefficients(coefs=tuple(coefs), tanh=tanh_table(), funnel_form=fc.form,
                              funnel_p=int(fc.p),

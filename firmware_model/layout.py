@@ -45,6 +45,7 @@ STATE_FIELDS: tuple[Field, ...] = (
     Field("v_line1", "beta", "command in flight"),
     Field("v_line2", "beta", "command in flight"),
     Field("v_line3", "beta", "command in flight, newest with a delay of 4"),
+    Field("velocity_correction", "y", "integral action: correction c of y_d' (rad/s)"),
 )
 DELAY_SLOTS = 4
 

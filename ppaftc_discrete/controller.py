@@ -137,6 +137,14 @@ class ControllerConfig:
     widening_return_rate: float = 0.01
     # freeze every adaptive estimate (D1, xi, Xi, theta) on saturated samples
     anti_windup: bool = True
+    # integral action of step 1 (docs/drive.md section 3.6): alpha1 follows y_d' - c,
+    # c' = error_integral_gain e with |c| <= error_integral_limit (rad/s).  The bounded
+    # gains of an encoder leave a tracking error that only a low-frequency gain removes.
+    # c moves only while |mu_eff e| < error_integral_zone, the enforced funnel is the
+    # prescribed one and the command is not saturated (no windup).  0: the paper's law.
+    error_integral_gain: float = 0.0
+    error_integral_zone: float = 0.5
+    error_integral_limit: float = 1.0
     # derived: element (2,1) of the observer's Lyapunov matrix P, the only one (24)
     # uses, with its sign flipped when theta_law == "corrected"
     p21: float = field(init=False, repr=False, compare=False)
@@ -201,11 +209,19 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
         if value is not None and not (value > 0 and math.isfinite(value)):
             raise ParameterError(f"controller.{name} must be positive or None, got {value}")
     for name in ("pwm_lsb", "encoder_count_rad", "widening_return_rate", "widening_decay",
-                 "error_deadband", "innovation_deadband"):
+                 "error_deadband", "innovation_deadband", "error_integral_gain"):
         if not getattr(cfg, name) >= 0:
             raise ParameterError(f"controller.{name} must be >= 0, got {getattr(cfg, name)}")
     if cfg.pwm_lsb > 0 and cfg.output_limit is None:
         raise ParameterError("controller.pwm_lsb needs controller.output_limit")
+    if not 0.0 < cfg.error_integral_zone <= 1.0:
+        raise ParameterError(f"controller.error_integral_zone must lie in (0, 1], "
+                             f"got {cfg.error_integral_zone}")
+    if not (cfg.error_integral_limit > 0 and math.isfinite(cfg.error_integral_limit)):
+        raise ParameterError(f"controller.error_integral_limit must be positive, "
+                             f"got {cfg.error_integral_limit}")
+    if cfg.error_integral_gain > 0 and cfg.law != "discrete":
+        raise ParameterError("controller.error_integral_gain needs the discrete law")
     if not 0.0 < cfg.widening_z_cap < 1.0 - cfg.barrier_guard:
         raise ParameterError(f"controller.widening_z_cap must lie in (0, 1 - barrier_guard), "
                              f"got {cfg.widening_z_cap}")
@@ -230,8 +246,9 @@ class ControllerState:
     """Everything the controller remembers between samples.
 
     Each estimate is a float for one loop, or an array of shape (N,) for N loops
-    that share the configuration and the reference (the sweep); ``k``, ``prev_yd``
-    and ``prev_dyd`` are shared and stay Python numbers either way."""
+    that share the configuration and the reference (the sweep); ``k`` and
+    ``prev_yd`` are shared and stay Python numbers either way (``prev_dyd`` too,
+    unless the integral action makes it per loop)."""
 
     k: int                      # sample counter; t = k / fs
     x1_hat: Any
@@ -244,7 +261,7 @@ class ControllerState:
     # the previous sample's inputs to alpha1, for Delta1 of the discrete law
     prev_D1_hat: Any
     prev_yd: float
-    prev_dyd: float
+    prev_dyd: Any               # y_d' - c as alpha1 used it
     # diagnostics of the last step (telemetry, not used by the law)
     z1: Any = 0.0
     z2: Any = 0.0
@@ -255,6 +272,8 @@ class ControllerState:
     omega: Any = 0.0
     # commands computed but not yet applied (delay_samples of them, oldest first)
     v_line: tuple = ()
+    # integral action: the correction c of the reference velocity (rad/s)
+    velocity_correction: Any = 0.0
 
 
 def controller_init(cfg: ControllerConfig, n: int | None = None) -> ControllerState:
@@ -267,7 +286,8 @@ def controller_init(cfg: ControllerConfig, n: int | None = None) -> ControllerSt
         D1_hat=init(cfg.D1_hat0), xi_hat=init(cfg.xi_hat0), Xi_hat=init(cfg.Xi_hat0),
         prev_D1_hat=init(cfg.D1_hat0), prev_yd=0.0, prev_dyd=0.0,
         saturated=False if n is None else np.zeros(n, dtype=bool),
-        omega=init(0.0), v_line=(init(0.0),) * cfg.delay_samples)
+        omega=init(0.0), v_line=(init(0.0),) * cfg.delay_samples,
+        velocity_correction=init(0.0))
 
 
 def _deadband(x, width: float, ops: Ops):
@@ -358,6 +378,7 @@ class LawOutput:
     eta: Any                    # smoothing width of (52)
     saturated: Any = False      # |v| exceeded the voltage limit
     omega: Any = 0.0            # funnel widening enforced at this instant (rad)
+    e: Any = 0.0                # the tracking error step 1 used (after the half-count centring)
 
 
 def effective_funnel(mu, rate, omega, closing):
@@ -513,7 +534,7 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
     return LawOutput(v=v, v_applied=v_applied, rates=rates, z1=mu * e, z2=z2, beta=beta,
                      mu=mu, rate=rate, width=width, s=s, alpha1=alpha1,
                      dalpha_dx1=dalpha_dx1, delta1=delta1, eta=eta, saturated=saturated,
-                     omega=omega)
+                     omega=omega, e=e)
 
 
 def controller_update(cfg: ControllerConfig, st: ControllerState, y,
@@ -529,7 +550,10 @@ def controller_update(cfg: ControllerConfig, st: ControllerState, y,
     est = (st.x1_hat, st.x2_hat, st.theta1_hat, st.theta2_hat, st.D1_hat, st.xi_hat, st.Xi_hat)
     prev = None if st.k == 0 else (st.prev_D1_hat, st.prev_yd, st.prev_dyd)
     in_flight = st.v_line[0] if st.v_line else None
-    out = evaluate_law(cfg, st.k * h, y, ref, est, mode=cfg.law, h=h, prev=prev, ops=ops,
+    c = st.velocity_correction
+    # the integral action shifts the reference velocity that alpha1 follows
+    law_ref = (ref[0], ref[1] - c, ref[2]) if cfg.error_integral_gain else ref
+    out = evaluate_law(cfg, st.k * h, y, law_ref, est, mode=cfg.law, h=h, prev=prev, ops=ops,
                        widening=(st.omega, st.saturated), v_in_flight=in_flight)
     r = out.rates
     tb = cfg.theta_bound
@@ -542,11 +566,24 @@ def controller_update(cfg: ControllerConfig, st: ControllerState, y,
         D1_hat=ops.clip(st.D1_hat + h * r[4], 0.0, cfg.D1_max),
         xi_hat=ops.clip(st.xi_hat + h * r[5], cfg.xi_min, cfg.xi_max),
         Xi_hat=ops.clip(st.Xi_hat + h * r[6], 0.0, cfg.Xi_max),
-        prev_D1_hat=st.D1_hat, prev_yd=ref[0], prev_dyd=ref[1],
+        prev_D1_hat=st.D1_hat, prev_yd=ref[0], prev_dyd=law_ref[1],
         z1=out.z1, z2=out.z2, beta=out.beta, v_unlimited=out.v,
         saturated=out.saturated, omega=out.omega,
-        v_line=st.v_line[1:] + (out.v_applied,) if st.v_line else ())
+        v_line=st.v_line[1:] + (out.v_applied,) if st.v_line else (),
+        velocity_correction=error_integral(cfg, h, c, out, ops))
     return out, nxt
+
+
+def error_integral(cfg: ControllerConfig, h: float, c, out: LawOutput, ops: Ops = SCALAR):
+    """The next correction c of the integral action: c + h gain e, within +-limit, held
+    outside the zone |mu_eff e| < error_integral_zone, while the funnel is widened and
+    on saturated samples (then c would only wind up)."""
+    if not cfg.error_integral_gain:
+        return c
+    moving = ops.where(out.saturated, False,
+                       (ops.abs(out.z1) < cfg.error_integral_zone) & (out.omega <= 0.0))
+    lim = cfg.error_integral_limit
+    return ops.where(moving, ops.clip(c + h * cfg.error_integral_gain * out.e, -lim, lim), c)
 
 
 def controller_step(cfg: ControllerConfig, st: ControllerState, y,

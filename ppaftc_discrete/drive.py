@@ -25,6 +25,9 @@ MAX_PWM_BITS = 32
 ENCODER_OUTER_SLOPE = 100.0        # 1/s: slope of step 1's robust term in e
 ENCODER_FLICKER_FRACTION = 0.6     # of the voltage limit: what one count may move v by
 ENCODER_FLICKER_VOLTS = 15.0       # the same without a voltage limit
+# integral action of step 1 with an encoder (1/s^2): the low-frequency gain that the
+# bounded proportional gains lack (docs/drive.md section 3.6; 2000 and more limit-cycle)
+ENCODER_INTEGRAL_GAIN = 1000.0
 
 
 @dataclass(frozen=True)
@@ -162,6 +165,7 @@ def controller_fields(drive: DriveConfig) -> dict:
         fields["encoder_count_rad"] = drive.count_rad
         fields["outer_slope_max"] = ENCODER_OUTER_SLOPE
         fields["inner_gain_max"] = flicker / (ENCODER_OUTER_SLOPE * drive.count_rad)
+        fields["error_integral_gain"] = ENCODER_INTEGRAL_GAIN
     if drive.delay_samples:
         fields["delay_samples"] = drive.delay_samples
     return fields

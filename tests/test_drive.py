@@ -147,3 +147,37 @@ def test_the_scenario_drive_table_and_its_errors():
         parse_scenario({"run": [{"drive": {"volts": 3}}]})
     with pytest.raises(ScenarioError, match="encoder_cpr"):
         parse_scenario({"run": [{"drive": {"encoder_cpr": -5}}]})
+
+
+def test_the_error_integral_moves_only_inside_its_zone_unsaturated_and_unwidened():
+    from dataclasses import replace
+    from ppaftc_discrete.controller import controller_update, error_integral
+    cfg = ControllerConfig(output_limit=24.0, error_integral_gain=1000.0,
+                           error_integral_limit=0.5)
+    out, _ = controller_update(cfg, controller_init(cfg), 0.0, (0.0, 0.0, 0.0))
+    h = cfg.period_s
+    calm = replace(out, e=2e-3, z1=0.2, omega=0.0, saturated=False)
+    assert error_integral(cfg, h, 0.1, calm) == pytest.approx(0.1 + h * 1000.0 * 2e-3)
+    for held in (replace(calm, saturated=True), replace(calm, omega=1e-3),
+                 replace(calm, z1=-0.6)):
+        assert error_integral(cfg, h, 0.1, held) == 0.1
+    assert error_integral(cfg, h, 0.499, replace(calm, e=1.0, z1=0.1)) == 0.5   # the limit
+    assert error_integral(ControllerConfig(), h, 0.1, calm) == 0.1              # off by default
+
+
+def test_the_integral_action_removes_the_tracking_error_the_encoder_gains_leave():
+    """Case 1's first run on the physical drive, 8 s: the encoder's bounded gains alone
+    leave a slow tracking error; the integral action (the default with an encoder) cuts it,
+    and the command still never leaves the limit."""
+    drive = DriveConfig(voltage_limit=24.0, encoder_cpr=4096, delay_samples=1)
+    fields = controller_fields(drive)
+    assert fields["error_integral_gain"] > 0
+    steady = {}
+    for gain in (0.0, fields["error_integral_gain"]):
+        ctrl = ControllerConfig(**{**fields, "error_integral_gain": gain})
+        tr = simulate(ctrl, PlantConfig(), ReferenceConfig(), (0.5, 0.1), 8.0, drive=drive)
+        assert tr.diverged_at_s is None and np.all(np.abs(tr.v) <= 24.0)
+        e = tr.error[tr.t >= 5.0]
+        steady[gain] = (np.abs(e).max(), np.sqrt(np.mean(e ** 2)))
+    without, with_integral = steady.values()
+    assert with_integral[0] < 0.85 * without[0] and with_integral[1] < 0.6 * without[1], steady

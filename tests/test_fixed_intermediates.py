@@ -42,6 +42,7 @@ def float_state(c, delay_samples: int = 0) -> ControllerState:
         Xi_hat=real("Xi_hat", "theta"), prev_D1_hat=real("prev_D1_hat", "theta"),
         prev_yd=real("prev_yd", "y"), prev_dyd=real("prev_dyd", "y"),
         saturated=bool(c.saturated), omega=real("omega", "y"),
+        velocity_correction=real("velocity_correction", "y"),
         v_line=tuple(real(f"v_line{i}", "beta") for i in range(delay_samples)))
 
 
@@ -96,13 +97,13 @@ FMTS = {"mu": "mu", "rate": "mu", "inv_width": "invw", "s": "s", "alpha1": "alph
 def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, float], dict]:
     """Step the kernel along its recorded closed loop and compare each intermediate
     with the float law's from the same state: the worst error / tolerance of each,
-    and how many steps saturated and ran on a widened funnel."""
+    and how many steps saturated, ran on a widened funnel and moved the integral."""
     recorder, rows = recording_fixed()
     run_scenario(scenario, FS, duration_s=2.0, arithmetic=recorder,
                  drive_overrides=drive_overrides)
     runs = iter(scenario.runs)
     worst: dict[str, float] = {}
-    seen = {"saturated": 0, "widened": 0}
+    seen = {"saturated": 0, "widened": 0, "integrating": 0}
     for row in rows:
         if row[0] == 0:
             spec = next(runs)
@@ -113,8 +114,14 @@ def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, flo
         inputs = row[1:5]
         st = float_state(c, cfg.delay_samples)
         y, ref = inputs[0] * lsb("y"), tuple(x * lsb("y") for x in inputs[1:])
-        out, _ = controller_update(cfg, st, y, ref)
+        out, nxt = controller_update(cfg, st, y, ref)
         diag, c = kernel.step(c, inputs)
+        # the integral action's next correction: one product's rounding (the kernel's
+        # zone test is on its own mu e, so a sample within tolerance of the zone is skipped)
+        if cfg.error_integral_gain and abs(abs(out.z1) - cfg.error_integral_zone) > 1e-6:
+            err = abs(c.velocity_correction * lsb("y") - nxt.velocity_correction)
+            assert err <= 2 * lsb("y") + 1e-7 * abs(nxt.velocity_correction), (row[0], err)
+            seen["integrating"] += nxt.velocity_correction != st.velocity_correction
         seen["saturated"] += bool(c.saturated)
         seen["widened"] += c.omega > 0
         floats = {"mu": out.mu, "rate": out.rate, "inv_width": 1.0 / out.width, "s": out.s,
@@ -149,4 +156,4 @@ DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 def test_each_drive_law_intermediate_within_its_error_bound(case):
     worst, seen = compare_intermediates(load_case(case), DRIVE)
     assert set(worst) == set(FMTS)
-    assert seen["saturated"] > 0 and seen["widened"] > 0, seen   # the drive law ran
+    assert min(seen.values()) > 0, seen      # the drive law ran: saturated, widened, integrating

@@ -135,13 +135,15 @@ DRIVE_CONFIGS = {
     "limit": dict(output_limit=24.0),
     "limit-no-anti-windup": dict(output_limit=24.0, anti_windup=False),
     "encoder-delay1": dict(output_limit=24.0, encoder_count_rad=2 * np.pi / 4096,
-                           delay_samples=1, inner_gain_max=5.0, outer_slope_max=100.0),
+                           delay_samples=1, inner_gain_max=5.0, outer_slope_max=100.0,
+                           error_integral_gain=1000.0),
     "pwm-deadbands-delay3": dict(output_limit=12.0, pwm_lsb=12.0 / 512, delay_samples=3,
                                  error_deadband=1e-3, innovation_deadband=1e-3),
     "interpolation-delay4": dict(output_limit=48.0, encoder_count_rad=2 * np.pi / 1024,
                                  encoder_interpolation=True, delay_samples=4),
     "encoder-unlimited-delay2": dict(encoder_count_rad=2 * np.pi / 65536, delay_samples=2,
-                                     inner_gain_max=50.0),
+                                     inner_gain_max=50.0, error_integral_gain=500.0,
+                                     error_integral_limit=120.0),
 }
 
 
@@ -176,6 +178,8 @@ def test_drive_kernels_batch_equals_single_steps_and_hold_the_limit(extra):
                 assert st.saturated == 0
             saturated += st.saturated
             widened += st.omega > 0
+            if cfg.error_integral_gain:
+                assert abs(st.velocity_correction) <= round(cfg.error_integral_limit * 2 ** 24)
             d = cfg.delay_samples
             line = [getattr(st, f"v_line{j}") for j in range(d)]
             want = ([0] * d + history[i])[-d:] if d else []

@@ -343,12 +343,19 @@ void ppaftc_init(ppaftc_state_t *s)
     s->v_line1 = 0;
     s->v_line2 = 0;
     s->v_line3 = 0;
+    s->velocity_correction = 0;
 }
 
 void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *out)
 {
     int32_t sat = 0;
-    const int64_t yd = in->yd, dyd = in->dyd, ddyd = in->ddyd;
+    const int64_t yd = in->yd, ddyd = in->ddyd;
+#if PPAFTC_ERROR_INTEGRAL
+    /* the integral action shifts the reference velocity that alpha1 follows */
+    const int64_t dyd = sat32((int64_t)in->dyd - s->velocity_correction, &sat);
+#else
+    const int64_t dyd = in->dyd;
+#endif
     const int64_t x1 = s->x1_hat, x2 = s->x2_hat, th1 = s->theta1_hat, th2 = s->theta2_hat;
     const int64_t D1 = s->D1_hat, xi = s->xi_hat, Xi = s->Xi_hat;
     int32_t mu, rate, rate_scaled, e, e_law, inv_width, alpha, dalpha = 0, sv = 0, th = 0, D1_rate, delta1;
@@ -524,6 +531,16 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
                                  PPAFTC_XI_MIN, PPAFTC_XI_MAX);
     s->Xi_hat = (int32_t)clamp64(sat32(Xi + mul(PPAFTC_H, Xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
                                  0, PPAFTC_XI_BOUND);
+#if PPAFTC_ERROR_INTEGRAL
+    {   /* c += h gain e, held outside the zone, while widened and when saturated */
+        const int64_t z = (int64_t)mu * e;
+        if (!saturated && omega == 0 && z < PPAFTC_INTEGRAL_ZONE_Q44 && z > -PPAFTC_INTEGRAL_ZONE_Q44) {
+            s->velocity_correction = (int32_t)clamp64(
+                (int64_t)s->velocity_correction + mul(PPAFTC_INTEGRAL_GAIN_H, e, PPAFTC_INTEGRAL_GAIN_H_F, &sat),
+                -(int64_t)PPAFTC_INTEGRAL_LIMIT, PPAFTC_INTEGRAL_LIMIT);
+        }
+    }
+#endif
     s->prev_D1_hat = (int32_t)D1;
     s->prev_yd = (int32_t)yd;
     s->prev_dyd = (int32_t)dyd;
