@@ -377,6 +377,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     /* Step 1: alpha1 and the D1 law (31), (33), on the enforced funnel mu_eff. */
     funnel_q(s->k, &mu, &rate_scaled, &sat);
     e = sat32(y_step1 - yd, &sat);
+    rate = rate_scaled;
 #if PPAFTC_DRIVE_WIDENING
     if (s->omega > 0 || s->saturated) {
         int32_t decay_rate, closing;
@@ -392,14 +393,8 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
             mu = mul(mu, inv_grow, 30, &sat);
             rate_scaled = mul(rate_scaled, inv_grow, 30, &sat);
             rate = sat32((int64_t)rate_scaled + mul(mu, closing, PPAFTC_FRAC_Y, &sat), &sat);
-        } else {
-            rate = rate_scaled;
         }
-    } else {
-        rate = rate_scaled;
     }
-#else
-    rate = rate_scaled;
 #endif
     rate = min32(rate, PPAFTC_RATE_CAP);
     rate_scaled = min32(rate_scaled, PPAFTC_RATE_CAP);
@@ -422,9 +417,8 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
 #if PPAFTC_DRIVE_DEADBANDS
         e_p = deadband(e_p, PPAFTC_ERROR_DEADBAND);
 #endif
-        alpha_p = alpha1_q(e_p, s->prev_mu, prev_rate,
-                                   s->prev_D1_hat, s->prev_inv_width, s->prev_dyd, &sat,
-                                   0, 0, 0, 0);
+        alpha_p = alpha1_q(e_p, s->prev_mu, prev_rate, s->prev_D1_hat, s->prev_inv_width,
+                           s->prev_dyd, &sat, 0, 0, 0, 0);
         delta1 = mul((int64_t)alpha - alpha_p, PPAFTC_FS, PPAFTC_FRAC_ALPHA + PPAFTC_FS_F - PPAFTC_FRAC_S, &sat);
     }
 
