@@ -25,6 +25,7 @@ import json
 import os
 import select
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -115,6 +116,43 @@ def _send_all(channel: str, frames, rate_hz: float | None, stop: threading.Event
     seconds = time.monotonic() - t0
     return {"sent": sent, "seconds": round(seconds, 2), "rate_per_s": round(sent / seconds),
             "ended": ended}
+
+
+def raw_frames(ids, data: bytes = bytes(8)) -> bytes:
+    """Classic frames of ``ids`` as a client's WebSocket messages in python-can-remote's
+    binary protocol (a zero mask key: the payload goes as it is), ready to write."""
+    out = bytearray()
+    for frame_id in ids:
+        body = bytes((1,)) + struct.pack(">dIBB", 0.0, frame_id, len(data), 0) + data
+        out += bytes((0x82, 0x80 | len(body))) + bytes(4) + body
+    return bytes(out)
+
+
+def _flood_raw(channel: str, rate_hz: float, stop: threading.Event, ids=range(0x20),
+               batch_s: float = 0.005) -> dict:
+    """Foreign frames at ``rate_hz``, written straight to the hub's socket in batches
+    of ``batch_s`` (python-can's RemoteBus.send masks byte by byte in Python and tops
+    out at a few thousand frames/s).  A hub that does not keep up slows the writes
+    (TCP flow control): the rate reported is what the hub took."""
+    bus = can.Bus(interface="remote", channel=channel)     # the handshake
+    sock, ids = bus.socket, list(ids)
+    per_batch = max(1, round(rate_hz * batch_s))
+    batch = raw_frames(ids[i % len(ids)] for i in range(per_batch))
+    sent, t0, ended = 0, time.monotonic(), "done"
+    try:
+        while not stop.is_set():
+            sock.sendall(batch)
+            sent += per_batch
+            ahead = t0 + sent / rate_hz - time.monotonic()
+            if ahead > 0:
+                time.sleep(ahead)
+    except OSError as exc:          # the hub went away at the end of the run
+        ended = type(exc).__name__
+    finally:
+        close_bus(bus)
+    seconds = time.monotonic() - t0
+    return {"sent": sent, "seconds": round(seconds, 2), "rate_per_s": round(sent / seconds),
+            "asked_per_s": rate_hz, "ended": ended}
 
 
 def forgery(duration_s: float, count: int, rate_hz: float | None) -> dict:
@@ -208,26 +246,52 @@ def replay(duration_s: float) -> dict:
                 report.get("max_funnel_ratio") == clean["max_funnel_ratio"]}
 
 
-def flood(duration_s: float, rate_hz: float, log_limit_mib: float) -> dict:
+def _plant_metrics(report: dict) -> list[dict]:
+    """Each run's metrics, without what depends on the machine (timing, bus)."""
+    return [{k: v for k, v in run.items() if k not in ("bus", "step_us")}
+            for run in report.get("runs", [])]
+
+
+def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int = 1) -> dict:
+    """A lockstep ``hil run`` of case 1 without an attack, then one under a flood of
+    foreign IDs (0x000-0x01F) from ``senders`` raw clients sharing ``rate_hz``, from
+    the moment the bus is up to the end of the run; the flooded run's metrics must
+    equal the clean run's (equal metrics of y and v: the same numbers)."""
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        live = _launcher(["--duration", str(duration_s), "--log-limit", str(log_limit_mib)], tmp)
+        clean = subprocess.run([*CLI, "run", "--case", "1", "--duration", str(duration_s),
+                                "--no-progress", "--json", "--out", str(tmp / "clean")],
+                               capture_output=True, text=True)
+        live = _launcher(["--duration", str(duration_s), "--log-limit", str(log_limit_mib)],
+                         tmp / "flood")
         channel = _channel_of(live)
-        stop, sent = threading.Event(), {}
-        foreign = (can.Message(arbitration_id=i % 0x20, is_extended_id=False, data=bytes(8))
-                   for i in range(10**9))
-        attack = threading.Thread(target=lambda: sent.update(
-            _send_all(channel, foreign, rate_hz, stop)))
-        time.sleep(2.0)
-        attack.start()
-        out, _ = _drain(live)
+        stop, results = threading.Event(), [{} for _ in range(senders)]
+        attackers = [threading.Thread(target=lambda r=r: r.update(
+            _flood_raw(channel, rate_hz / senders, stop))) for r in results]
+        for a in attackers:
+            a.start()
+        out, err = _drain(live)
         stop.set()
-        attack.join()
-        log = tmp / "hil-case1-run1.asc"
-        size_mib = log.stat().st_size / 2**20 if log.exists() else None
+        for a in attackers:
+            a.join()
+        logs = sorted((tmp / "flood").glob("*.asc"))
+        sizes = [round(p.stat().st_size / 2**20, 2) for p in logs]
     report = json.loads(out) if out.strip() else {}
-    return {"flood": sent, "exit": live.returncode, **_summary(report),
-            "log_mib": round(size_mib, 2) if size_mib else None, "log_limit_mib": log_limit_mib}
+    reference = json.loads(clean.stdout) if clean.stdout.strip() else {}
+    sent = sum(r.get("sent", 0) for r in results)
+    seconds = max((r.get("seconds", 0) for r in results), default=0)
+    runs = report.get("runs", [])
+    return {"flood": {"senders": senders, "asked_per_s": rate_hz, "sent": sent,
+                      "seconds": seconds,
+                      "offered_per_s": round(sent / seconds) if seconds else None},
+            "exit": live.returncode, "clean_exit": clean.returncode, **_summary(report),
+            "watchdog_trips": report.get("bus", {}).get("watchdog_trips"),
+            "periods_per_s": [r["bus"]["periods_per_s"] for r in runs],
+            # the hub says when it had to drop frames for a client that did not read
+            "hub_warnings": [line for line in err.splitlines() if "hil.hub" in line][:5],
+            "metrics_identical_to_unattacked_run": bool(runs) and
+                _plant_metrics(report) == _plant_metrics(reference),
+            "log_mib": sizes, "log_limit_mib": log_limit_mib}
 
 
 def sigterm(at_s: float) -> dict:
@@ -260,6 +324,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--forge-rate", type=float, default=0.0,
                    help="forged frames/s (0: as fast as the client can)")
     p.add_argument("--flood-rate", type=float, default=20_000.0, help="foreign frames/s (20000)")
+    p.add_argument("--flood-senders", type=int, default=1,
+                   help="flooding clients sharing --flood-rate (1)")
     p.add_argument("--log-limit", type=float, default=64.0, help="log cap of the flooded run, MiB")
     p.add_argument("--only", choices=("cost", "forgery", "replay", "flood", "sigterm"),
                    action="append", help="run only these parts (repeatable)")
@@ -269,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = {"cost": cost_figures,
             "forgery": lambda: forgery(args.duration, args.forged, args.forge_rate or None),
             "replay": lambda: replay(args.duration),
-            "flood": lambda: flood(args.duration, args.flood_rate, args.log_limit),
+            "flood": lambda: flood(args.duration, args.flood_rate, args.log_limit,
+                                   args.flood_senders),
             "sigterm": lambda: sigterm(2.0)}
     results = {}
     for part in parts:

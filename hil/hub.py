@@ -1,28 +1,410 @@
 """The loopback CAN hub: ``python -m hil.hub --port PORT``.
 
-python-can-remote's server over a python-can ``virtual`` bus, bound to
-127.0.0.1 only and with its per-frame logging off.  Every client that
-connects with ``interface='remote', channel='ws://127.0.0.1:PORT/'`` sees the
-frames of every other client, like nodes on one CAN bus.
+A relay that speaks python-can-remote's protocol (a WebSocket per client,
+``can.binary+json.v1``), bound to 127.0.0.1 only.  Every client that connects
+with ``interface='remote', channel='ws://127.0.0.1:PORT/'`` sees the frames of
+every other client, like nodes on one CAN bus, in the order the hub received
+them, each stamped with the hub's receive time.  A client's ``can_filters``
+are applied here, as python-can-remote's own server does, so that filtered
+frames never cross its socket.
+
+Why not python-can-remote's ``RemoteServer``: it gives every client two
+threads and a ``virtual`` bus, and turns each frame into a ``can.Message``,
+deep-copies it once per receiver and queues it between threads; on these
+2-core machines that relayed about 7,500 frames/s, so a flood of foreign
+frames delayed the nodes' own frames by seconds (docs/benchmarks.md).  This
+relay is one thread over ``selectors``: a frame is unmasked, its ID read, and
+its bytes appended to the send buffer of each client whose filters accept
+it.  A client that does not read (its buffer past ``OUT_LIMIT_BYTES``) loses
+frames, as a CAN controller whose receive FIFO overruns; the hub counts them
+and says so once per client.
 """
 from __future__ import annotations
 
 import argparse
+import base64
+import hashlib
+import json
 import logging
 import os
+import selectors
 import signal
+import socket
+import struct
 import sys
 import threading
 import time
 
 from .bus import HUB_DEFAULT_PORT, HUB_HOST
 
+log = logging.getLogger("hil.hub")
 
-def _exit_with_parent(parent: int) -> None:
+PROTOCOL_BINARY, PROTOCOL_JSON = "can.binary+json.v1", "can.json.v1"
+_WS_GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
+OP_TEXT, OP_BINARY, OP_CLOSE, OP_PING, OP_PONG = 0x1, 0x2, 0x8, 0x9, 0xA
+BINARY_MESSAGE_TYPE = 1
+# can_remote's binary message: type, then timestamp, arbitration ID, DLC, flags, data
+_HEAD = struct.Struct(">dIBB")
+_ID_AT, _FLAGS_AT, _DATA_AT = 9, 14, 15
+IS_EXTENDED_ID, IS_REMOTE_FRAME, IS_ERROR_FRAME, IS_FD, IS_BRS, IS_ESI = 1, 2, 4, 8, 16, 32
+MAX_REQUEST_BYTES = 16 << 10       # an HTTP upgrade request
+MAX_FRAME_BYTES = 1 << 20          # a WebSocket message from a client
+# What a client that reads nothing may have queued before its frames are
+# dropped: at 20,000 frames/s of 31 bytes, about 50 s of a flood.
+OUT_LIMIT_BYTES = 32 << 20
+RECV_BYTES = 1 << 16
+
+
+def accept_key(key: str) -> str:
+    return base64.b64encode(hashlib.sha1(key.encode("ascii") + _WS_GUID).digest()).decode()
+
+
+def ws_frame(opcode: int, payload: bytes) -> bytes:
+    """A server's WebSocket frame (unmasked, final)."""
+    n = len(payload)
+    if n < 126:
+        head = bytes((0x80 | opcode, n))
+    elif n < 1 << 16:
+        head = bytes((0x80 | opcode, 126)) + n.to_bytes(2, "big")
+    else:
+        head = bytes((0x80 | opcode, 127)) + n.to_bytes(8, "big")
+    return head + payload
+
+
+def unmask(data: bytes, mask: bytes) -> bytes:
+    n = len(data)
+    if n == 0:
+        return b""
+    key = (mask * (n // 4 + 1))[:n]
+    return (int.from_bytes(data, "big") ^ int.from_bytes(key, "big")).to_bytes(n, "big")
+
+
+class Filters:
+    """python-can's acceptance filters (``BusABC._matches``) of one client."""
+
+    def __init__(self, can_filters):
+        self.accept_all = not can_filters
+        self.exact: set[tuple[int, bool]] = set()     # (ID, extended) of mask 0x7FF / 0x1FFFFFFF
+        self.general: list[tuple[int, int, bool | None]] = []
+        for f in can_filters or ():
+            can_id, mask = int(f["can_id"]), int(f["can_mask"])
+            ext = f.get("extended")
+            if ext is not None and mask in (0x7FF, 0x1FFFFFFF) and can_id <= mask:
+                full = 0x1FFFFFFF if ext else 0x7FF
+                if mask == full:
+                    self.exact.add((can_id, bool(ext)))
+                    continue
+            self.general.append((can_id, mask, None if ext is None else bool(ext)))
+
+    def match(self, arb_id: int, extended: bool) -> bool:
+        if self.accept_all or (arb_id & (0x1FFFFFFF if extended else 0x7FF),
+                               extended) in self.exact:
+            return True
+        for can_id, mask, ext in self.general:
+            if ext is not None and ext != extended:
+                continue
+            if (can_id ^ arb_id) & mask == 0:
+                return True
+        return False
+
+
+def binary_from_json(payload: dict) -> bytes:
+    """A can.json.v1 message event as the binary message the hub relays."""
+    flags = 0
+    for key, bit in (("is_extended_id", IS_EXTENDED_ID), ("is_remote_frame", IS_REMOTE_FRAME),
+                     ("is_error_frame", IS_ERROR_FRAME), ("is_fd", IS_FD),
+                     ("bitrate_switch", IS_BRS), ("error_state_indicator", IS_ESI)):
+        if payload.get(key):
+            flags |= bit
+    data = bytes(payload.get("data", ()))
+    return (bytes((BINARY_MESSAGE_TYPE,)) + _HEAD.pack(
+        float(payload.get("timestamp", 0.0)), int(payload["arbitration_id"]),
+        int(payload.get("dlc", len(data))), flags) + data)
+
+
+def json_from_binary(body: bytes) -> bytes:
+    timestamp, arb_id, dlc, flags = _HEAD.unpack_from(body, 1)
+    payload = {"timestamp": timestamp, "arbitration_id": arb_id,
+               "is_extended_id": bool(flags & IS_EXTENDED_ID),
+               "is_remote_frame": bool(flags & IS_REMOTE_FRAME),
+               "is_error_frame": bool(flags & IS_ERROR_FRAME), "dlc": dlc,
+               "data": list(body[_DATA_AT:])}
+    if flags & IS_FD:
+        payload |= {"is_fd": True, "bitrate_switch": bool(flags & IS_BRS),
+                    "error_state_indicator": bool(flags & IS_ESI)}
+    return ws_frame(OP_TEXT, json.dumps({"type": "message", "payload": payload}).encode())
+
+
+class Client:
+    def __init__(self, sock: socket.socket, address):
+        self.sock, self.address = sock, address
+        self.inbuf = bytearray()
+        self.outbuf = bytearray()
+        self.state = "http"           # http -> bus_request -> active
+        self.protocol = PROTOCOL_BINARY
+        self.filters = Filters(None)
+        self.receive_own = False
+        self.dropped = 0
+        self.closing = False
+
+    def name(self) -> str:
+        return f"{self.address[0]}:{self.address[1]}"
+
+
+class Hub:
+    """The relay: ``serve_forever`` until ``stop``; ``port`` is the bound port."""
+
+    def __init__(self, host: str = HUB_HOST, port: int = 0):
+        self.listener = socket.create_server((host, port), reuse_port=False)
+        self.listener.setblocking(False)
+        self.port = self.listener.getsockname()[1]
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(self.listener, selectors.EVENT_READ, None)
+        self.clients: list[Client] = []
+        self.active: list[Client] = []
+        self.frames = 0
+        self._stop_r, self._stop_w = os.pipe()
+        os.set_blocking(self._stop_w, False)
+        self.sel.register(self._stop_r, selectors.EVENT_READ, "stop")
+
+    def stop(self) -> None:
+        try:
+            os.write(self._stop_w, b"x")
+        except OSError:
+            pass
+
+    def serve_forever(self) -> None:
+        try:
+            while True:
+                for key, events in self.sel.select():
+                    if key.data is None:
+                        self._accept()
+                    elif key.data == "stop":
+                        return
+                    else:
+                        client = key.data
+                        if events & selectors.EVENT_READ:
+                            self._read(client)
+                        if events & selectors.EVENT_WRITE and client.sock.fileno() >= 0:
+                            self._flush(client)
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        for client in list(self.clients):
+            self._drop(client, None)
+        self.sel.close()
+        self.listener.close()
+        for fd in (self._stop_r, self._stop_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    # --- connections --------------------------------------------------------
+
+    def _accept(self) -> None:
+        try:
+            sock, address = self.listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        client = Client(sock, address)
+        self.clients.append(client)
+        self.sel.register(sock, selectors.EVENT_READ, client)
+
+    def _drop(self, client: Client, reason: str | None) -> None:
+        if client not in self.clients:
+            return
+        if reason:
+            log.warning("client %s gone: %s", client.name(), reason)
+        if client.dropped:
+            log.warning("client %s: %d frame(s) dropped, it did not read them", client.name(),
+                        client.dropped)
+        self.clients.remove(client)
+        if client in self.active:
+            self.active.remove(client)
+        try:
+            self.sel.unregister(client.sock)
+        except (KeyError, ValueError):
+            pass
+        client.sock.close()
+
+    def _read(self, client: Client) -> None:
+        try:
+            data = client.sock.recv(RECV_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._drop(client, exc.strerror)
+            return
+        if not data:
+            self._drop(client, None if client.closing else "connection closed")
+            return
+        client.inbuf += data
+        try:
+            if client.state == "http":
+                self._handshake(client)
+            if client.state != "http":
+                self._frames(client)
+        except ProtocolError as exc:
+            self._drop(client, str(exc))
+
+    def _handshake(self, client: Client) -> None:
+        end = client.inbuf.find(b"\r\n\r\n")
+        if end < 0:
+            if len(client.inbuf) > MAX_REQUEST_BYTES:
+                raise ProtocolError("HTTP request too large")
+            return
+        lines = bytes(client.inbuf[:end]).decode("latin-1").split("\r\n")
+        del client.inbuf[:end + 4]
+        headers = {}
+        for line in lines[1:]:
+            name, _, value = line.partition(":")
+            headers[name.strip().lower()] = value.strip()
+        if headers.get("upgrade", "").lower() != "websocket" or "sec-websocket-key" not in headers:
+            client.sock.sendall(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\n"
+                                b"Connection: close\r\n\r\n")
+            raise ProtocolError("not a WebSocket request")
+        offered = [p.strip() for p in headers.get("sec-websocket-protocol", PROTOCOL_JSON).split(",")]
+        client.protocol = PROTOCOL_BINARY if PROTOCOL_BINARY in offered else PROTOCOL_JSON
+        response = ("HTTP/1.1 101 Switching Protocols\r\nUpgrade: WebSocket\r\n"
+                    "Connection: Upgrade\r\n"
+                    f"Sec-WebSocket-Accept: {accept_key(headers['sec-websocket-key'])}\r\n"
+                    f"Sec-WebSocket-Protocol: {client.protocol}\r\n\r\n")
+        self._queue(client, response.encode())
+        client.state = "bus_request"
+
+    def _frames(self, client: Client) -> None:
+        buf = client.inbuf
+        pos, n = 0, len(buf)
+        while n - pos >= 2:
+            b1, b2 = buf[pos], buf[pos + 1]
+            length, at = b2 & 0x7F, pos + 2
+            if length == 126:
+                if n - at < 2:
+                    break
+                length, at = int.from_bytes(buf[at:at + 2], "big"), at + 2
+            elif length == 127:
+                if n - at < 8:
+                    break
+                length, at = int.from_bytes(buf[at:at + 8], "big"), at + 8
+            if length > MAX_FRAME_BYTES:
+                raise ProtocolError(f"WebSocket message of {length} bytes")
+            masked = b2 & 0x80
+            end = at + (4 if masked else 0) + length
+            if end > n:
+                break
+            if masked:
+                payload = unmask(bytes(buf[at + 4:end]), bytes(buf[at:at + 4]))
+            else:
+                payload = bytes(buf[at:end])
+            pos = end
+            self._message(client, b1 & 0x0F, payload)
+            if client not in self.clients:
+                return
+        del buf[:pos]
+
+    def _message(self, client: Client, opcode: int, payload: bytes) -> None:
+        if opcode == OP_BINARY and client.state == "active":
+            if len(payload) >= _DATA_AT and payload[0] == BINARY_MESSAGE_TYPE:
+                self._relay(client, payload)
+        elif opcode == OP_TEXT:
+            self._event(client, payload)
+        elif opcode == OP_PING:
+            self._queue(client, ws_frame(OP_PONG, payload))
+        elif opcode == OP_CLOSE:
+            client.closing = True
+            self._queue(client, ws_frame(OP_CLOSE, payload[:2]))
+            self._flush(client)
+            self._drop(client, None)
+
+    def _event(self, client: Client, payload: bytes) -> None:
+        try:
+            event = json.loads(payload)
+            kind = event["type"]
+        except (ValueError, KeyError, TypeError):
+            raise ProtocolError("not a python-can-remote event") from None
+        if client.state == "bus_request":
+            if kind != "bus_request":
+                raise ProtocolError("the client sent no bus request")
+            config = event.get("payload", {}).get("config", {}) or {}
+            try:
+                client.filters = Filters(config.get("can_filters"))
+            except (KeyError, TypeError, ValueError):
+                raise ProtocolError(f"bad can_filters {config.get('can_filters')!r}") from None
+            client.receive_own = bool(config.get("receive_own_messages", False))
+            reply = {"type": "bus_response", "payload": {"channel_info": "Virtual bus channel hub"}}
+            self._queue(client, ws_frame(OP_TEXT, json.dumps(reply).encode()))
+            client.state = "active"
+            self.active.append(client)
+        elif kind == "message" and client.state == "active":
+            try:
+                self._relay(client, binary_from_json(event["payload"]))
+            except (KeyError, TypeError, ValueError, struct.error):
+                raise ProtocolError("a message event without a valid frame") from None
+        else:   # periodic_start / periodic_stop: python-can-remote's server-side cyclic sends
+            error = {"type": "error", "payload": f"the hub does not support {kind!r}"}
+            self._queue(client, ws_frame(OP_TEXT, json.dumps(error).encode()))
+
+    # --- the relay ------------------------------------------------------------
+
+    def _relay(self, sender: Client, body: bytes) -> None:
+        self.frames += 1
+        arb_id = int.from_bytes(body[_ID_AT:_ID_AT + 4], "big")
+        extended = bool(body[_FLAGS_AT] & IS_EXTENDED_ID)
+        body = bytes((BINARY_MESSAGE_TYPE,)) + struct.pack(">d", time.time()) + body[_ID_AT:]
+        binary = text = None
+        for client in self.active:
+            if client is sender and not client.receive_own:
+                continue
+            if not client.filters.match(arb_id, extended):
+                continue
+            if client.protocol == PROTOCOL_BINARY:
+                frame = binary = binary or ws_frame(OP_BINARY, body)
+            else:
+                frame = text = text or json_from_binary(body)
+            if len(client.outbuf) > OUT_LIMIT_BYTES:
+                if not client.dropped:
+                    log.warning("client %s reads too slowly: frames for it are dropped "
+                                "(counted)", client.name())
+                client.dropped += 1
+                continue
+            self._queue(client, frame)
+
+    def _queue(self, client: Client, data: bytes) -> None:
+        was_empty = not client.outbuf
+        client.outbuf += data
+        if was_empty:
+            self._flush(client)
+
+    def _flush(self, client: Client) -> None:
+        if client.outbuf:
+            try:
+                sent = client.sock.send(client.outbuf)
+            except (BlockingIOError, InterruptedError):
+                sent = 0
+            except OSError as exc:
+                self._drop(client, exc.strerror)
+                return
+            del client.outbuf[:sent]
+        try:
+            self.sel.modify(client.sock, selectors.EVENT_READ
+                            | (selectors.EVENT_WRITE if client.outbuf else 0), client)
+        except (KeyError, ValueError):
+            pass
+
+
+class ProtocolError(Exception):
+    """A client that does not speak python-can-remote's protocol."""
+
+
+def _exit_with_parent(parent: int, hub: Hub) -> None:
     """A hub left behind by a killed launcher would serve an empty bus forever."""
     while os.getppid() == parent:
         time.sleep(0.5)
-    os._exit(0)
+    hub.stop()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,30 +424,20 @@ def main(argv: list[str] | None = None) -> int:
             set_realtime_priority(args.rt_priority)
         except ParameterError as exc:
             parser.exit(2, f"{parser.prog}: error: {exc}\n")
-    from can_remote import RemoteServer
     logging.basicConfig(level=logging.WARNING)
-    logging.getLogger("can_remote").setLevel(logging.WARNING)
-    # A client that vanishes (a killed node) is routine on a test bus: one line, no traceback.
-    log = logging.getLogger("hil.hub")
-    threading.excepthook = lambda a: log.warning("hub thread ended: %s: %s",
-                                                 a.exc_type.__name__, a.exc_value)
-    RemoteServer.handle_error = lambda self, request, address: log.warning(
-        "client %s:%s gone: %s", *address, sys.exc_info()[1])
     try:
-        server = RemoteServer(HUB_HOST, args.port, channel="hub", bustype="virtual")
+        hub = Hub(HUB_HOST, args.port)
     except OSError as exc:
         parser.exit(2, f"{parser.prog}: error: cannot listen on {HUB_HOST}:{args.port}: "
                        f"{exc.strerror}\n")
-    print(server.server_port, flush=True)      # the launcher waits for this line
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    print(hub.port, flush=True)      # the launcher waits for this line
+    signal.signal(signal.SIGTERM, lambda *_: hub.stop())
     if args.parent:
-        threading.Thread(target=_exit_with_parent, args=(args.parent,), daemon=True).start()
+        threading.Thread(target=_exit_with_parent, args=(args.parent, hub), daemon=True).start()
     try:
-        server.serve_forever()
-    except (KeyboardInterrupt, SystemExit):
+        hub.serve_forever()
+    except KeyboardInterrupt:
         pass
-    finally:
-        server.server_close()
     return 0
 
 

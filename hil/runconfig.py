@@ -19,11 +19,14 @@ from pathlib import Path
 
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.scenario import RunSpec, Scenario, case_path, parse_scenario
+from ppaftc_discrete.validation import MAX_NESTING, MAX_SCENARIO_BYTES, read_text_file
 
 from .bus import BusSpec
 from .faults import BusFaults
 
 FORMAT = 1
+# A run configuration holds one scenario's text (JSON-escaped) and a few fields.
+MAX_RUN_CONFIG_BYTES = 8 * MAX_SCENARIO_BYTES
 
 
 @dataclass(frozen=True)
@@ -101,30 +104,30 @@ def write_run_config(path: Path, cfg: RunConfig) -> None:
 
 
 def read_run_config(path: Path) -> RunConfig:
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"cannot read the run configuration {path}: {exc}") from None
+    """Checked like every input file (validation.read_text_file): a regular file,
+    of bounded size, UTF-8."""
+    text = read_text_file(path, "run configuration", MAX_RUN_CONFIG_BYTES)
     return RunConfig.from_json(text, str(path))
 
 
 def parse_scenario_text(text: str, source: str) -> Scenario:
+    """A scenario from its TOML text; its nesting is bounded (parse_scenario)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:              # tomllib recurses into nested arrays and tables
+        raise ParameterError(f"{source}: arrays or tables nested deeper than "
+                             f"{MAX_NESTING}") from None
     return parse_scenario(data, source=source)
 
 
 def read_scenario(args) -> tuple[str, str]:
     """The text and the name of the scenario file of --case N / --scenario FILE,
-    read once (a second read of a pipe would find it empty) and checked."""
+    read once and checked: the file checks of every command (validation: a
+    regular file, at most MAX_SCENARIO_BYTES, UTF-8), then the schema."""
     path = case_path(args.case) if args.case is not None else Path(args.scenario)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) else "not UTF-8 text"
-        raise ParameterError(f"cannot read the scenario file {path}: {reason}") from None
+    text = read_text_file(path, "scenario file", MAX_SCENARIO_BYTES)
     parse_scenario_text(text, str(path))
     return text, str(path)
 

@@ -112,6 +112,11 @@ def read_regular_file(path: str | Path, what: str, max_bytes: int | None = None)
     return data
 
 
+def read_text_file(path: str | Path, what: str, max_bytes: int) -> str:
+    """The UTF-8 text of a regular file of at most ``max_bytes`` (``read_regular_file``)."""
+    return decode_utf8(read_regular_file(path, what, max_bytes), path, what)
+
+
 def decode_utf8(data: bytes, path: str | Path, what: str) -> str:
     try:
         return data.decode("utf-8")

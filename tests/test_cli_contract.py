@@ -219,6 +219,17 @@ TABLE += [(["hil", node, "--case", "1"] + a, flag) for node in ("emulator", "con
           for a, flag in ((["--fault-seed", "1.5"], "--fault-seed"), (["--dbc", "{subdir}"], "--dbc"),
                           (["--dbc", "{garbage_dbc}"], "garbage.dbc"), (["--run", "3"], "run"),
                           (["--fs", "1e-320"], "--fs"))]
+# The scenario of a run configuration (hil/runconfig.read_scenario) gets the
+# same file checks as every command's: no hang on a FIFO or /dev/zero.
+TABLE += [(["hil", node, "--no-auth", "--scenario", scenario], fragment)
+          for node in ("emulator", "controller")
+          for scenario, fragment in (
+              ("{fifo}", "not a regular file"), ("/dev/zero", "not a regular file"),
+              ("{huge}", "limit"), ("{non_utf8}", "not valid UTF-8"), ("{missing}", "not found"),
+              ("{x0_deep}", "nested"), ("{not_toml}", "not valid TOML"))]
+TABLE += [(["hil", "node", "emulator", "--config", config], fragment) for config, fragment in (
+    ("{fifo}", "not a regular file"), ("{non_utf8}", "not valid UTF-8"),
+    ("{existing}", "not a valid run configuration"))]
 TABLE += [(["hil", "emulator", "--case", "1"] + a, flag) for a, flag in (
     (["--duration", "1e308"], "--duration"), (["--trace", "{dir}/no-such-dir/x.npz"], "--trace"))]
 TABLE += [(["hil", "decode", "{%s_%s}" % (stem, s.lstrip("."))], f"{stem}{s}")
