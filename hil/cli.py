@@ -108,12 +108,18 @@ def add_log_arguments(p: argparse.ArgumentParser) -> None:
     add_dbc_argument(p)
 
 
-def add_auth_arguments(p: argparse.ArgumentParser, key_file: bool) -> None:
+KEY_FILE_HELP = ("the session key (mode 0600; `ppaftc hil keygen FILE` makes one); both "
+                 "nodes need the same")
+RUN_KEY_FILE_HELP = ("use this key (mode 0600, `ppaftc hil keygen FILE`) instead of a fresh "
+                     "session key, so that `hil decode --key-file FILE` can check the log's "
+                     "MACs later; a recording then stays valid under the key, and only the "
+                     "freshness window refuses its replay")
+
+
+def add_auth_arguments(p: argparse.ArgumentParser, key_file_help: str | None) -> None:
     g = p.add_argument_group("authentication (SecOC-style, docs/protocol.md)")
-    if key_file:
-        g.add_argument("--key-file", type=Path, metavar="FILE",
-                       help="the session key (mode 0600; `ppaftc hil keygen FILE` makes one); "
-                            "both nodes need the same")
+    if key_file_help:
+        g.add_argument("--key-file", type=input_file, metavar="FILE", help=key_file_help)
     g.add_argument("--no-auth", action="store_true",
                    help="classic frames with E2E protection only, no MAC: for tools that "
                         "cannot sign; no protection against a client of the bus")
@@ -225,16 +231,35 @@ def cmd_keygen(args) -> int:
     return EXIT_OK
 
 
+def _checked_key_file(args) -> None:
+    """hil run --key-file: a key of the right form (secoc.read_key_file), with
+    authentication on."""
+    from ppaftc_discrete.errors import ParameterError
+    from .secoc import read_key_file
+    if args.key_file is not None:
+        if args.no_auth:
+            raise ParameterError("--key-file and --no-auth exclude each other")
+        read_key_file(args.key_file)
+
+
 def cmd_run(args) -> int:
     from .launcher import run_launcher
     checked_duration(args.duration, load_selected_scenario(args), args.fs)
+    _checked_key_file(args)
     make_output_dir(args.out)           # before the hub and the nodes start
     return run_launcher(args)
 
 
 def cmd_decode(args) -> int:
+    from ppaftc_discrete.errors import ParameterError
     from .logtools import print_decoded
-    return print_decoded(args.log, args.dbc, limit=args.limit)
+    from .secoc import read_key_file
+    if args.unverified == "drop" and args.key_file is None:
+        raise ParameterError("--unverified drop needs --key-file (without the key no frame "
+                             "is verified)")
+    key = read_key_file(args.key_file) if args.key_file is not None else None
+    return print_decoded(args.log, args.dbc, limit=args.limit, key=key,
+                         drop_unverified=args.unverified == "drop")
 
 
 def cmd_plot(args) -> int:
@@ -297,7 +322,7 @@ def register(subparsers) -> None:
                         "it are counted (default 64 MiB)")
     add_no_progress_argument(p)
     add_common_arguments(p)
-    add_auth_arguments(p, key_file=False)
+    add_auth_arguments(p, RUN_KEY_FILE_HELP)
 
     p = add_node_command(sub, "emulator", cmd_emulator, "the plant emulator node (one run of a "
                                                         "scenario)",
@@ -308,7 +333,7 @@ def register(subparsers) -> None:
                    help="how long to wait for a controller heartbeat (default 30)")
     p.add_argument("--trace", type=output_file, metavar="FILE.npz",
                    help="write the period-by-period record here")
-    add_auth_arguments(p, key_file=True)
+    add_auth_arguments(p, KEY_FILE_HELP)
 
     p = add_node_command(sub, "controller", cmd_controller, "the controller node",
                          "Answer every sensor frame with a command; report lost and stale "
@@ -319,7 +344,7 @@ def register(subparsers) -> None:
                    help="write the node's counters here on exit")
     p.add_argument("--idle-timeout", type=nonnegative_float, default=0.0, metavar="S",
                    help="end after S seconds without any frame (default 0: never)")
-    add_auth_arguments(p, key_file=True)
+    add_auth_arguments(p, KEY_FILE_HELP)
 
     p = add_command(sub, "node", cmd_node, "a node of `hil run`, from the run configuration "
                                            "it wrote",
@@ -340,9 +365,19 @@ def register(subparsers) -> None:
 
     p = add_command(sub, "decode", cmd_decode, "print the decoded signals of a CAN log",
                     "Decode every frame of a python-can log (.asc, .blf, ...) with the "
-                    "project's DBC; bad frames are marked.")
+                    "project's DBC; bad frames are marked.  With --key-file the MAC of every "
+                    "authenticated frame is checked (the log needs absolute timestamps: ASC, "
+                    "BLF, candump -L, CSV do).")
     add_log_arguments(p)
     p.add_argument("--limit", type=positive_int, metavar="N", help="print at most N frames")
+    p.add_argument("--key-file", type=input_file, metavar="FILE",
+                   help="the session key of the recording (mode 0600, as `hil keygen` writes "
+                        "and `hil run --key-file` uses): check every MAC and mark each frame "
+                        "MAC-ok, MAC-BAD, MAC-STALE (a replay) or NO-MAC, with the counts on "
+                        "stderr; without it the MACs are not checked (MAC-unchecked)")
+    p.add_argument("--unverified", choices=("mark", "drop"), default="mark",
+                   help="with --key-file: mark the frames whose MAC is not ok (default) or "
+                        "drop them from the output (they are still counted)")
 
     p = add_command(sub, "plot", cmd_plot, "plot y, v and z1 from a CAN log",
                     "Plot the position, the command and the telemetry of a log.")

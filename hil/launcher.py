@@ -371,7 +371,8 @@ def _launch(args) -> int:
         print(f"hil run: bus {bus.describe()} (attach with: python -m can.logger "
               f"-i {bus.interface} -c {bus.channel})", file=sys.stderr, flush=True)
         with tempfile.TemporaryDirectory(prefix="ppaftc-hil-") as tmp:
-            key_file = None if args.no_auth else _session_key_file(Path(tmp))
+            key_file = (None if args.no_auth else
+                        args.key_file.resolve() if args.key_file else _session_key_file(Path(tmp)))
             for i, spec in enumerate(scenario.runs):
                 cfg = run_config_from_args(args, bus, i + 1, scenario_source,
                                            key_file=key_file and str(key_file),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import struct
+import sys
 import zlib
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import numpy as np
 from ppaftc_discrete.errors import InputFileError
 
 from . import protocol as P
+from .secoc import VERDICTS, RecordingVerifier, SessionKey, is_secured
 
 # What python-can's readers raise on a file that is not of their format.
 _READER_ERRORS = (ValueError, struct.error, zlib.error, EOFError, IndexError, KeyError,
@@ -30,16 +32,19 @@ class _ParseFailures(logging.Handler):
         self.messages.append(record.getMessage())
 
 
-def log_messages(log: Path):
+def log_messages(log: Path, absolute_time: bool = False):
     """The frames of a python-can log (its format from the suffix); a file that
-    is not of that format, or holds no frame, is an ``InputFileError``."""
+    is not of that format, or holds no frame, is an ``InputFileError``.
+    ``absolute_time``: timestamps as seconds since the epoch where the format
+    keeps them (an ASC log's are relative to its header's date otherwise)."""
     failures, logger = _ParseFailures(), logging.getLogger("can.io")
     logger.addHandler(failures)
     propagate, logger.propagate = logger.propagate, False   # counted, not printed
     what = f"{log} is not a valid {Path(log).suffix or 'suffix-less'} CAN log"
+    options = {"relative_timestamp": False} if absolute_time and _is_asc(log) else {}
     count = 0
     try:
-        with can.LogReader(str(log)) as reader:
+        with can.LogReader(str(log), **options) as reader:
             for msg in reader:
                 count += 1
                 yield msg
@@ -55,6 +60,11 @@ def log_messages(log: Path):
         raise InputFileError(f"{what}: it holds no CAN frame")
 
 
+def _is_asc(log: Path) -> bool:
+    suffixes = [s.lower() for s in Path(log).suffixes]
+    return bool(suffixes) and (suffixes[-1] == ".asc" or suffixes[-2:-1] == [".asc"])
+
+
 def decoded_frames(log: Path, dbc: Path | None = None):
     """(message, Frame or the reason it is refused) for every frame of the log
     (authenticated frames: the payload, MAC not checked)."""
@@ -63,16 +73,64 @@ def decoded_frames(log: Path, dbc: Path | None = None):
         yield msg, P.decode_logged(proto, msg)
 
 
-def print_decoded(log: Path, dbc: Path | None = None, limit: int | None = None) -> int:
-    for count, (msg, frame) in enumerate(decoded_frames(log, dbc)):
-        if limit is not None and count >= limit:
+# A timestamp before 2001 is not seconds since the epoch: a log of relative times.
+_EPOCH_2001 = 978_307_200
+# The column of each verdict in ``hil decode``; without a key, secured frames are unchecked.
+MAC_MARKS = {"ok": "MAC-ok", "bad_mac": "MAC-BAD", "stale": "MAC-STALE",
+             "not_authenticated": "NO-MAC", None: "MAC-unchecked"}
+
+
+def verified_frames(log: Path, key: SessionKey, dbc: Path | None = None):
+    """(message, verdict, Frame or reason) for every frame of the log, its MAC
+    checked under ``key`` (``secoc.RecordingVerifier``); the log needs absolute
+    timestamps, from which the freshness values are rebuilt."""
+    proto, verifier = P.load_protocol(dbc), RecordingVerifier(key)
+    for msg in log_messages(log, absolute_time=True):
+        if msg.timestamp < _EPOCH_2001:
+            raise InputFileError(f"{log} has relative timestamps ({msg.timestamp:g} s): the "
+                                 f"MACs cannot be checked without the time of each frame")
+        yield msg, verifier.check(msg), P.decode_logged(proto, msg)
+
+
+def print_decoded(log: Path, dbc: Path | None = None, limit: int | None = None,
+                  key: SessionKey | None = None, drop_unverified: bool = False) -> int:
+    """Every frame of the log with its MAC verdict (``MAC_MARKS``) and its signals;
+    the counts by verdict on stderr.  Without ``key`` the MACs are not checked and
+    the output says so; ``drop_unverified`` (with a key) prints only the frames
+    whose MAC is ``ok``."""
+    if key is None:
+        frames = ((msg, None if is_secured(msg, bytes(msg.data)) else "not_authenticated", f)
+                  for msg, f in decoded_frames(log, dbc))
+    else:
+        frames = verified_frames(log, key, dbc)
+    counts = dict.fromkeys((*VERDICTS, None), 0)
+    printed = examined = 0
+    for msg, verdict, frame in frames:
+        if limit is not None and printed >= limit:
             break
+        examined += 1
+        counts[verdict] += 1
+        if drop_unverified and verdict != "ok":
+            continue
+        printed += 1
+        mark = MAC_MARKS[verdict]
         if isinstance(frame, str):
-            print(f"{msg.timestamp:14.6f} {msg.arbitration_id:03X} REJECTED ({frame}) "
+            print(f"{msg.timestamp:14.6f} {msg.arbitration_id:03X} {mark:<13} REJECTED ({frame}) "
                   f"{bytes(msg.data).hex(' ')}")
             continue
         signals = " ".join(f"{k.split('_', 1)[1]}={_fmt(v)}" for k, v in frame.signals.items())
-        print(f"{msg.timestamp:14.6f} {frame.frame_id:03X} {frame.name:<10} {signals}")
+        print(f"{msg.timestamp:14.6f} {frame.frame_id:03X} {mark:<13} {frame.name:<10} {signals}")
+    scope = f"the first {examined} frames" if limit is not None and printed >= limit \
+        else f"{examined} frames"
+    if key is None:
+        print(f"hil decode: MACs NOT checked (no --key-file): {scope}, {counts[None]} "
+              f"authenticated shown as MAC-unchecked, {counts['not_authenticated']} not "
+              f"authenticated", file=sys.stderr)
+    else:
+        dropped = f"; {examined - printed} not printed (--unverified drop)" if drop_unverified else ""
+        print(f"hil decode: {scope}, MACs checked: ok {counts['ok']}, bad MAC "
+              f"{counts['bad_mac']}, stale (replayed) {counts['stale']}, not authenticated "
+              f"{counts['not_authenticated']}{dropped}", file=sys.stderr)
     return 0
 
 

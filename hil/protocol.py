@@ -23,7 +23,7 @@ from ppaftc_discrete.simulate import Quantiser, quantise
 from ppaftc_discrete.validation import read_regular_file
 
 from .e2e import CounterState, CounterStatus, check_counter, e2e_crc
-from .secoc import PDU_BYTES, SECURED_BYTES, Authenticator
+from .secoc import PDU_BYTES, Authenticator, is_secured
 
 NODE_EMULATOR, NODE_CONTROLLER = 1, 2
 CMD_STATUS, CMD_SENSOR, CMD_COMMAND = 1, 2, 3
@@ -220,7 +220,7 @@ def decode_logged(proto: Protocol, msg: can.Message) -> Frame | str:
     """A frame of a log: the payload of an authenticated frame is decoded without
     its MAC being checked (the session key is gone with the run)."""
     data = bytes(msg.data)
-    if msg.is_fd and len(data) == SECURED_BYTES and not (msg.is_remote_frame or msg.is_extended_id):
+    if is_secured(msg, data):
         return decode_payload(proto, msg.arbitration_id, data[:PDU_BYTES], msg.timestamp)
     return decode(proto, msg)
 

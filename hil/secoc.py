@@ -133,14 +133,70 @@ class Authenticator:
         """The payload of an authentic, fresh frame, or why it is refused:
         ``mac`` (no or a wrong MAC) or ``freshness`` (replayed, too old, too new)."""
         data = bytes(msg.data)
-        if not msg.is_fd or len(data) != SECURED_BYTES or data[15] != LAYOUT_VERSION:
+        if not is_secured(msg, data) or data[15] != LAYOUT_VERSION:
             return "mac"
         frame_id, pdu = msg.arbitration_id, data[:PDU_BYTES]
         now = self._clock()
         fv = rebuild_freshness(int.from_bytes(data[8:11], "little"), now)
-        if not now - MAX_AGE_US <= fv <= now + MAX_AHEAD_US or fv <= self._accepted.get(frame_id, 0):
+        if not in_window(fv, now) or fv <= self._accepted.get(frame_id, 0):
             return "freshness"
         if self._tag(frame_id, pdu, fv) != data[11:15]:
             return "mac"
         self._accepted[frame_id] = fv
         return pdu
+
+
+def is_secured(msg: can.Message, data: bytes) -> bool:
+    """A frame of the secured length: a 16-byte CAN FD data frame with a base ID."""
+    return (msg.is_fd and len(data) == SECURED_BYTES and not msg.is_remote_frame
+            and not msg.is_extended_id and not msg.is_error_frame)
+
+
+def in_window(fv: int, now: int) -> bool:
+    """Freshness ``fv`` neither older than MAX_AGE_US nor further ahead than
+    MAX_AHEAD_US of the receiver's clock ``now``."""
+    return now - MAX_AGE_US <= fv <= now + MAX_AHEAD_US
+
+
+# Verdicts of a recorded frame (``RecordingVerifier``), in report order.
+VERDICTS = ("ok", "bad_mac", "stale", "not_authenticated")
+
+
+class RecordingVerifier:
+    """Checks the frames of a recording (``hil decode --key-file``) under the
+    session key, as a receiver on the bus would have checked them then.
+
+    The receiver's clock is the recording's timestamp of each frame (absolute
+    time; the hub stamps a frame when it relays it, SocketCAN when it arrives),
+    from which the full freshness value is rebuilt.  Verdicts:
+
+    * ``ok``: the MAC matches and the freshness was acceptable then: inside the
+      window around the frame's time, and newer than the last ``ok`` frame of
+      its ID;
+    * ``bad_mac``: a secured frame whose MAC does not match (a forgery, a
+      corrupted frame, another session's key, or a frame replayed more than
+      2^23 us = 8.4 s after it was first sent, whose freshness can no longer
+      be rebuilt);
+    * ``stale``: the MAC matches but the freshness would have been refused: a
+      replay (not newer than the last on its ID) or outside the window;
+    * ``not_authenticated``: no secured trailer (a classic frame, another length).
+    """
+
+    def __init__(self, key: SessionKey):
+        self._signer = Authenticator(key)
+        self._last: dict[int, int] = {}
+
+    def check(self, msg: can.Message) -> str:
+        data = bytes(msg.data)
+        if not is_secured(msg, data):
+            return "not_authenticated"
+        if data[15] != LAYOUT_VERSION:
+            return "bad_mac"
+        frame_id, at = msg.arbitration_id, round(msg.timestamp * 1e6)
+        fv = rebuild_freshness(int.from_bytes(data[8:11], "little"), at)
+        if self._signer._tag(frame_id, data[:PDU_BYTES], fv) != data[11:15]:
+            return "bad_mac"
+        if not in_window(fv, at) or fv <= self._last.get(frame_id, 0):
+            return "stale"
+        self._last[frame_id] = fv
+        return "ok"

@@ -161,6 +161,11 @@ def paths(tmp_path_factory) -> dict[str, str]:
     (d / "garbage.dbc").write_text("garbage\n")
     (d / "nosensor.dbc").write_text('VERSION ""\n')
     p.update(garbage_dbc=str(d / "garbage.dbc"), nosensor_dbc=str(d / "nosensor.dbc"))
+    for name, text, mode in (("bad", "not hex\n", 0o600), ("open", "00" * 16 + "\n", 0o644),
+                             ("good", "00" * 16 + "\n", 0o600)):
+        (d / f"{name}.key").write_text(text)
+        os.chmod(d / f"{name}.key", mode)
+        p[f"{name}_key"] = str(d / f"{name}.key")
     return p
 
 
@@ -240,7 +245,17 @@ TABLE += [(["hil", "decode"] + a, fragment) for a, fragment in (
     (["--dbc", "{subdir}", "{text_asc}"], "--dbc"),
     (["--dbc", "{garbage_dbc}", "{text_asc}"], "garbage.dbc"),
     (["--dbc", "{nosensor_dbc}", "{text_asc}"], "Sensor"),
-    (["--limit", "0", "{text_asc}"], "--limit"))]
+    (["--limit", "0", "{text_asc}"], "--limit"),
+    (["--unverified", "drop", "{text_asc}"], "--unverified"),
+    (["--unverified", "all", "{text_asc}"], "--unverified"),
+    (["--key-file", "{fifo}", "{text_asc}"], "--key-file"),
+    (["--key-file", "{missing}", "{text_asc}"], "--key-file"),
+    (["--key-file", "{bad_key}", "{text_asc}"], "bad.key"),
+    (["--key-file", "{open_key}", "{text_asc}"], "readable by others"))]
+TABLE += [(["hil", "run", "--case", "1"] + a, fragment) for a, fragment in (
+    (["--key-file", "{fifo}"], "--key-file"), (["--key-file", "{bad_key}"], "bad.key"),
+    (["--key-file", "{open_key}"], "readable by others"),
+    (["--key-file", "{good_key}", "--no-auth"], "--no-auth"))]
 TABLE += [(["hil", "plot"] + a, fragment) for a, fragment in (
     (["{garbage_asc}"], "garbage.asc"), (["--out", "{dir}/x.xyz", "{text_asc}"], "--out"),
     (["--fs", "inf", "{text_asc}"], "--fs"))]
