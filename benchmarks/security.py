@@ -246,6 +246,60 @@ def replay(duration_s: float) -> dict:
                 report.get("max_funnel_ratio") == clean["max_funnel_ratio"]}
 
 
+ROLES = (("hil.hub", "hub"), ("node emulator", "emulator"), ("node controller", "controller"),
+         ("hil run", "launcher (recorder)"))
+_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_seconds(pid: int) -> tuple[int, float] | None:
+    """(parent pid, user + system CPU seconds) of a process, None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return int(fields[1]), (int(fields[11]) + int(fields[12])) * _TICK_S
+
+
+def _role(pid: int) -> str | None:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            cmdline = f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return None
+    return next((role for key, role in ROLES if key in cmdline), None)
+
+
+def _sample_cpu(root: int, stop: threading.Event, every_s: float = 0.5) -> dict:
+    """CPU time of the launcher ``root`` and its children, by role, while ``stop``
+    is not set: what each process of the session costs under the attack (a
+    process's time before the first sample or after its last is not counted)."""
+    first: dict[int, float] = {}
+    last: dict[int, float] = {}
+    roles: dict[int, str] = {}
+    me, t0 = os.getpid(), time.monotonic()
+    me_first = _cpu_seconds(me)[1]
+    while not stop.wait(every_s):
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            pid = int(entry)
+            got = _cpu_seconds(pid)
+            if got is None or (pid != root and got[0] != root):
+                continue
+            if pid not in roles:
+                roles[pid] = _role(pid) or "other"
+                first[pid] = got[1]
+            last[pid] = got[1]
+    wall = time.monotonic() - t0
+    used: dict[str, float] = {}
+    for pid, role in roles.items():
+        used[role] = used.get(role, 0.0) + last[pid] - first[pid]
+    used["flooder (this process)"] = _cpu_seconds(me)[1] - me_first
+    return {"wall_s": round(wall, 1),
+            "percent_of_one_core": {k: round(100 * v / wall) for k, v in sorted(used.items())}}
+
+
 def _plant_metrics(report: dict) -> list[dict]:
     """Each run's metrics, without what depends on the machine (timing, bus)."""
     return [{k: v for k, v in run.items() if k not in ("bus", "step_us")}
@@ -270,9 +324,12 @@ def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int 
             _flood_raw(channel, rate_hz / senders, stop))) for r in results]
         for a in attackers:
             a.start()
+        cpu: dict = {}
+        sampler = threading.Thread(target=lambda: cpu.update(_sample_cpu(live.pid, stop)))
+        sampler.start()
         out, err = _drain(live)
         stop.set()
-        for a in attackers:
+        for a in [*attackers, sampler]:
             a.join()
         logs = sorted((tmp / "flood").glob("*.asc"))
         sizes = [round(p.stat().st_size / 2**20, 2) for p in logs]
@@ -289,6 +346,8 @@ def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int 
             "periods_per_s": [r["bus"]["periods_per_s"] for r in runs],
             # the hub says when it had to drop frames for a client that did not read
             "hub_warnings": [line for line in err.splitlines() if "hil.hub" in line][:5],
+            "events": [e for r in runs for e in r["bus"]["events"]],
+            "cpu": cpu,
             "metrics_identical_to_unattacked_run": bool(runs) and
                 _plant_metrics(report) == _plant_metrics(reference),
             "log_mib": sizes, "log_limit_mib": log_limit_mib}

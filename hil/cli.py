@@ -18,7 +18,8 @@ from ppaftc_discrete.cliargs import (EXIT_CODES, EXIT_INTERRUPTED, EXIT_OK, EXIT
                                      add_plot_argument, add_scenario_arguments,
                                      add_seed_argument, checked_duration, input_file,
                                      load_selected_scenario, make_output_dir, nonnegative_float,
-                                     output_file, percentage, positive_float, positive_int,
+                                     float_pair, output_file, percentage, positive_float,
+                                     positive_int,
                                      whole_number_in)
 from ppaftc_discrete.controller import LAWS
 
@@ -116,10 +117,33 @@ RUN_KEY_FILE_HELP = ("use this key (mode 0600, `ppaftc hil keygen FILE`) instead
                      "freshness window refuses its replay")
 
 
+def freshness_window(text: str) -> tuple[float, float]:
+    """AGE,AHEAD in seconds: the receiver's freshness window (secoc.FreshnessWindow)."""
+    from ppaftc_discrete.errors import ParameterError
+    from .secoc import FreshnessWindow
+    age, ahead = float_pair(text)
+    try:
+        FreshnessWindow.of_seconds(age, ahead)
+    except ParameterError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return age, ahead
+
+
+def add_freshness_argument(p) -> None:
+    from .secoc import MAX_AGE_US, MAX_AHEAD_US, WINDOW_LIMIT_US
+    p.add_argument("--freshness-window", type=freshness_window, metavar="AGE,AHEAD",
+                   help=f"accept a frame whose freshness (the sender's clock) is at most AGE "
+                        f"seconds older and AHEAD seconds newer than this node's clock "
+                        f"(default {MAX_AGE_US / 1e6:g},{MAX_AHEAD_US / 1e6:g}; each at most "
+                        f"{WINDOW_LIMIT_US / 1e6:.3f}); nodes on different hosts need clocks "
+                        f"that agree within AHEAD (docs/protocol.md, \"Clocks\")")
+
+
 def add_auth_arguments(p: argparse.ArgumentParser, key_file_help: str | None) -> None:
     g = p.add_argument_group("authentication (SecOC-style, docs/protocol.md)")
     if key_file_help:
         g.add_argument("--key-file", type=input_file, metavar="FILE", help=key_file_help)
+    add_freshness_argument(g)
     g.add_argument("--no-auth", action="store_true",
                    help="classic frames with E2E protection only, no MAC: for tools that "
                         "cannot sign; no protection against a client of the bus")
@@ -257,9 +281,11 @@ def cmd_decode(args) -> int:
     if args.unverified == "drop" and args.key_file is None:
         raise ParameterError("--unverified drop needs --key-file (without the key no frame "
                              "is verified)")
+    from .secoc import FreshnessWindow
     key = read_key_file(args.key_file) if args.key_file is not None else None
+    window = FreshnessWindow.of_seconds(*args.freshness_window) if args.freshness_window else None
     return print_decoded(args.log, args.dbc, limit=args.limit, key=key,
-                         drop_unverified=args.unverified == "drop")
+                         drop_unverified=args.unverified == "drop", window=window)
 
 
 def cmd_plot(args) -> int:
@@ -378,6 +404,7 @@ def register(subparsers) -> None:
     p.add_argument("--unverified", choices=("mark", "drop"), default="mark",
                    help="with --key-file: mark the frames whose MAC is not ok (default) or "
                         "drop them from the output (they are still counted)")
+    add_freshness_argument(p)
 
     p = add_command(sub, "plot", cmd_plot, "plot y, v and z1 from a CAN log",
                     "Plot the position, the command and the telemetry of a log.")

@@ -46,6 +46,10 @@ BINARY_MESSAGE_TYPE = 1
 # can_remote's binary message: type, then timestamp, arbitration ID, DLC, flags, data
 _HEAD = struct.Struct(">dIBB")
 _ID_AT, _FLAGS_AT, _DATA_AT = 9, 14, 15
+_STAMP = struct.Struct(">Bd")      # the type byte and the hub's receive time
+_NO_MASK = bytes(4)
+MAX_CAN_MESSAGE_BYTES = _DATA_AT + 64   # a CAN FD frame: a WebSocket length < 126
+MAX_ROUTES = 1 << 14               # cached (sender, ID) -> receivers
 IS_EXTENDED_ID, IS_REMOTE_FRAME, IS_ERROR_FRAME, IS_FD, IS_BRS, IS_ESI = 1, 2, 4, 8, 16, 32
 MAX_REQUEST_BYTES = 16 << 10       # an HTTP upgrade request
 MAX_FRAME_BYTES = 1 << 20          # a WebSocket message from a client
@@ -146,6 +150,7 @@ class Client:
         self.receive_own = False
         self.dropped = 0
         self.closing = False
+        self.want_write = False       # registered for EVENT_WRITE (a send buffer left over)
 
     def name(self) -> str:
         return f"{self.address[0]}:{self.address[1]}"
@@ -163,6 +168,8 @@ class Hub:
         self.clients: list[Client] = []
         self.active: list[Client] = []
         self.frames = 0
+        self._dirty: dict[Client, None] = {}    # clients with new bytes to send, in order
+        self._routes: dict[tuple, list[Client]] = {}
         self._stop_r, self._stop_w = os.pipe()
         os.set_blocking(self._stop_w, False)
         self.sel.register(self._stop_r, selectors.EVENT_READ, "stop")
@@ -225,6 +232,7 @@ class Hub:
         self.clients.remove(client)
         if client in self.active:
             self.active.remove(client)
+        self._routes.clear()
         try:
             self.sel.unregister(client.sock)
         except (KeyError, ValueError):
@@ -250,6 +258,11 @@ class Hub:
                 self._frames(client)
         except ProtocolError as exc:
             self._drop(client, str(exc))
+        # one send per receiver for everything this read relayed
+        dirty, self._dirty = self._dirty, {}
+        for receiver in dirty:
+            if receiver in self.clients:
+                self._flush(receiver)
 
     def _handshake(self, client: Client) -> None:
         end = client.inbuf.find(b"\r\n\r\n")
@@ -277,8 +290,11 @@ class Hub:
         client.state = "bus_request"
 
     def _frames(self, client: Client) -> None:
+        """Every complete WebSocket message in the client's input; the frames of
+        one read share the hub's receive time."""
         buf = client.inbuf
         pos, n = 0, len(buf)
+        stamp = _STAMP.pack(BINARY_MESSAGE_TYPE, time.time())
         while n - pos >= 2:
             b1, b2 = buf[pos], buf[pos + 1]
             length, at = b2 & 0x7F, pos + 2
@@ -297,19 +313,26 @@ class Hub:
             if end > n:
                 break
             if masked:
-                payload = unmask(bytes(buf[at + 4:end]), bytes(buf[at:at + 4]))
+                mask = bytes(buf[at:at + 4])
+                payload = bytes(buf[at + 4:end])
+                if mask != _NO_MASK:
+                    payload = unmask(payload, mask)
             else:
                 payload = bytes(buf[at:end])
             pos = end
-            self._message(client, b1 & 0x0F, payload)
-            if client not in self.clients:
-                return
+            if (b1 & 0x0F == OP_BINARY and client.state == "active"
+                    and _DATA_AT <= length <= MAX_CAN_MESSAGE_BYTES
+                    and payload[0] == BINARY_MESSAGE_TYPE):
+                self._relay(client, payload, stamp)          # the common case, inline
+            else:
+                self._message(client, b1 & 0x0F, payload)
+                if client not in self.clients:
+                    return
         del buf[:pos]
 
     def _message(self, client: Client, opcode: int, payload: bytes) -> None:
-        if opcode == OP_BINARY and client.state == "active":
-            if len(payload) >= _DATA_AT and payload[0] == BINARY_MESSAGE_TYPE:
-                self._relay(client, payload)
+        if opcode == OP_BINARY:
+            pass            # not a frame of can_remote's binary protocol, or before the bus request
         elif opcode == OP_TEXT:
             self._event(client, payload)
         elif opcode == OP_PING:
@@ -339,9 +362,11 @@ class Hub:
             self._queue(client, ws_frame(OP_TEXT, json.dumps(reply).encode()))
             client.state = "active"
             self.active.append(client)
+            self._routes.clear()
         elif kind == "message" and client.state == "active":
             try:
-                self._relay(client, binary_from_json(event["payload"]))
+                self._relay(client, binary_from_json(event["payload"]),
+                            _STAMP.pack(BINARY_MESSAGE_TYPE, time.time()))
             except (KeyError, TypeError, ValueError, struct.error):
                 raise ProtocolError("a message event without a valid frame") from None
         else:   # periodic_start / periodic_stop: python-can-remote's server-side cyclic sends
@@ -350,19 +375,32 @@ class Hub:
 
     # --- the relay ------------------------------------------------------------
 
-    def _relay(self, sender: Client, body: bytes) -> None:
+    def _receivers(self, sender: Client, arb_id: int, extended: bool) -> list[Client]:
+        """The clients a frame of ``sender`` with this ID goes to (cached per
+        sender and ID until a client comes or goes)."""
+        key = (sender, arb_id, extended)
+        found = self._routes.get(key)
+        if found is None:
+            if len(self._routes) >= MAX_ROUTES:    # e.g. a flood of random extended IDs
+                self._routes.clear()
+            found = self._routes[key] = [
+                c for c in self.active if (c is not sender or c.receive_own)
+                and c.filters.match(arb_id, extended)]
+        return found
+
+    def _relay(self, sender: Client, body: bytes, stamp: bytes) -> None:
         self.frames += 1
-        arb_id = int.from_bytes(body[_ID_AT:_ID_AT + 4], "big")
-        extended = bool(body[_FLAGS_AT] & IS_EXTENDED_ID)
-        body = bytes((BINARY_MESSAGE_TYPE,)) + struct.pack(">d", time.time()) + body[_ID_AT:]
+        receivers = self._receivers(sender, int.from_bytes(body[_ID_AT:_ID_AT + 4], "big"),
+                                    bool(body[_FLAGS_AT] & IS_EXTENDED_ID))
+        if not receivers:
+            return
+        body = stamp + body[_ID_AT:]
         binary = text = None
-        for client in self.active:
-            if client is sender and not client.receive_own:
-                continue
-            if not client.filters.match(arb_id, extended):
-                continue
+        for client in receivers:
             if client.protocol == PROTOCOL_BINARY:
-                frame = binary = binary or ws_frame(OP_BINARY, body)
+                if binary is None:
+                    binary = bytes((0x80 | OP_BINARY, len(body))) + body   # len < 126
+                frame = binary
             else:
                 frame = text = text or json_from_binary(body)
             if len(client.outbuf) > OUT_LIMIT_BYTES:
@@ -371,13 +409,15 @@ class Hub:
                                 "(counted)", client.name())
                 client.dropped += 1
                 continue
-            self._queue(client, frame)
+            client.outbuf += frame
+            if not client.want_write:
+                self._dirty[client] = None
 
     def _queue(self, client: Client, data: bytes) -> None:
-        was_empty = not client.outbuf
+        """Bytes for ``client``, sent at the end of the current read (``_read``)."""
         client.outbuf += data
-        if was_empty:
-            self._flush(client)
+        if not client.want_write:
+            self._dirty[client] = None
 
     def _flush(self, client: Client) -> None:
         if client.outbuf:
@@ -389,11 +429,14 @@ class Hub:
                 self._drop(client, exc.strerror)
                 return
             del client.outbuf[:sent]
-        try:
-            self.sel.modify(client.sock, selectors.EVENT_READ
-                            | (selectors.EVENT_WRITE if client.outbuf else 0), client)
-        except (KeyError, ValueError):
-            pass
+        want = bool(client.outbuf)
+        if want != client.want_write:     # the kernel's buffer is full: wait until it drains
+            client.want_write = want
+            try:
+                self.sel.modify(client.sock, selectors.EVENT_READ
+                                | (selectors.EVENT_WRITE if want else 0), client)
+            except (KeyError, ValueError):
+                pass
 
 
 class ProtocolError(Exception):

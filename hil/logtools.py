@@ -14,7 +14,7 @@ import numpy as np
 from ppaftc_discrete.errors import InputFileError
 
 from . import protocol as P
-from .secoc import VERDICTS, RecordingVerifier, SessionKey, is_secured
+from .secoc import VERDICTS, FreshnessWindow, RecordingVerifier, SessionKey, is_secured
 
 # What python-can's readers raise on a file that is not of their format.
 _READER_ERRORS = (ValueError, struct.error, zlib.error, EOFError, IndexError, KeyError,
@@ -80,11 +80,12 @@ MAC_MARKS = {"ok": "MAC-ok", "bad_mac": "MAC-BAD", "stale": "MAC-STALE",
              "not_authenticated": "NO-MAC", None: "MAC-unchecked"}
 
 
-def verified_frames(log: Path, key: SessionKey, dbc: Path | None = None):
+def verified_frames(log: Path, key: SessionKey, dbc: Path | None = None,
+                    window: FreshnessWindow | None = None):
     """(message, verdict, Frame or reason) for every frame of the log, its MAC
     checked under ``key`` (``secoc.RecordingVerifier``); the log needs absolute
     timestamps, from which the freshness values are rebuilt."""
-    proto, verifier = P.load_protocol(dbc), RecordingVerifier(key)
+    proto, verifier = P.load_protocol(dbc), RecordingVerifier(key, window)
     for msg in log_messages(log, absolute_time=True):
         if msg.timestamp < _EPOCH_2001:
             raise InputFileError(f"{log} has relative timestamps ({msg.timestamp:g} s): the "
@@ -93,7 +94,8 @@ def verified_frames(log: Path, key: SessionKey, dbc: Path | None = None):
 
 
 def print_decoded(log: Path, dbc: Path | None = None, limit: int | None = None,
-                  key: SessionKey | None = None, drop_unverified: bool = False) -> int:
+                  key: SessionKey | None = None, drop_unverified: bool = False,
+                  window: FreshnessWindow | None = None) -> int:
     """Every frame of the log with its MAC verdict (``MAC_MARKS``) and its signals;
     the counts by verdict on stderr.  Without ``key`` the MACs are not checked and
     the output says so; ``drop_unverified`` (with a key) prints only the frames
@@ -102,7 +104,7 @@ def print_decoded(log: Path, dbc: Path | None = None, limit: int | None = None,
         frames = ((msg, None if is_secured(msg, bytes(msg.data)) else "not_authenticated", f)
                   for msg, f in decoded_frames(log, dbc))
     else:
-        frames = verified_frames(log, key, dbc)
+        frames = verified_frames(log, key, dbc, window)
     counts = dict.fromkeys((*VERDICTS, None), 0)
     printed = examined = 0
     for msg, verdict, frame in frames:

@@ -75,7 +75,9 @@ def node_link(cfg: RunConfig):
     if cfg.auth and not cfg.key_file:
         raise ParameterError("authenticated frames need a key: --key-file FILE "
                              "(make one with `ppaftc hil keygen FILE`) or --no-auth")
-    return Link(proto, Authenticator(read_key_file(cfg.key_file)) if cfg.auth else None)
+    if not cfg.auth:
+        return Link(proto)
+    return Link(proto, Authenticator(read_key_file(cfg.key_file), window=cfg.window()))
 
 
 def node_bus(cfg: RunConfig, seed_offset: int, accept_ids):

@@ -45,6 +45,8 @@ class RunConfig:
     dbc: str | None = None
     auth: bool = True
     key_file: str | None = None   # the key itself is never in this file
+    # the receiver's freshness window (age, ahead) in seconds; None: secoc's default
+    freshness_window_s: tuple[float, float] | None = None
     rt_priority: int | None = None
     start_timeout_s: float = 30.0
     idle_timeout_s: float = 0.0
@@ -59,6 +61,12 @@ class RunConfig:
             raise ParameterError(f"{scenario.name} has {len(scenario.runs)} run(s), not {self.run}")
         spec = scenario.runs[self.run - 1]
         return dataclasses.replace(spec, drive=dataclasses.replace(spec.drive, **self.drive))
+
+    def window(self):
+        from .secoc import FreshnessWindow
+        if self.freshness_window_s is None:
+            return FreshnessWindow()
+        return FreshnessWindow.of_seconds(*self.freshness_window_s)
 
     def duration(self) -> float:
         return self.duration_s if self.duration_s is not None else self.scenario().duration_s
@@ -91,7 +99,11 @@ class RunConfig:
                 raise ValueError(f"not a run configuration of format {FORMAT}")
             data["bus"] = BusSpec(**data["bus"])
             data["faults"] = BusFaults(**data["faults"])
-            return cls(**data)
+            if data.get("freshness_window_s") is not None:
+                data["freshness_window_s"] = tuple(data["freshness_window_s"])
+            cfg = cls(**data)
+            cfg.window()
+            return cfg
         except (ValueError, TypeError, KeyError) as exc:
             raise ParameterError(f"{source}: not a valid run configuration: {exc}") from None
 
@@ -150,9 +162,11 @@ def run_config_from_args(args, bus: BusSpec, run: int, scenario: tuple[str, str]
         faults=faults_from_args(args), dbc=str(args.dbc) if getattr(args, "dbc", None) else None,
         auth=not args.no_auth,
         key_file=str(args.key_file) if getattr(args, "key_file", None) else None,
+        freshness_window_s=getattr(args, "freshness_window", None),
         rt_priority=args.rt_priority,
         start_timeout_s=getattr(args, "start_timeout", 30.0),
         idle_timeout_s=getattr(args, "idle_timeout", 0.0), drive=drive_overrides(args))
     cfg = RunConfig(**(fields | overrides))
     cfg.spec()                  # the run exists and its drive is valid, before any work
+    cfg.window()
     return cfg

@@ -35,12 +35,42 @@ FV_WIRE_BITS = 24
 MAC_BYTES = 4
 LAYOUT_VERSION = 1
 # Acceptance window of the rebuilt freshness against the receiver's clock: a
-# frame older than MAX_AGE (a replay, or a frame stuck that long) or further
-# ahead than MAX_AHEAD (clock skew between hosts) is refused.  The wire's
-# 2^24 us = 16.8 s covers the window with room on both sides.
+# frame older than MAX_AGE (a replay, or a frame stuck that long, or a sender
+# whose clock is behind) or further ahead than MAX_AHEAD (a sender whose clock
+# is ahead) is refused.  The receiver rebuilds the freshness as the value
+# nearest its clock, within +-2^23 us = 8.39 s, so each side of the window
+# must stay inside that (``FreshnessWindow``; docs/protocol.md, "Clocks").
 MAX_AGE_US = 8_000_000
 MAX_AHEAD_US = 300_000
 _FV_MOD = 1 << FV_WIRE_BITS
+WINDOW_LIMIT_US = _FV_MOD // 2 - 1
+
+
+@dataclass(frozen=True)
+class FreshnessWindow:
+    """How old (``max_age_us``) and how far ahead of the receiver's clock
+    (``max_ahead_us``) a frame's freshness may be."""
+
+    max_age_us: int = MAX_AGE_US
+    max_ahead_us: int = MAX_AHEAD_US
+
+    def __post_init__(self) -> None:
+        for name, value in (("age", self.max_age_us), ("ahead", self.max_ahead_us)):
+            if not 0 < value <= WINDOW_LIMIT_US:
+                raise ParameterError(
+                    f"the freshness window's {name} must be above 0 and at most "
+                    f"{WINDOW_LIMIT_US / 1e6:.3f} s (half the 24-bit wire freshness), got "
+                    f"{value / 1e6:g} s")
+
+    @classmethod
+    def of_seconds(cls, age_s: float, ahead_s: float) -> "FreshnessWindow":
+        return cls(round(age_s * 1e6), round(ahead_s * 1e6))
+
+    def contains(self, fv: int, now: int) -> bool:
+        return now - self.max_age_us <= fv <= now + self.max_ahead_us
+
+    def describe(self) -> str:
+        return f"[now - {self.max_age_us / 1e6:g} s, now + {self.max_ahead_us / 1e6:g} s]"
 
 
 def now_us() -> int:
@@ -112,9 +142,10 @@ class Authenticator:
     State: the sender's last freshness value, and per CAN ID the last one
     accepted (a frame must be newer than that: replays are refused)."""
 
-    def __init__(self, key: SessionKey, clock=now_us):
+    def __init__(self, key: SessionKey, clock=now_us, window: FreshnessWindow | None = None):
         self._cmac = CMAC(algorithms.AES(key.secret))
         self._clock = clock
+        self.window = window or FreshnessWindow()
         self._sent_fv = 0
         self._accepted: dict[int, int] = {}
 
@@ -138,7 +169,7 @@ class Authenticator:
         frame_id, pdu = msg.arbitration_id, data[:PDU_BYTES]
         now = self._clock()
         fv = rebuild_freshness(int.from_bytes(data[8:11], "little"), now)
-        if not in_window(fv, now) or fv <= self._accepted.get(frame_id, 0):
+        if not self.window.contains(fv, now) or fv <= self._accepted.get(frame_id, 0):
             return "freshness"
         if self._tag(frame_id, pdu, fv) != data[11:15]:
             return "mac"
@@ -150,12 +181,6 @@ def is_secured(msg: can.Message, data: bytes) -> bool:
     """A frame of the secured length: a 16-byte CAN FD data frame with a base ID."""
     return (msg.is_fd and len(data) == SECURED_BYTES and not msg.is_remote_frame
             and not msg.is_extended_id and not msg.is_error_frame)
-
-
-def in_window(fv: int, now: int) -> bool:
-    """Freshness ``fv`` neither older than MAX_AGE_US nor further ahead than
-    MAX_AHEAD_US of the receiver's clock ``now``."""
-    return now - MAX_AGE_US <= fv <= now + MAX_AHEAD_US
 
 
 # Verdicts of a recorded frame (``RecordingVerifier``), in report order.
@@ -182,8 +207,8 @@ class RecordingVerifier:
     * ``not_authenticated``: no secured trailer (a classic frame, another length).
     """
 
-    def __init__(self, key: SessionKey):
-        self._signer = Authenticator(key)
+    def __init__(self, key: SessionKey, window: FreshnessWindow | None = None):
+        self._signer = Authenticator(key, window=window)
         self._last: dict[int, int] = {}
 
     def check(self, msg: can.Message) -> str:
@@ -196,7 +221,7 @@ class RecordingVerifier:
         fv = rebuild_freshness(int.from_bytes(data[8:11], "little"), at)
         if self._signer._tag(frame_id, data[:PDU_BYTES], fv) != data[11:15]:
             return "bad_mac"
-        if not in_window(fv, at) or fv <= self._last.get(frame_id, 0):
+        if not self._signer.window.contains(fv, at) or fv <= self._last.get(frame_id, 0):
             return "stale"
         self._last[frame_id] = fv
         return "ok"

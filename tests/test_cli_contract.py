@@ -255,7 +255,14 @@ TABLE += [(["hil", "decode"] + a, fragment) for a, fragment in (
 TABLE += [(["hil", "run", "--case", "1"] + a, fragment) for a, fragment in (
     (["--key-file", "{fifo}"], "--key-file"), (["--key-file", "{bad_key}"], "bad.key"),
     (["--key-file", "{open_key}"], "readable by others"),
-    (["--key-file", "{good_key}", "--no-auth"], "--no-auth"))]
+    (["--key-file", "{good_key}", "--no-auth"], "--no-auth"),
+    (["--freshness-window", "9,0.3"], "--freshness-window"),
+    (["--freshness-window", "8,0"], "--freshness-window"),
+    (["--freshness-window", "8"], "--freshness-window"),
+    (["--freshness-window", "inf,1"], "--freshness-window"))]
+TABLE += [(["hil", "controller", "--case", "1", "--no-auth", "--freshness-window", w],
+           "--freshness-window") for w in ("0,0.3", "8,9", "a,b")]
+TABLE += [(["hil", "decode", "--freshness-window", "8,9", "{text_asc}"], "--freshness-window")]
 TABLE += [(["hil", "plot"] + a, fragment) for a, fragment in (
     (["{garbage_asc}"], "garbage.asc"), (["--out", "{dir}/x.xyz", "{text_asc}"], "--out"),
     (["--fs", "inf", "{text_asc}"], "--fs"))]

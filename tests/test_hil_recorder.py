@@ -77,8 +77,9 @@ def config(**changes):
     return dataclasses.replace(base, **changes)
 
 
-def test_run_configuration_round_trips_and_is_written_once(tmp_path):
-    cfg = config()
+@pytest.mark.parametrize("window", [None, (2.0, 0.5)])
+def test_run_configuration_round_trips_and_is_written_once(tmp_path, window):
+    cfg = config(freshness_window_s=window)
     path = tmp_path / "run.json"
     write_run_config(path, cfg)
     assert read_run_config(path) == cfg

@@ -63,6 +63,30 @@ def test_old_and_future_frames_are_refused():
     assert rx2.verify(ahead) == "freshness"
 
 
+def test_a_configured_window_moves_both_edges():
+    """A sender whose clock is 1 s ahead (another host): refused by the default
+    window, accepted with AHEAD = 2 s; AGE = 0.5 s refuses a 1 s old frame."""
+    window = S.FreshnessWindow.of_seconds(0.5, 2.0)
+    clock = Clock()
+    tx, rx = S.Authenticator(KEY, clock), S.Authenticator(KEY, clock, window)
+    default_rx = S.Authenticator(KEY, clock)
+    clock.t += 1_000_000
+    ahead = secured(tx)
+    clock.t -= 1_000_000
+    assert default_rx.verify(ahead) == "freshness"
+    assert rx.verify(ahead) == bytes(range(8))
+    old = secured(tx)                       # FV now ahead + 1: the sender's clock is monotonic
+    clock.t += 1_000_000 + 1_000_000        # the receiver's clock passes it by 1 s
+    assert S.Authenticator(KEY, clock, window).verify(old) == "freshness"
+    assert S.Authenticator(KEY, clock).verify(old) == bytes(range(8))
+
+
+@pytest.mark.parametrize("age_s, ahead_s", [(0, 1), (1, 0), (-1, 1), (8.39, 1), (1, 8.39)])
+def test_a_window_beyond_what_24_bits_can_rebuild_is_refused(age_s, ahead_s):
+    with pytest.raises(ParameterError, match="freshness window"):
+        S.FreshnessWindow.of_seconds(age_s, ahead_s)
+
+
 def test_wrong_key_moved_id_or_classic_frame_fail_the_mac():
     tx, _, clock = pair()
     rx_other = S.Authenticator(S.SessionKey(bytes(16)), clock)
