@@ -49,7 +49,12 @@ from .secoc import SessionKey, write_key_file
 # A controller that hears nothing this long ends by itself (e.g. its launcher
 # was killed); far longer than any start-up of the emulator.
 CONTROLLER_IDLE_S = 15.0
-LOG_CHECK_EVERY = 1000          # frames between two looks at the log's size
+LOG_CHECK_EVERY = 1000          # frames between two looks at the log's size, far from the cap
+# The cap is kept: the recorder stops while the file plus what its writer may
+# still hold (Python's file buffer of 8 KiB for ASC; a BLF container of 128 KiB
+# before compression) plus one more frame fits under it.
+LOG_FRAME_BYTES = 400           # an ASC line of a 64-byte CAN FD frame is about 330
+LOG_HELD_BYTES = {".asc": 16 << 10, ".blf": 192 << 10}
 AUTH_LAYOUT = "CAN FD 16 bytes: payload 8, freshness 24 bits, AES-128-CMAC 32 bits, version"
 NO_AUTH_LAYOUT = "classic CAN 8 bytes, E2E CRC-8 and alive counter only (no MAC)"
 
@@ -82,6 +87,8 @@ class _Recorder(can.Listener):
         self.link, self.n = link, n
         self.frames = self.written = self.not_written = 0
         self.capped = False
+        self._held = LOG_HELD_BYTES.get(path.suffix.lower(), max(LOG_HELD_BYTES.values()))
+        self._until_check = 1
         self.socket_drops: int | None = None   # what a full SocketCAN buffer dropped
         self.rejected = dict.fromkeys(P.REJECT_REASONS, 0)
         self.steps = 0                # unwrapped step of the newest sensor frame
@@ -120,7 +127,13 @@ class _Recorder(can.Listener):
             return
         self.writer.on_message_received(msg)
         self.written += 1
-        if self.written % LOG_CHECK_EVERY == 0 and self.path.stat().st_size >= self.limit_bytes:
+        self._until_check -= 1
+        if self._until_check > 0:
+            return
+        room = self.limit_bytes - self._held - self.path.stat().st_size
+        # near the cap the checks come closer: at most room / LOG_FRAME_BYTES frames apart
+        self._until_check = min(LOG_CHECK_EVERY, room // LOG_FRAME_BYTES)
+        if self._until_check < 1:
             self.capped = True
             print(f"hil run: WARNING: the CAN log {self.path} reached its cap of "
                   f"{self.limit_bytes / 2**20:g} MiB (--log-limit); further frames are counted, "

@@ -53,21 +53,23 @@ def test_telemetry_frames_fill_the_trace_at_their_periods(tmp_path):
     assert rec.steps == 20
 
 
-def test_the_log_stops_at_its_cap_and_counts_the_rest(tmp_path, capsys):
-    log = tmp_path / "log.asc"
-    rec = _Recorder(None, log, 50_000, P.Link(PROTO), n=10)
+@pytest.mark.parametrize("suffix, limit, frames", [(".asc", 50_000, 20_000),
+                                                   (".blf", 600_000, 200_000)])
+def test_the_log_stops_at_its_cap_and_counts_the_rest(tmp_path, capsys, suffix, limit, frames):
+    log = tmp_path / f"log{suffix}"
+    rec = _Recorder(None, log, limit, P.Link(PROTO), n=10)
     with can.Logger(str(log)) as writer:
         rec.writer = writer
-        for i in range(20_000):
+        for i in range(frames):
             rec.on_message_received(can.Message(arbitration_id=0x7F0, is_extended_id=False,
                                                 data=bytes(8), timestamp=i * 1e-4))
-    assert rec.capped and rec.written + rec.not_written == rec.frames == 20_000
-    assert rec.not_written > 0
-    assert rec.rejected["foreign_id"] == 20_000
+    assert rec.capped and rec.written + rec.not_written == rec.frames == frames
+    assert rec.not_written > 0 and rec.written > 300
+    assert rec.rejected["foreign_id"] == frames
     assert "reached its cap" in capsys.readouterr().err
     with can.LogReader(str(log)) as reader:
         assert sum(1 for _ in reader) == rec.written       # complete up to the cap
-    assert log.stat().st_size < 50_000 + 1000 * 60           # at most one check interval over
+    assert log.stat().st_size <= limit                       # under the cap, not just near it
 
 
 def config(**changes):
