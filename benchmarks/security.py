@@ -11,10 +11,16 @@ model"):
   bit-identical to ``ppaftc simulate``;
 * replay: a recorded session (``hil run`` log) replayed with python-can's
   ``can.player`` onto the hub of a live ``hil run``: frames accepted, exit code;
-* flood: foreign frames at a given rate during a lockstep ``hil run`` of case
-  1: inside the funnel, exit code, log size against its cap;
+* flood: foreign frames at a given rate (``--flood-rate``, 20,000/s) during a
+  lockstep ``hil run`` of case 1, written straight to the hub's socket in
+  batches by ``--flood-senders`` raw clients: the rate offered, the frames the
+  recorder saw, exit code, max mu|e|, whether the run's metrics equal those
+  of an unattacked run, each process's CPU, log size against its cap;
 * SIGTERM to ``hil run`` at plant time 2 s: exit code, log read to the end,
-  ``"interrupted"`` in the results.
+  ``"interrupted"`` in the results;
+* relay (``--only relay``): the frames/s each hub (``hil.hub`` and
+  python-can-remote's own server) relays to a reader without filters while a
+  raw client offers ``--flood-rate``, and the hub's CPU.
 
 A benchmark, not a test: the rates depend on the machine and its load.
 """
@@ -25,6 +31,7 @@ import json
 import os
 import select
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -300,6 +307,70 @@ def _sample_cpu(root: int, stop: threading.Event, every_s: float = 0.5) -> dict:
             "percent_of_one_core": {k: round(100 * v / wall) for k, v in sorted(used.items())}}
 
 
+def _start_relay(kind: str) -> tuple[subprocess.Popen, int]:
+    if kind == "hil.hub":
+        return start_hub()
+    with socket.socket() as s:          # python-can-remote's server takes no port 0
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "hub",
+                             "-H", "127.0.0.1", "-p", str(port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return proc, port
+        except OSError:
+            time.sleep(0.1)
+    stop_process(proc)
+    raise RuntimeError("python-can-remote's server did not start")
+
+
+def relay(seconds: float, rate_hz: float) -> dict:
+    """What each hub relays: a raw client offers foreign frames at ``rate_hz``
+    for ``seconds``; a reader without filters (as the recorder) counts what
+    reaches it, two clients with the nodes' acceptance filters (as the nodes)
+    count theirs (none should arrive), and the hub's CPU is measured."""
+    out = {}
+    for kind in ("hil.hub", "can_remote"):
+        proc, port = _start_relay(kind)
+        channel = hub_channel(port)
+        try:
+            reader = can.Bus(interface="remote", channel=channel)
+            nodes = [can.Bus(interface="remote", channel=channel, can_filters=[
+                {"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
+                for ids in (P.EMULATOR_READS, P.CONTROLLER_READS)]
+            stop, counts = threading.Event(), {"reader": 0, "nodes": 0}
+
+            def count(bus, key):
+                while not stop.is_set():
+                    if bus.recv(0.2) is not None:
+                        counts[key] += 1
+            threads = [threading.Thread(target=count, args=(reader, "reader"))]
+            threads += [threading.Thread(target=count, args=(b, "nodes")) for b in nodes]
+            flood_out: dict = {}
+            threads.append(threading.Thread(target=lambda: flood_out.update(
+                _flood_raw(channel, rate_hz, stop))))
+            cpu0 = _cpu_seconds(proc.pid)[1]
+            for t in threads:
+                t.start()
+            time.sleep(seconds)
+            cpu1 = _cpu_seconds(proc.pid)[1]
+            stop.set()
+            for t in threads:
+                t.join()
+            for bus in (reader, *nodes):
+                close_bus(bus)
+        finally:
+            stop_process(proc)
+        out[kind] = {"offered_per_s": flood_out.get("rate_per_s"),
+                     "reader_got_per_s": round(counts["reader"] / seconds),
+                     "filtered_nodes_got": counts["nodes"],
+                     "hub_cpu_percent_of_one_core": round(100 * (cpu1 - cpu0) / seconds)}
+    return out
+
+
 def _plant_metrics(report: dict) -> list[dict]:
     """Each run's metrics, without what depends on the machine (timing, bus)."""
     return [{k: v for k, v in run.items() if k not in ("bus", "step_us")}
@@ -386,17 +457,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--flood-senders", type=int, default=1,
                    help="flooding clients sharing --flood-rate (1)")
     p.add_argument("--log-limit", type=float, default=64.0, help="log cap of the flooded run, MiB")
-    p.add_argument("--only", choices=("cost", "forgery", "replay", "flood", "sigterm"),
+    p.add_argument("--relay-seconds", type=float, default=10.0,
+                   help="seconds of the relay measurement per hub (10)")
+    p.add_argument("--only", choices=("cost", "forgery", "replay", "flood", "sigterm", "relay"),
                    action="append", help="run only these parts (repeatable)")
     args = p.parse_args(argv)
-    parts = args.only or ["cost", "forgery", "replay", "flood", "sigterm"]
+    parts = args.only or ["cost", "forgery", "replay", "flood", "sigterm", "relay"]
     print(f"load average before: {os.getloadavg()[0]:.2f}")
     runs = {"cost": cost_figures,
             "forgery": lambda: forgery(args.duration, args.forged, args.forge_rate or None),
             "replay": lambda: replay(args.duration),
             "flood": lambda: flood(args.duration, args.flood_rate, args.log_limit,
                                    args.flood_senders),
-            "sigterm": lambda: sigterm(2.0)}
+            "sigterm": lambda: sigterm(2.0),
+            "relay": lambda: relay(args.relay_seconds, args.flood_rate)}
     results = {}
     for part in parts:
         results[part] = runs[part]()

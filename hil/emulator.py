@@ -113,6 +113,7 @@ class _Emulator:
         self.safe = False
         self.k = 0
         self.controller_alive_at = 0.0   # perf_counter of the controller's latest heartbeat
+        self.controller_heard: tuple[float, float] | None = None   # (stamp, received) epoch s
         self.events: list = []
 
     # --- frames -------------------------------------------------------------
@@ -149,6 +150,9 @@ class _Emulator:
         if isinstance(frame, str):
             self.reject(frame)
             return None
+        # when the controller's latest frame was stamped (by the hub, or the
+        # kernel) and received here: a watchdog event then says which side went quiet
+        self.controller_heard = (msg.timestamp, time.time())
         if frame.frame_id == P.CTRL_STATUS_ID:
             self.controller_alive_at = time.perf_counter()
         if frame.frame_id != P.COMMAND_ID:
@@ -227,6 +231,15 @@ class _Emulator:
                 if msg is None or late > LATE_FRAMES:
                     return None
 
+    def _last_heard(self) -> str:
+        if self.controller_heard is None:
+            return ""
+        stamped, received = self.controller_heard
+        now = time.time()
+        stamp = (f"stamped {now - stamped:.3f} s ago and " if 0 <= now - stamped < 3600
+                 else "")      # a bus whose timestamps are not the wall clock
+        return f"; the controller's last frame was {stamp}received {now - received:.3f} s ago"
+
     def event(self, text: str) -> None:
         self.events.append(text)
         self.log(text)
@@ -293,7 +306,7 @@ class _Emulator:
                         silence = (f"within {cfg.watchdog_s:g} s" if cfg.mode == "lockstep"
                                    else f"for {periods_without} periods")
                         self.event(f"t = {t:.3f} s: WATCHDOG: no valid command {silence}; "
-                                   "driving v = 0 (safe state)")
+                                   f"driving v = 0 (safe state){self._last_heard()}")
                     v = 0.0 if self.safe else v_held
                 v = proc.actuate(v)             # the drive's bridge and delay
                 y_rec[k], x2_rec[k], v_rec[k], safe_rec[k] = x1, x2, v, self.safe
