@@ -108,3 +108,26 @@ def test_the_hubs_filters_match_exactly_what_python_cans_would(filters, arb_id, 
         assert Filters(filters).match(arb_id, extended) == bus._matches_filters(msg)
     finally:
         bus.shutdown()
+
+
+def test_a_json_only_client_is_served_in_json(hub):
+    """python-can-remote's text protocol (can.json.v1), as its web page speaks it."""
+    import json
+
+    from can_remote.websocket import WebSocket
+    ws = WebSocket(hub_channel(hub.port), ["can.json.v1"])
+    assert ws.protocol == "can.json.v1"
+    ws.send(json.dumps({"type": "bus_request", "payload": {"config": {}}}))
+    assert json.loads(ws.read())["type"] == "bus_response"
+    binary = hub()
+    ws.send(json.dumps({"type": "message", "payload": {
+        "arbitration_id": 0x123, "is_extended_id": False, "dlc": 2, "data": [1, 2]}}))
+    got = binary.recv(2.0)
+    assert (got.arbitration_id, bytes(got.data)) == (0x123, b"\x01\x02")
+    binary.send(can.Message(arbitration_id=0x321, is_extended_id=False, is_fd=True,
+                            data=bytes(range(12))))
+    event = json.loads(ws.read())
+    assert event["type"] == "message"
+    assert (event["payload"]["arbitration_id"], event["payload"]["data"],
+            event["payload"]["is_fd"]) == (0x321, list(range(12)), True)
+    ws.close()
