@@ -47,7 +47,7 @@ from hil import protocol as P
 from hil.bus import bus_errors, close_bus, hub_channel, start_hub, stop_process
 from hil.e2e import e2e_crc
 from hil.nodes import load_emulator_result
-from hil.secoc import Authenticator, SessionKey, write_key_file
+from hil.secoc import Authenticator, SessionKey, now_us, write_key_file
 from ppaftc_discrete.scenario import load_case
 from ppaftc_discrete.simulate import simulate
 
@@ -125,30 +125,53 @@ def _send_all(channel: str, frames, rate_hz: float | None, stop: threading.Event
             "ended": ended}
 
 
-def raw_frames(ids, data: bytes = bytes(8)) -> bytes:
-    """Classic frames of ``ids`` as a client's WebSocket messages in python-can-remote's
-    binary protocol (a zero mask key: the payload goes as it is), ready to write."""
+IS_FD = 0x08          # python-can-remote's binary flag of a CAN FD frame
+
+
+def raw_frames(ids, data: bytes = bytes(8), fd: bool = False) -> bytes:
+    """Frames of ``ids`` as a client's WebSocket messages in python-can-remote's
+    binary protocol (a zero mask key: the payload goes as it is), ready to write;
+    ``data``: one payload for all, or a callable giving each frame's."""
     out = bytearray()
     for frame_id in ids:
-        body = bytes((1,)) + struct.pack(">dIBB", 0.0, frame_id, len(data), 0) + data
+        payload = data() if callable(data) else data
+        body = (bytes((1,)) + struct.pack(">dIBB", 0.0, frame_id, len(payload),
+                                          IS_FD if fd else 0) + payload)
         out += bytes((0x82, 0x80 | len(body))) + bytes(4) + body
     return bytes(out)
 
 
+FORGED_IDS = (P.SENSOR_ID, P.EMU_STATUS_ID, P.COMMAND_ID, P.CTRL_STATUS_ID)
+
+
+def forged_batch(n: int, rng: np.random.Generator) -> bytes:
+    """``n`` secured frames of the nodes' own IDs with random payloads and MACs and a
+    freshness 0.2 s ahead of now: inside every receiver's window and newer than any
+    genuine frame, so each one costs its receiver a full MAC check."""
+    wire = (now_us() + 200_000) % (1 << 24)
+    return raw_frames((FORGED_IDS[i % len(FORGED_IDS)] for i in range(n)),
+                      lambda: (rng.integers(0, 256, 8, dtype=np.uint8).tobytes()
+                               + wire.to_bytes(3, "little")
+                               + rng.integers(0, 256, 4, dtype=np.uint8).tobytes() + b"\x01"),
+                      fd=True)
+
+
 def _flood_raw(channel: str, rate_hz: float, stop: threading.Event, ids=range(0x20),
-               batch_s: float = 0.005) -> dict:
-    """Foreign frames at ``rate_hz``, written straight to the hub's socket in batches
-    of ``batch_s`` (python-can's RemoteBus.send masks byte by byte in Python and tops
+               batch_s: float = 0.005, forged: bool = False) -> dict:
+    """Foreign frames (``forged``: forged frames of the nodes' own IDs, made anew for
+    each batch) at ``rate_hz``, written straight to the hub's socket in batches of
+    ``batch_s`` (python-can's RemoteBus.send masks byte by byte in Python and tops
     out at a few thousand frames/s).  A hub that does not keep up slows the writes
     (TCP flow control): the rate reported is what the hub took."""
     bus = can.Bus(interface="remote", channel=channel)     # the handshake
     sock, ids = bus.socket, list(ids)
     per_batch = max(1, round(rate_hz * batch_s))
+    rng = np.random.default_rng(11)
     batch = raw_frames(ids[i % len(ids)] for i in range(per_batch))
     sent, t0, ended = 0, time.monotonic(), "done"
     try:
         while not stop.is_set():
-            sock.sendall(batch)
+            sock.sendall(forged_batch(per_batch, rng) if forged else batch)
             sent += per_batch
             ahead = t0 + sent / rate_hz - time.monotonic()
             if ahead > 0:
@@ -377,7 +400,8 @@ def _plant_metrics(report: dict) -> list[dict]:
             for run in report.get("runs", [])]
 
 
-def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int = 1) -> dict:
+def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int = 1,
+          forged: bool = False) -> dict:
     """A lockstep ``hil run`` of case 1 without an attack, then one under a flood of
     foreign IDs (0x000-0x01F) from ``senders`` raw clients sharing ``rate_hz``, from
     the moment the bus is up to the end of the run; the flooded run's metrics must
@@ -392,7 +416,7 @@ def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int 
         channel = _channel_of(live)
         stop, results = threading.Event(), [{} for _ in range(senders)]
         attackers = [threading.Thread(target=lambda r=r: r.update(
-            _flood_raw(channel, rate_hz / senders, stop))) for r in results]
+            _flood_raw(channel, rate_hz / senders, stop, forged=forged))) for r in results]
         for a in attackers:
             a.start()
         cpu: dict = {}
@@ -409,7 +433,8 @@ def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int 
     sent = sum(r.get("sent", 0) for r in results)
     seconds = max((r.get("seconds", 0) for r in results), default=0)
     runs = report.get("runs", [])
-    return {"flood": {"senders": senders, "asked_per_s": rate_hz, "sent": sent,
+    return {"flood": {"kind": "forged frames of the nodes' IDs" if forged else "foreign IDs",
+                      "senders": senders, "asked_per_s": rate_hz, "sent": sent,
                       "seconds": seconds,
                       "offered_per_s": round(sent / seconds) if seconds else None},
             "exit": live.returncode, "clean_exit": clean.returncode, **_summary(report),
@@ -454,6 +479,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--forge-rate", type=float, default=0.0,
                    help="forged frames/s (0: as fast as the client can)")
     p.add_argument("--flood-rate", type=float, default=20_000.0, help="foreign frames/s (20000)")
+    p.add_argument("--flood-kind", choices=("foreign", "forged"), default="foreign",
+                   help="flood with foreign IDs (default), or with forged frames of the "
+                        "nodes' own IDs that each cost a MAC check")
     p.add_argument("--flood-senders", type=int, default=1,
                    help="flooding clients sharing --flood-rate (1)")
     p.add_argument("--log-limit", type=float, default=64.0, help="log cap of the flooded run, MiB")
@@ -468,7 +496,7 @@ def main(argv: list[str] | None = None) -> int:
             "forgery": lambda: forgery(args.duration, args.forged, args.forge_rate or None),
             "replay": lambda: replay(args.duration),
             "flood": lambda: flood(args.duration, args.flood_rate, args.log_limit,
-                                   args.flood_senders),
+                                   args.flood_senders, args.flood_kind == "forged"),
             "sigterm": lambda: sigterm(2.0),
             "relay": lambda: relay(args.relay_seconds, args.flood_rate)}
     results = {}
