@@ -394,6 +394,30 @@ def relay(seconds: float, rate_hz: float) -> dict:
     return out
 
 
+def _bus_values(log: Path) -> dict[str, dict[int, float]]:
+    """y (Sensor) and v (Command) of each step as the log carries them (a lockstep
+    retry repeats a step's frame with the same value)."""
+    from hil.logtools import log_series
+    series = log_series(log)
+    return {name: dict(zip(series[name][0].tolist(), series[name][1].tolist()))
+            for name in ("y", "v")}
+
+
+def _same_on_the_bus(clean_logs: list[Path], flood_logs: list[Path]) -> dict:
+    """Whether every y and v the two sessions put on the bus are the same numbers,
+    compared step by step over the steps both logs hold (a capped log stops early)."""
+    compared, equal = 0, True
+    for a, b in zip(clean_logs, flood_logs):
+        va, vb = _bus_values(a), _bus_values(b)
+        for name in ("y", "v"):
+            common = va[name].keys() & vb[name].keys()
+            compared += len(common)
+            equal &= all(va[name][k] == vb[name][k] for k in common)
+            equal &= len(common) > 0
+    return {"y_v_bit_identical_on_the_bus": equal and len(flood_logs) == len(clean_logs) > 0,
+            "values_compared": compared}
+
+
 def _plant_metrics(report: dict) -> list[dict]:
     """Each run's metrics, without what depends on the machine (timing, bus)."""
     return [{k: v for k, v in run.items() if k not in ("bus", "step_us")}
@@ -428,6 +452,7 @@ def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int 
             a.join()
         logs = sorted((tmp / "flood").glob("*.asc"))
         sizes = [round(p.stat().st_size / 2**20, 2) for p in logs]
+        same = _same_on_the_bus(sorted((tmp / "clean").glob("*.asc")), logs)
     report = json.loads(out) if out.strip() else {}
     reference = json.loads(clean.stdout) if clean.stdout.strip() else {}
     sent = sum(r.get("sent", 0) for r in results)
@@ -446,6 +471,7 @@ def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int 
             "cpu": cpu,
             "metrics_identical_to_unattacked_run": bool(runs) and
                 _plant_metrics(report) == _plant_metrics(reference),
+            **same,
             "log_mib": sizes, "log_limit_mib": log_limit_mib}
 
 
