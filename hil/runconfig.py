@@ -19,11 +19,14 @@ from pathlib import Path
 
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.scenario import RunSpec, Scenario, case_path, parse_scenario
+from ppaftc_discrete.validation import MAX_NESTING, MAX_SCENARIO_BYTES, read_text_file
 
 from .bus import BusSpec
 from .faults import BusFaults
 
 FORMAT = 1
+# A run configuration holds one scenario's text (JSON-escaped) and a few fields.
+MAX_RUN_CONFIG_BYTES = 8 * MAX_SCENARIO_BYTES
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,8 @@ class RunConfig:
     dbc: str | None = None
     auth: bool = True
     key_file: str | None = None   # the key itself is never in this file
+    # the receiver's freshness window (age, ahead) in seconds; None: secoc's default
+    freshness_window_s: tuple[float, float] | None = None
     rt_priority: int | None = None
     start_timeout_s: float = 30.0
     idle_timeout_s: float = 0.0
@@ -56,6 +61,12 @@ class RunConfig:
             raise ParameterError(f"{scenario.name} has {len(scenario.runs)} run(s), not {self.run}")
         spec = scenario.runs[self.run - 1]
         return dataclasses.replace(spec, drive=dataclasses.replace(spec.drive, **self.drive))
+
+    def window(self):
+        from .secoc import FreshnessWindow
+        if self.freshness_window_s is None:
+            return FreshnessWindow()
+        return FreshnessWindow.of_seconds(*self.freshness_window_s)
 
     def duration(self) -> float:
         return self.duration_s if self.duration_s is not None else self.scenario().duration_s
@@ -88,7 +99,11 @@ class RunConfig:
                 raise ValueError(f"not a run configuration of format {FORMAT}")
             data["bus"] = BusSpec(**data["bus"])
             data["faults"] = BusFaults(**data["faults"])
-            return cls(**data)
+            if data.get("freshness_window_s") is not None:
+                data["freshness_window_s"] = tuple(data["freshness_window_s"])
+            cfg = cls(**data)
+            cfg.window()
+            return cfg
         except (ValueError, TypeError, KeyError) as exc:
             raise ParameterError(f"{source}: not a valid run configuration: {exc}") from None
 
@@ -101,30 +116,30 @@ def write_run_config(path: Path, cfg: RunConfig) -> None:
 
 
 def read_run_config(path: Path) -> RunConfig:
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"cannot read the run configuration {path}: {exc}") from None
+    """Checked like every input file (validation.read_text_file): a regular file,
+    of bounded size, UTF-8."""
+    text = read_text_file(path, "run configuration", MAX_RUN_CONFIG_BYTES)
     return RunConfig.from_json(text, str(path))
 
 
 def parse_scenario_text(text: str, source: str) -> Scenario:
+    """A scenario from its TOML text; its nesting is bounded (parse_scenario)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:              # tomllib recurses into nested arrays and tables
+        raise ParameterError(f"{source}: arrays or tables nested deeper than "
+                             f"{MAX_NESTING}") from None
     return parse_scenario(data, source=source)
 
 
 def read_scenario(args) -> tuple[str, str]:
     """The text and the name of the scenario file of --case N / --scenario FILE,
-    read once (a second read of a pipe would find it empty) and checked."""
+    read once and checked: the file checks of every command (validation: a
+    regular file, at most MAX_SCENARIO_BYTES, UTF-8), then the schema."""
     path = case_path(args.case) if args.case is not None else Path(args.scenario)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) else "not UTF-8 text"
-        raise ParameterError(f"cannot read the scenario file {path}: {reason}") from None
+    text = read_text_file(path, "scenario file", MAX_SCENARIO_BYTES)
     parse_scenario_text(text, str(path))
     return text, str(path)
 
@@ -147,9 +162,11 @@ def run_config_from_args(args, bus: BusSpec, run: int, scenario: tuple[str, str]
         faults=faults_from_args(args), dbc=str(args.dbc) if getattr(args, "dbc", None) else None,
         auth=not args.no_auth,
         key_file=str(args.key_file) if getattr(args, "key_file", None) else None,
+        freshness_window_s=getattr(args, "freshness_window", None),
         rt_priority=args.rt_priority,
         start_timeout_s=getattr(args, "start_timeout", 30.0),
         idle_timeout_s=getattr(args, "idle_timeout", 0.0), drive=drive_overrides(args))
     cfg = RunConfig(**(fields | overrides))
     cfg.spec()                  # the run exists and its drive is valid, before any work
+    cfg.window()
     return cfg
