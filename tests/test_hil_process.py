@@ -195,7 +195,8 @@ def test_ctrl_c_ends_both_processes_and_keeps_the_log(hub, tmp_path, one_run):
                                  "--log", str(log), "--out", str(tmp_path), *hub],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 20_000):
+    # an authenticated FD frame takes about 100 bytes of ASC: wait for some 800 of them
+    while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 80_000):
         time.sleep(0.2)
     children = child_pids(launcher.pid)
     assert len(children) == 2, "controller and emulator are running"
