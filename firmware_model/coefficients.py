@@ -204,9 +204,8 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
         add_fixed("widen_return", cfg.widening_return_rate, "y",
                   "constant return rate of the widening, rad/s")
     if cfg.error_integral_gain > 0.0:
-        zone = cfg.error_integral_zone
-        coefs.append(Coef("integral_zone_q44", int(round(zone * 2.0 ** 44)), 44, zone,
-                          "integral action: |mu_eff e| below which c moves, Q44", wide=True))
+        add_fixed("integral_zone", cfg.error_integral_zone * fc.epsilon, "y",
+                  "integral action: |e| below which c moves, rad")
         add("integral_gain_h", cfg.error_integral_gain * h, "integral action: gain h, 1/s")
         add_fixed("integral_limit", cfg.error_integral_limit, "y",
                   "integral action: largest |c|, rad/s")

@@ -140,8 +140,9 @@ class ControllerConfig:
     # integral action of step 1 (docs/drive.md section 3.6): alpha1 follows y_d' - c,
     # c' = error_integral_gain e with |c| <= error_integral_limit (rad/s).  The bounded
     # gains of an encoder leave a tracking error that only a low-frequency gain removes.
-    # c moves only while |mu_eff e| < error_integral_zone, the enforced funnel is the
-    # prescribed one and the command is not saturated (no windup).  0: the paper's law.
+    # c moves only while |e| < error_integral_zone * funnel.epsilon (within that part of
+    # the final funnel: not during the start-up), the enforced funnel is the prescribed
+    # one and the command is not saturated (no windup).  0: the paper's law.
     error_integral_gain: float = 0.0
     error_integral_zone: float = 0.5
     error_integral_limit: float = 1.0
@@ -576,12 +577,14 @@ def controller_update(cfg: ControllerConfig, st: ControllerState, y,
 
 def error_integral(cfg: ControllerConfig, h: float, c, out: LawOutput, ops: Ops = SCALAR):
     """The next correction c of the integral action: c + h gain e, within +-limit, held
-    outside the zone |mu_eff e| < error_integral_zone, while the funnel is widened and
-    on saturated samples (then c would only wind up)."""
+    outside the zone |e| < error_integral_zone * funnel.epsilon (so not while the
+    funnel closes in at start-up), while the funnel is widened and on saturated
+    samples (then c would only wind up)."""
     if not cfg.error_integral_gain:
         return c
     moving = ops.where(out.saturated, False,
-                       (ops.abs(out.z1) < cfg.error_integral_zone) & (out.omega <= 0.0))
+                       (ops.abs(out.e) < cfg.error_integral_zone * cfg.funnel.epsilon)
+                       & (out.omega <= 0.0))
     lim = cfg.error_integral_limit
     return ops.where(moving, ops.clip(c + h * cfg.error_integral_gain * out.e, -lim, lim), c)
 

@@ -158,10 +158,11 @@ def test_the_error_integral_moves_only_inside_its_zone_unsaturated_and_unwidened
     h = cfg.period_s
     calm = replace(out, e=2e-3, z1=0.2, omega=0.0, saturated=False)
     assert error_integral(cfg, h, 0.1, calm) == pytest.approx(0.1 + h * 1000.0 * 2e-3)
+    zone = cfg.error_integral_zone * cfg.funnel.epsilon          # 0.025 rad by default
     for held in (replace(calm, saturated=True), replace(calm, omega=1e-3),
-                 replace(calm, z1=-0.6)):
+                 replace(calm, e=-1.01 * zone)):
         assert error_integral(cfg, h, 0.1, held) == 0.1
-    assert error_integral(cfg, h, 0.499, replace(calm, e=1.0, z1=0.1)) == 0.5   # the limit
+    assert error_integral(cfg, h, 0.499, replace(calm, e=0.99 * zone)) == 0.5   # the limit
     assert error_integral(ControllerConfig(), h, 0.1, calm) == 0.1              # off by default
 
 

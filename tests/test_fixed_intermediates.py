@@ -116,9 +116,10 @@ def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, flo
         y, ref = inputs[0] * lsb("y"), tuple(x * lsb("y") for x in inputs[1:])
         out, nxt = controller_update(cfg, st, y, ref)
         diag, c = kernel.step(c, inputs)
-        # the integral action's next correction: one product's rounding (the kernel's
-        # zone test is on its own mu e, so a sample within tolerance of the zone is skipped)
-        if cfg.error_integral_gain and abs(abs(out.z1) - cfg.error_integral_zone) > 1e-6:
+        # the integral action's next correction: one product's rounding (a sample whose
+        # error lies within the zone constant's rounding of the zone's edge is skipped)
+        zone = cfg.error_integral_zone * cfg.funnel.epsilon
+        if cfg.error_integral_gain and abs(abs(out.e) - zone) > 2 * lsb("y"):
             err = abs(c.velocity_correction * lsb("y") - nxt.velocity_correction)
             assert err <= 2 * lsb("y") + 1e-7 * abs(nxt.velocity_correction), (row[0], err)
             seen["integrating"] += nxt.velocity_correction != st.velocity_correction

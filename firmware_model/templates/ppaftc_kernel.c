@@ -526,13 +526,11 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     s->Xi_hat = (int32_t)clamp64(sat32(Xi + mul(PPAFTC_H, Xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
                                  0, PPAFTC_XI_BOUND);
 #if PPAFTC_ERROR_INTEGRAL
-    {   /* c += h gain e, held outside the zone, while widened and when saturated */
-        const int64_t z = (int64_t)mu * e;
-        if (!saturated && omega == 0 && z < PPAFTC_INTEGRAL_ZONE_Q44 && z > -PPAFTC_INTEGRAL_ZONE_Q44) {
-            s->velocity_correction = (int32_t)clamp64(
-                (int64_t)s->velocity_correction + mul(PPAFTC_INTEGRAL_GAIN_H, e, PPAFTC_INTEGRAL_GAIN_H_F, &sat),
-                -(int64_t)PPAFTC_INTEGRAL_LIMIT, PPAFTC_INTEGRAL_LIMIT);
-        }
+    /* c += h gain e, held outside the zone, while widened and when saturated */
+    if (!saturated && omega == 0 && e < PPAFTC_INTEGRAL_ZONE && e > -PPAFTC_INTEGRAL_ZONE) {
+        s->velocity_correction = (int32_t)clamp64(
+            (int64_t)s->velocity_correction + mul(PPAFTC_INTEGRAL_GAIN_H, e, PPAFTC_INTEGRAL_GAIN_H_F, &sat),
+            -(int64_t)PPAFTC_INTEGRAL_LIMIT, PPAFTC_INTEGRAL_LIMIT);
     }
 #endif
     s->prev_D1_hat = (int32_t)D1;
