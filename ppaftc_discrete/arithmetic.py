@@ -44,6 +44,9 @@ class Arithmetic:
     # (v, saturated, next state), y, v and saturated arrays of shape (n,)
     batch_init: Callable[[Any, int], Any] | None = None
     batch_step: Callable[[Any, Any, Any, tuple[float, float, float]], tuple[Any, Any, Any]] | None = None
+    # batch_widening(state) -> omega (rad) of the input-constrained funnel each of the n
+    # loops enforced at its last step (telemetry's funnel_widening); None: always 0
+    batch_widening: Callable[[Any], Any] | None = None
 
 
 def float_telemetry(st: ControllerState) -> Telemetry:
@@ -56,8 +59,12 @@ def float_batch_step(cfg, st: ControllerState, y, ref):
     return v, nxt.saturated, nxt
 
 
+def float_batch_widening(st: ControllerState):
+    return st.omega
+
+
 FLOAT = Arithmetic("float", controller_init, controller_step, float_telemetry,
-                   controller_init, float_batch_step)
+                   controller_init, float_batch_step, float_batch_widening)
 # what --arith accepts: the float law and every registered extension
 ARITHMETICS = ("float", *sorted(ep.name for ep in entry_points(group="ppaftc.arithmetics")))
 

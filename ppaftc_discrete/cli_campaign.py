@@ -5,11 +5,12 @@ import argparse
 from pathlib import Path
 
 from .arithmetic import ARITHMETICS
-from .cliargs import (EXIT_OK, EXIT_VIOLATION, add_command, add_duration_argument,
-                      add_fs_argument, add_json_argument, add_no_progress_argument,
+from .cliargs import (EXIT_OK, EXIT_VIOLATION, add_command, add_drive_arguments,
+                      add_duration_argument, add_fs_argument, add_json_argument, add_no_progress_argument,
                       add_out_dir_argument, add_plot_argument, add_scenario_arguments,
                       add_seed_argument, checked_duration, load_selected_scenario,
-                      make_output_dir, positive_int, print_report, with_progress)
+                      drive_overrides, make_output_dir, positive_int, print_report,
+                      with_progress)
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -29,14 +30,23 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from .arithmetic import get_arithmetic
-    from .sweep import plot_sweep, sweep
+    from .drive import DriveConfig
+    from .sweep import plot_sweep, sweep, sweep_controller
     arithmetic = get_arithmetic(args.arith)
     checked_duration(args.duration, None, args.fs)
+    drive = DriveConfig(**drive_overrides(args))
+    # the controller for this drive, and whether the arithmetic implements it (the
+    # fixed kernel refuses a physical drive), before any work
+    ctrl = sweep_controller(args.fs, drive)
+    if arithmetic.batch_init is not None:
+        arithmetic.batch_init(ctrl, 1)
+    else:
+        arithmetic.init(ctrl)
     make_output_dir(args.out)   # before the long run, so that its results are never lost
     report, metrics = with_progress(
         args, f"sweep {args.n} scenarios at {args.fs:g} Hz",
         lambda update: sweep(args.n, args.fs, args.seed, args.duration, arithmetic,
-                             worst=args.worst, out_dir=args.out, progress=update))
+                             worst=args.worst, out_dir=args.out, progress=update, drive=drive))
     if args.plot:
         plot_sweep(metrics, args.plot, f"sweep of {args.n} scenarios, seed {args.seed}, "
                                        f"{args.fs:g} Hz, {args.arith}")
@@ -48,8 +58,12 @@ def _print_sweep(r: dict) -> None:
     print(f"sweep  n={r['n']}  seed={r['seed']}  fs={r['fs_hz']:g} Hz  arith={r['arith']} "
           f"({r['mode']})  duration={r['duration_s']:g} s  wall={r['wall_s']:.1f} s "
           f"(sweep {r['sweep_wall_s']:.1f} s, {r['scenario_steps_per_s']:,} scenario-steps/s)")
-    print(f"funnel violations: {r['violations']} of {r['n']} ({100 * r['violation_rate']:.2f} %), "
+    limited = r["drive"]["voltage_limit"] is not None
+    print(f"funnel violations: {r['violations']} of {r['n']} ({100 * r['violation_rate']:.2f} %"
+          f"{', effective funnel under the voltage limit' if limited else ''}), "
           f"diverged: {r['diverged']}")
+    if limited:
+        print(f"left the prescribed funnel at some time: {r['prescribed_violations']} of {r['n']}")
     q = r["settling_time_s"]
     if q:
         print("settling time s (last |e| > epsilon): "
@@ -88,8 +102,11 @@ docs/robustness.md), run PPAFTC on all of them and report the rate of funnel
 violations, the settling-time distribution and the worst cases, each saved as
 a scenario file that 'ppaftc simulate --scenario FILE --fs HZ' replays.
 --arith float runs all scenarios at once, vectorised with numpy; --arith fixed
-runs the fixed-point model one scenario after another (slow; needs
-firmware_model).
+runs the compiled fixed-point kernel on all of them at once (needs a C
+compiler).  The drive flags put the same physical drive under every scenario
+(and into its scenario file); under a voltage limit a violation means leaving
+the effective (input-constrained) funnel, as for 'ppaftc simulate'.  The
+fixed-point kernel does not implement the drive yet and refuses it (exit 2).
 """
 
 
@@ -108,8 +125,8 @@ def register(sub) -> None:
 
     p = add_command(sub, "sweep", cmd_sweep, "Monte-Carlo robustness campaign over random "
                                              "scenarios", SWEEP_DESCRIPTION,
-                    "Example: ppaftc sweep --n 1000 --fs 1000 --out out/sweep.  Exit code 1: "
-                    "some scenario left the funnel or diverged.")
+                    "Example: ppaftc sweep --n 1000 --fs 1000 --out out/sweep --voltage-limit 24.  Exit code 1: "
+                    "some scenario left the funnel it promised or diverged.")
     p.add_argument("--n", type=positive_int, required=True, metavar="N",
                    help="number of random scenarios")
     add_fs_argument(p)
@@ -119,6 +136,7 @@ def register(sub) -> None:
                                    "(default 1)", default=1, metavar="S")
     add_duration_argument(p, "simulated seconds per scenario (default 20, as the paper's cases)",
                           default=20.0)
+    add_drive_arguments(p, "the same drive under every scenario; default: ideal")
     p.add_argument("--worst", type=positive_int, default=5, metavar="K",
                    help="how many worst cases to report and save (default 5)")
     add_out_dir_argument(p, "directory for the worst-case scenario files (default out/sweep)",

@@ -295,10 +295,10 @@ def add_scenario_arguments(p: argparse.ArgumentParser, required: bool = True,
     src.add_argument("--scenario", metavar="FILE", help="a scenario TOML file (docs/scenarios.md)")
 
 
-def add_drive_arguments(p: argparse.ArgumentParser) -> None:
+def add_drive_arguments(p: argparse.ArgumentParser,
+                        default: str = "default: the scenario's [drive] table, else ideal") -> None:
     """The physical-drive flags (docs/drive.md); each overrides the scenario's [drive] table."""
-    g = p.add_argument_group("drive", "a physical drive between controller and motor "
-                                      "(default: the scenario's [drive] table, else ideal)")
+    g = p.add_argument_group("drive", f"a physical drive between controller and motor ({default})")
     g.add_argument("--voltage-limit", "--output-limit", dest="voltage_limit", type=positive_float,
                    metavar="V", help="the H-bridge clamps the applied voltage to +-V "
                                      "(--output-limit is the old name)")

@@ -102,6 +102,8 @@ class PlantProcess:
         # commands computed but not yet applied, oldest first; the motor sees 0 V
         # until the first computed command arrives
         self.in_flight = delay_init(drive) if drive is not None else ()
+        if self.many:
+            self.in_flight = tuple(np.full(len(plant), v) for v in self.in_flight)
         per_period = 3 * substeps * (len(plant) if self.many else 1)
         self.block = max(1, min(512, self.BLOCK_ELEMENTS // per_period))
         self._block_start, self._terms = 0, None

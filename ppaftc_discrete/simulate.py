@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .arithmetic import FLOAT, Arithmetic
-from .controller import ControllerConfig
+from .controller import ControllerConfig, effective_funnel
 from .drive import DriveConfig
 from .funnel import funnel
 from .loop import (PlantProcess, check_run_size, default_substeps, diverged, draw_noise,
@@ -153,4 +153,5 @@ def simulate(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig,
                  theta_hat=np.stack([col["theta1_hat"], col["theta2_hat"]], axis=1),
                  saturated=col["saturated"] > 0.5, diverged_at_s=diverged_at,
                  step_us=1e6 * ctrl_time / (k + 1),
-                 mu_eff=None if drive is None else col["mu"] / (1.0 + col["mu"] * col["omega"]))
+                 mu_eff=None if drive is None
+                 else effective_funnel(col["mu"], 0.0, col["omega"], 0.0)[0])

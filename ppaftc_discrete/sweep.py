@@ -8,7 +8,9 @@ so scenario i is the same whatever N is, and is kept as explicit data (a
 step (the float law over numpy arrays, the compiled fixed-point kernel over an
 array of states) runs all scenarios at once (``vectorized.py``); any other runs
 them one by one through ``runner.run_scenario``.  The bounds of every random parameter are
-the fields of ``SweepBounds`` (docs/robustness.md).
+the fields of ``SweepBounds`` (docs/robustness.md).  Every scenario of a campaign
+has the same drive (``drive.DriveConfig``: voltage limit, encoder, delay, PWM; the
+ideal one by default), written into its scenario file as a ``[drive]`` table.
 """
 from __future__ import annotations
 
@@ -24,6 +26,8 @@ import tomli_w
 
 from .arithmetic import FLOAT, Arithmetic
 from .controller import ControllerConfig
+from .drive import DriveConfig, controller_fields
+from .errors import ParameterError
 from .plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig, PlantConfig
 from .runner import run_scenario
 from .scenario import Scenario, parse_scenario
@@ -67,15 +71,18 @@ class SweepBounds:
 
 @dataclass(frozen=True)
 class SweepScenario:
-    """One random scenario: the index it was drawn as, its initial state and its plant."""
+    """One random scenario: the index it was drawn as, its initial state, its plant and
+    the drive (not drawn: the campaign's)."""
 
     index: int
     seed: int
     x0: tuple[float, float]
     plant: PlantConfig = field(default_factory=PlantConfig)
+    drive: DriveConfig = DriveConfig()
 
 
-def draw_scenario(seed: int, index: int, bounds: SweepBounds = SweepBounds()) -> SweepScenario:
+def draw_scenario(seed: int, index: int, bounds: SweepBounds = SweepBounds(),
+                  drive: DriveConfig = DriveConfig()) -> SweepScenario:
     rng = np.random.default_rng([seed, index])
 
     def u(name: str) -> float:
@@ -99,11 +106,12 @@ def draw_scenario(seed: int, index: int, bounds: SweepBounds = SweepBounds()) ->
                              pulse_start_s=u("pulse_start_s"), cos_amplitude=u("cos_amplitude"),
                              cos_omega=u("cos_omega"), noise_std=u("noise_std"),
                              seed=int(rng.integers(0, 2**31 - 1)))
-    return SweepScenario(index, seed, x0, PlantConfig(motor, dz, fault, dist))
+    return SweepScenario(index, seed, x0, PlantConfig(motor, dz, fault, dist), drive)
 
 
-def draw_scenarios(n: int, seed: int, bounds: SweepBounds = SweepBounds()) -> list[SweepScenario]:
-    return [draw_scenario(seed, i, bounds) for i in range(n)]
+def draw_scenarios(n: int, seed: int, bounds: SweepBounds = SweepBounds(),
+                   drive: DriveConfig = DriveConfig()) -> list[SweepScenario]:
+    return [draw_scenario(seed, i, bounds, drive) for i in range(n)]
 
 
 # ------------------------------------------------------- scenario files
@@ -117,6 +125,9 @@ def scenario_toml(s: SweepScenario, duration_s: float, fs_hz: float, note: str =
                        ("fault", s.plant.fault), ("disturbance", s.plant.disturbance)):
         run[table] = {name: [list(step) for step in value] if name == "bias_steps" else value
                       for name, value in dataclasses.asdict(cfg).items()}
+    if not s.drive.is_ideal:       # TOML has no null: an unset field is left out
+        run["drive"] = {name: value for name, value in dataclasses.asdict(s.drive).items()
+                        if value is not None}
     data = {"name": f"sweep-{s.seed}-{s.index}",
             "title": f"Random scenario {s.index} of the robustness sweep (seed {s.seed})",
             "duration_s": float(duration_s), "run": [run]}
@@ -134,14 +145,30 @@ def scenario_of(s: SweepScenario, duration_s: float, fs_hz: float) -> Scenario:
 # ------------------------------------------------------------- running
 
 
+def campaign_drive(scenarios: list[SweepScenario]) -> DriveConfig:
+    """The one drive of a campaign (the vectorised loop shares one drive between all loops)."""
+    drives = {s.drive for s in scenarios}
+    if len(drives) != 1:
+        raise ParameterError("the scenarios of one vectorised run must share one drive")
+    return drives.pop()
+
+
+def sweep_controller(fs_hz: float, drive: DriveConfig = DriveConfig()) -> ControllerConfig:
+    """The controller of every sweep scenario: the defaults, knowing the drive."""
+    return ControllerConfig(fs_hz=fs_hz, **controller_fields(drive))
+
+
 def run_vectorized(scenarios: list[SweepScenario], ctrl: ControllerConfig, duration_s: float,
                    progress=None, record_y: bool = False, arithmetic: Arithmetic = FLOAT):
-    """All scenarios at once (the arithmetic's batch step); a ``vectorized.VectorResult``."""
+    """All scenarios at once (the arithmetic's batch step), through their drive; a
+    ``vectorized.VectorResult``.  ``ctrl`` knows the drive (``sweep_controller``)."""
     from .reference import ReferenceConfig
     plants = [s.plant for s in scenarios]
     x0 = np.array([s.x0 for s in scenarios], dtype=float)
+    drive = campaign_drive(scenarios)
     return simulate_vectorized(ctrl, plants, ReferenceConfig(), x0, duration_s,
-                               record_y=record_y, progress=progress, arithmetic=arithmetic)
+                               record_y=record_y, progress=progress, arithmetic=arithmetic,
+                               drive=None if drive.is_ideal else drive)
 
 
 def run_one_by_one(scenarios: list[SweepScenario], fs_hz: float, duration_s: float,
@@ -157,14 +184,20 @@ def run_one_by_one(scenarios: list[SweepScenario], fs_hz: float, duration_s: flo
 
 
 def severity(m: dict) -> tuple:
-    """Sort key, worst first: diverged, then the largest mu|e|, then the largest IAE."""
-    ratio = m["max_funnel_ratio"] if m["max_funnel_ratio"] is not None else math.inf
-    return (m["diverged_at_s"] is None, -ratio, -(m["iae"] or 0.0))
+    """Sort key, worst first: diverged, left the promised funnel, then the largest mu|e|
+    (of the funnel promised: the effective one under a voltage limit), then the largest IAE."""
+    key = ("max_effective_funnel_ratio" if m["promised_funnel"] == "effective"
+           else "max_funnel_ratio")
+    ratio = m[key] if m[key] is not None else math.inf
+    return (m["diverged_at_s"] is None, m["inside_promised_funnel"], -ratio, -(m["iae"] or 0.0))
 
 
 def summarise(metrics: list[dict], worst: int) -> dict:
+    """``violations``: scenarios that left the funnel they promised (the prescribed one, or
+    the effective one under a voltage limit), as ``ppaftc simulate``'s exit code 1;
+    ``prescribed_violations``: those that left the prescribed one."""
     n = len(metrics)
-    violations = [i for i, m in enumerate(metrics) if not m["inside_funnel"]]
+    violations = [i for i, m in enumerate(metrics) if not m["inside_promised_funnel"]]
     settle = np.array([m["settling_time_s"] for m in metrics if m["settling_time_s"] is not None])
     order = sorted(range(n), key=lambda i: severity(metrics[i]))
     quantiles = {}
@@ -178,6 +211,7 @@ def summarise(metrics: list[dict], worst: int) -> dict:
         "n": n,
         "violations": len(violations),
         "violation_rate": len(violations) / n if n else 0.0,
+        "prescribed_violations": sum(not m["inside_funnel"] for m in metrics),
         "diverged": sum(m["diverged_at_s"] is not None for m in metrics),
         "settling_time_s": quantiles,
         "settling_histogram": [{"from_s": a, "to_s": b if math.isfinite(b) else None, "count": c}
@@ -186,12 +220,19 @@ def summarise(metrics: list[dict], worst: int) -> dict:
     }
 
 
+# the metrics two runs of one scenario are compared on (vectorised against one by one)
+NUMERIC_METRICS = ("max_funnel_ratio", "max_effective_funnel_ratio", "funnel_recovered_s",
+                   "prescribed_violation_s", "settling_time_s", "steady_max_abs_error", "iae",
+                   "peak_command", "rms_command", "steady_peak_command", "steady_rms_command",
+                   "steady_saturated_fraction")
+VERDICT_METRICS = ("inside_funnel", "inside_effective_funnel", "inside_promised_funnel")
+
+
 def max_relative_deviation(a: dict, b: dict) -> float:
     """The largest relative difference between the numeric metrics of two runs;
     inf when one has a metric the other lacks, or they disagree on the funnel."""
     worst = 0.0
-    for key in ("max_funnel_ratio", "settling_time_s", "steady_max_abs_error", "iae",
-                "peak_command", "rms_command", "steady_peak_command"):
+    for key in NUMERIC_METRICS:
         x, y = a[key], b[key]
         if x is None or y is None:
             if x is not y:
@@ -200,7 +241,7 @@ def max_relative_deviation(a: dict, b: dict) -> float:
         scale = max(abs(x), abs(y))
         if scale > 0:
             worst = max(worst, abs(x - y) / scale)
-    if a["inside_funnel"] != b["inside_funnel"]:
+    if any(a[key] != b[key] for key in VERDICT_METRICS):
         return math.inf
     return worst
 
@@ -215,7 +256,8 @@ def save_worst(scenarios: list[SweepScenario], metrics: list[dict], indices: lis
         path = out_dir / f"worst{rank:02d}-seed{s.seed}-index{s.index}.toml"
         m = metrics[i]
         note = (f"Sweep result: inside_funnel={m['inside_funnel']}, "
-                f"max_funnel_ratio={m['max_funnel_ratio']}.")
+                f"max_funnel_ratio={m['max_funnel_ratio']}, "
+                f"inside_promised_funnel={m['inside_promised_funnel']}.")
         tmp = path.with_suffix(".toml.tmp")
         tmp.write_text(scenario_toml(s, duration_s, fs_hz, note), encoding="utf-8")
         tmp.replace(path)        # a killed run never leaves half a file
@@ -225,7 +267,8 @@ def save_worst(scenarios: list[SweepScenario], metrics: list[dict], indices: lis
 
 def sweep(n: int, fs_hz: float, seed: int, duration_s: float, arithmetic: Arithmetic = FLOAT,
           worst: int = 5, out_dir: Path | None = None, progress=None,
-          bounds: SweepBounds = SweepBounds()) -> tuple[dict, list[dict]]:
+          bounds: SweepBounds = SweepBounds(),
+          drive: DriveConfig = DriveConfig()) -> tuple[dict, list[dict]]:
     """The whole campaign: (the JSON object of ``ppaftc sweep --json``, per-scenario metrics).
 
     With an arithmetic that has a batch step (float, fixed) all scenarios run
@@ -236,19 +279,20 @@ def sweep(n: int, fs_hz: float, seed: int, duration_s: float, arithmetic: Arithm
     relative difference between the two.
     """
     c0 = time.perf_counter()
-    scenarios = draw_scenarios(n, seed, bounds)
+    scenarios = draw_scenarios(n, seed, bounds, drive)
     vectorized = arithmetic.batch_step is not None
     share = 0.85 if vectorized else 1.0
     main_progress = None if progress is None else (lambda f: progress(share * f))
     if vectorized:
-        metrics = run_vectorized(scenarios, ControllerConfig(fs_hz=fs_hz), duration_s,
+        metrics = run_vectorized(scenarios, sweep_controller(fs_hz, drive), duration_s,
                                  main_progress, arithmetic=arithmetic).metrics
     else:
         metrics = run_one_by_one(scenarios, fs_hz, duration_s, arithmetic, main_progress)
     sweep_wall = time.perf_counter() - c0
     report = {"n": n, "fs_hz": fs_hz, "arith": arithmetic.name,
               "mode": "vectorized" if vectorized else "one by one", "seed": seed,
-              "duration_s": duration_s, **summarise(metrics, worst)}
+              "duration_s": duration_s, "drive": dataclasses.asdict(drive),
+              **summarise(metrics, worst)}
     indices = report.pop("worst_indices")
     paths = (save_worst(scenarios, metrics, indices, out_dir, duration_s, fs_hz)
              if out_dir is not None else [None] * len(indices))

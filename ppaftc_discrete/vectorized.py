@@ -6,9 +6,11 @@ their plant, actuator chain, faults, disturbances and initial state.  Nothing
 of the law or of the plant is restated here: the controller is the
 arithmetic's batch step (the float law over numpy arrays, or the compiled
 fixed-point kernel over an array of states) and the plant is
-``loop.PlantProcess`` over a list of plants.  What this file adds is the loop
-and the figures of ``metrics.run_metrics``, accumulated sample by sample
-instead of from a stored trace, and the freezing of a loop that diverges.
+``loop.PlantProcess`` over a list of plants, with the same drive.  What this
+file adds is the loop, the freezing of a loop that diverges, and the feeding of
+``metrics.accumulate`` (the one implementation of the metrics, which
+``metrics.run_metrics`` applies to a stored trace) with blocks of samples
+instead of a stored trace.
 
 The float loop over arrays is not bit-identical with the scalar one: numpy's
 vectorised tanh/sin/cos may differ from libm's by an ulp, and the closed loop
@@ -23,38 +25,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .arithmetic import FLOAT, Arithmetic
-from .controller import ControllerConfig
+from .controller import ControllerConfig, effective_funnel
+from .drive import DriveConfig
 from .funnel import funnel
-from .plant import PlantConfig
 from .loop import PlantProcess, default_substeps, diverged, sample_count
-from .metrics import STEADY_FROM_S
+from .metrics import MetricSums, SampleBlock, accumulate, finish
+from .plant import PlantConfig
 from .reference import ReferenceConfig, reference
 
 
 # ------------------------------------------------------------------ loop
-
-
-@dataclass
-class _Accumulators:
-    """The figures of ``metrics.run_metrics``, gathered while the loop runs."""
-
-    max_ratio: np.ndarray
-    ratio_finite: np.ndarray
-    settling: np.ndarray
-    steady_max: np.ndarray
-    abs_error_sum: np.ndarray
-    peak_v: np.ndarray
-    steady_peak_v: np.ndarray
-    v2_sum: np.ndarray
-    v_count: np.ndarray
-    saturated: np.ndarray
-    diverged_at: np.ndarray     # NaN while running
-
-    @classmethod
-    def zeros(cls, n: int) -> "_Accumulators":
-        z = np.zeros(n)
-        return cls(z.copy(), np.ones(n, bool), z.copy(), z.copy(), z.copy(), z.copy(), z.copy(),
-                   z.copy(), np.zeros(n, np.int64), np.zeros(n, np.int64), np.full(n, math.nan))
 
 
 @dataclass(frozen=True)
@@ -88,23 +68,29 @@ class _NoiseBlocks:
 def simulate(ctrl: ControllerConfig, plants: list[PlantConfig], ref: ReferenceConfig,
              x0: np.ndarray, duration_s: float, substeps: int | None = None,
              record_y: bool = False, progress=None, noise_block: int = 1000,
-             arithmetic: Arithmetic = FLOAT) -> VectorResult:
+             arithmetic: Arithmetic = FLOAT, drive: DriveConfig | None = None,
+             metrics_block: int = 256) -> VectorResult:
     """N closed loops of ``simulate.simulate`` at once; x0 has shape (N, 2).
 
-    Sensor noise is not modelled here (the sweep does not draw it).  A scenario
-    that diverges is frozen at that sample, as the scalar loop stops there.
+    ``drive`` (None: ideal) is the physical drive of every loop, as in
+    ``simulate.simulate``; the controller learns of it only through ``ctrl``
+    (``drive.controller_fields``).  Sensor noise is not modelled here (the sweep
+    does not draw it).  A scenario that diverges is frozen at that sample, as
+    the scalar loop stops there.  The metrics are ``metrics.accumulate`` over
+    blocks of ``metrics_block`` samples, so no trace is stored.
     """
     c0 = time.perf_counter()
     h = ctrl.period_s
     n = sample_count(duration_s, ctrl.fs_hz)
     substeps = substeps or default_substeps(ctrl.fs_hz)
-    eps = ctrl.funnel.epsilon
     count = len(plants)
     proc = PlantProcess(list(plants), x0, ctrl.fs_hz, n, substeps,
-                        _NoiseBlocks(plants, noise_block), lambda k: 0.0)
+                        _NoiseBlocks(plants, noise_block), lambda k: 0.0, drive)
     st = arithmetic.batch_init(ctrl, count)
-    acc = _Accumulators.zeros(count)
+    sums = MetricSums.empty(count, ctrl.funnel.epsilon)
+    rows = _BlockRows(metrics_block, count)
     alive = np.ones(count, dtype=bool)
+    diverged_at = np.full(count, math.nan)
     ys = np.full((n, count), math.nan) if record_y else None
     report_every = max(1, n // 200)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -113,69 +99,55 @@ def simulate(ctrl: ControllerConfig, plants: list[PlantConfig], ref: ReferenceCo
             x1 = proc.x1
             r = reference(ref, t)
             v, saturated, st = arithmetic.batch_step(ctrl, st, proc.measure(), r)
+            v = proc.actuate(v)          # what the plant gets, as simulate records it
             mu = funnel(ctrl.funnel, t)[0]
-            _accumulate(acc, alive, t, x1 - r[0], mu, v, saturated, eps)
+            widening = 0.0 if arithmetic.batch_widening is None else arithmetic.batch_widening(st)
+            mu_eff = effective_funnel(mu, 0.0, widening, 0.0)[0]
+            if rows.add(t, x1 - r[0], mu, mu_eff, v, saturated, alive):
+                sums = accumulate(sums, rows.take())
             if ys is not None:
                 ys[k] = np.where(alive, x1, math.nan)
             newly = alive & diverged(v, x1, proc.x2)
-            acc.diverged_at[newly] = t
+            diverged_at[newly] = t
             alive &= ~newly
             proc.advance(v, keep=alive)
             if progress is not None and k % report_every == 0:
                 progress(k / n)
+    if rows.filled:
+        sums = accumulate(sums, rows.take())
     if progress is not None:
         progress(1.0)
     wall = time.perf_counter() - c0
-    metrics = _finish(acc, h, n, duration_s, wall / n / count)
+    step_us = 1e6 * wall / n / count
+    metrics = finish(sums, h, duration_s,
+                     [None if math.isnan(d) else float(d) for d in diverged_at],
+                     [step_us] * count, voltage_limited=ctrl.output_limit is not None)
     return VectorResult(metrics, ys, wall, n)
 
 
-def _accumulate(acc: _Accumulators, alive: np.ndarray, t: float, e: np.ndarray, mu: float,
-                v: np.ndarray, saturated: np.ndarray, eps: float) -> None:
-    ae = np.abs(e)
-    ratio = np.abs(mu * e)
-    acc.ratio_finite &= ~alive | np.isfinite(ratio)
-    acc.max_ratio = np.where(alive, np.fmax(acc.max_ratio, ratio), acc.max_ratio)
-    acc.settling = np.where(alive & (ae > eps), t, acc.settling)
-    if t >= STEADY_FROM_S:
-        acc.steady_max = np.where(alive, np.fmax(acc.steady_max, ae), acc.steady_max)
-        acc.steady_peak_v = np.where(alive, np.fmax(acc.steady_peak_v, np.abs(v)),
-                                     acc.steady_peak_v)
-    acc.abs_error_sum += np.where(alive & np.isfinite(e), ae, 0.0)
-    fin = alive & np.isfinite(v)
-    acc.peak_v = np.where(fin, np.fmax(acc.peak_v, np.abs(v)), acc.peak_v)
-    acc.v2_sum += np.where(fin, v * v, 0.0)
-    acc.v_count += fin
-    acc.saturated += alive & saturated
+class _BlockRows:
+    """The last few samples of N loops, until ``metrics.accumulate`` takes them as a block."""
 
+    def __init__(self, size: int, count: int):
+        self.t = np.zeros(size)
+        self.mu = np.zeros(size)
+        self.cols = {name: np.zeros((size, count), dtype)
+                     for name, dtype in (("error", float), ("enforced_mu", float), ("v", float),
+                                         ("saturated", bool), ("alive", bool))}
+        self.filled = 0
 
-def _num(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
+    def add(self, t, error, mu, enforced_mu, v, saturated, alive) -> bool:
+        """Store one sample; True when the block is full."""
+        i = self.filled
+        self.t[i], self.mu[i] = t, mu
+        for name, value in (("error", error), ("enforced_mu", enforced_mu), ("v", v),
+                            ("saturated", saturated), ("alive", alive)):
+            self.cols[name][i] = value
+        self.filled += 1
+        return self.filled == len(self.t)
 
-
-def _finish(acc: _Accumulators, h: float, n: int, duration_s: float, step_s: float) -> list[dict]:
-    """Per-scenario dicts with the keys and meaning of ``metrics.run_metrics``."""
-    out = []
-    steady = (n - 1) * h >= STEADY_FROM_S
-    for i in range(len(acc.max_ratio)):
-        diverged = not math.isnan(acc.diverged_at[i])
-        completed = not diverged
-        count = int(acc.v_count[i])
-        out.append({
-            "inside_funnel": bool(completed and acc.ratio_finite[i] and acc.max_ratio[i] < 1.0),
-            "max_funnel_ratio": _num(acc.max_ratio[i]),
-            "settling_time_s": float(acc.settling[i]) if completed else None,
-            "steady_max_abs_error": (_num(acc.steady_max[i])
-                                     if completed and steady else None),
-            "iae": _num(acc.abs_error_sum[i] * h),
-            "peak_command": _num(acc.peak_v[i]) if count else None,
-            "rms_command": _num(math.sqrt(acc.v2_sum[i] / count)) if count else None,
-            "steady_peak_command": _num(acc.steady_peak_v[i]) if completed and steady else None,
-            "saturated_samples": int(acc.saturated[i]),
-            "diverged_at_s": float(acc.diverged_at[i]) if diverged else None,
-            "completed_s": float((n - 1) * h) if completed else float(acc.diverged_at[i]),
-            "duration_s": duration_s,
-            "step_us": round(1e6 * step_s, 3),
-        })
-    return out
-
+    def take(self) -> SampleBlock:
+        m, self.filled = self.filled, 0
+        c = {name: col[:m].copy() for name, col in self.cols.items()}
+        return SampleBlock(self.t[:m].copy(), c["error"], self.mu[:m].copy(), c["enforced_mu"],
+                           c["v"], c["saturated"], c["alive"])

@@ -9,13 +9,15 @@ from clitools import assert_refused_in_one_line
 from ppaftc_discrete import vectorized
 from ppaftc_discrete.cli import main
 from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.drive import DriveConfig, controller_fields
 from ppaftc_discrete.metrics import run_metrics
 from ppaftc_discrete.plant import MotorConfig, PlantConfig
 from ppaftc_discrete.reference import ReferenceConfig
 from ppaftc_discrete.runner import run_scenario
 from ppaftc_discrete.scenario import load_scenario
 from ppaftc_discrete.simulate import simulate
-from ppaftc_discrete.sweep import draw_scenario, draw_scenarios, run_one_by_one, sweep
+from ppaftc_discrete.sweep import (draw_scenario, draw_scenarios, run_one_by_one, run_vectorized,
+                                   sweep, sweep_controller)
 
 # numpy's SIMD tanh differs from libm's math.tanh by an ulp at some arguments.
 # Over the first 0.5 s that leaves y equal to 1e-12 rad; later the loop can
@@ -27,20 +29,22 @@ Y_TOL = 1e-7
 # Metrics agree to 1e-6 relative (the same ulp story, plus sample-by-sample sums
 # in the vectorised loop against numpy's pairwise sums of the stored trace).
 REL = 1e-6
-EXACT = ("inside_funnel", "saturated_samples", "diverged_at_s", "completed_s", "duration_s")
-DRIVE_METRICS = ("inside_effective_funnel", "max_effective_funnel_ratio", "promised_funnel",
-                 "inside_promised_funnel", "funnel_recovered_s", "prescribed_violation_s",
-                 "steady_rms_command", "steady_saturated_fraction")
-CLOSE = ("max_funnel_ratio", "settling_time_s", "steady_max_abs_error", "iae", "peak_command",
-         "rms_command", "steady_peak_command")
+EXACT = ("inside_funnel", "inside_effective_funnel", "promised_funnel", "inside_promised_funnel",
+         "saturated_samples", "diverged_at_s", "completed_s", "duration_s")
+CLOSE = ("max_funnel_ratio", "max_effective_funnel_ratio", "funnel_recovered_s",
+         "prescribed_violation_s", "settling_time_s", "steady_max_abs_error", "iae",
+         "peak_command", "rms_command", "steady_peak_command", "steady_rms_command",
+         "steady_saturated_fraction")
+# the physical drive of the README's demonstration, with a coarse PWM on top
+DRIVE = DriveConfig(voltage_limit=24.0, encoder_cpr=4096, delay_samples=1, pwm_bits=10)
 
 
 def assert_same_metrics(a: dict, b: dict, rel: float = REL) -> None:
-    # a new metric must be added to the vectorised loop too (step_us is a timing;
-    # label, x0 and drive are what simulate --json adds to each run).  The physical-drive
-    # figures come from the scalar loop only until the vectorised loop has a drive.
-    extra = {"step_us", "label", "x0", "drive", *DRIVE_METRICS}
+    # every metric of simulate is one of the sweep too (step_us is a timing;
+    # label, x0 and drive are what simulate --json adds to each run)
+    extra = {"step_us", "label", "x0", "drive"}
     assert set(a) - extra == set(b) - extra
+    assert set(a) - extra == set(EXACT) | set(CLOSE)
     for key in EXACT:
         assert a[key] == b[key], key
     for key in CLOSE:
@@ -77,6 +81,39 @@ def test_vectorised_equals_scalar_simulate_for_random_scenarios():
     assert any(s.plant.disturbance.noise_std > 0 for s in scenarios)
 
 
+def test_vectorised_equals_scalar_simulate_through_a_physical_drive():
+    """Voltage limit, PWM, encoder and delay in both loops: every metric of the sweep is
+    the metric simulate reports for the same run (one implementation, metrics.accumulate)."""
+    ctrl = ControllerConfig(fs_hz=1000.0, **controller_fields(DRIVE))
+    scenarios = draw_scenarios(3, seed=4)
+    x0 = np.array([s.x0 for s in scenarios])
+    duration = 5.5                          # t >= 5 s: the steady-state figures too
+    res = vectorized.simulate(ctrl, [s.plant for s in scenarios], ReferenceConfig(), x0,
+                              duration, record_y=True, drive=DRIVE)
+    for i, s in enumerate(scenarios):
+        tr = simulate(ctrl, s.plant, ReferenceConfig(), s.x0, duration, drive=DRIVE)
+        scalar = run_metrics(tr, ctrl.funnel.epsilon, duration, voltage_limited=True)
+        assert np.max(np.abs(tr.y - res.y[:, i])) <= Y_TOL
+        assert_same_metrics(scalar, res.metrics[i])
+        assert res.metrics[i]["promised_funnel"] == "effective"
+        # the drive acted: the start-up saturated the bridge
+        assert res.metrics[i]["peak_command"] <= DRIVE.voltage_limit
+        assert res.metrics[i]["saturated_samples"] > 0
+    # ... and some scenario left the prescribed funnel (widened: the effective one)
+    assert any(m["prescribed_violation_s"] > 0 for m in res.metrics)
+
+
+def test_vectorised_metrics_do_not_depend_on_the_block_size():
+    ctrl = ControllerConfig(fs_hz=1000.0, **controller_fields(DRIVE))
+    scenarios = draw_scenarios(2, seed=8)
+    args = (ctrl, [s.plant for s in scenarios], ReferenceConfig(),
+            np.array([s.x0 for s in scenarios]), 1.2)
+    one = vectorized.simulate(*args, drive=DRIVE, metrics_block=1).metrics
+    odd = vectorized.simulate(*args, drive=DRIVE, metrics_block=97).metrics
+    for a, b in zip(one, odd):
+        assert_same_metrics(a, b, rel=1e-12)
+
+
 def test_scenario_i_does_not_depend_on_n():
     assert draw_scenarios(6, seed=3)[4] == draw_scenario(3, 4)
     assert draw_scenario(3, 4) != draw_scenario(3, 5)
@@ -103,19 +140,22 @@ def test_replaying_each_worst_case_gives_the_sweep_metrics(tmp_path):
         assert w["max_rel_deviation"] <= REL
 
 
-def test_replay_through_the_command_line(tmp_path, capsys):
-    report, _ = sweep(3, 1000.0, seed=2, duration_s=1.0, worst=1, out_dir=tmp_path)
+@pytest.mark.parametrize("drive", [DriveConfig(), DRIVE], ids=["ideal", "physical"])
+def test_replay_through_the_command_line(tmp_path, capsys, drive):
+    report, _ = sweep(3, 1000.0, seed=2, duration_s=1.0, worst=1, out_dir=tmp_path, drive=drive)
     worst = report["worst"][0]
+    assert ("[run.drive]" in open(worst["file"]).read()) is not drive.is_ideal
     code = main(["simulate", "--scenario", worst["file"], "--fs", "1000", "--json"])
     out = json.loads(capsys.readouterr().out)
-    assert code == (0 if worst["metrics"]["inside_funnel"] else 1)
+    assert code == (0 if worst["metrics"]["inside_promised_funnel"] else 1)
+    assert out["runs"][0]["drive"] == report["drive"]
     assert_same_metrics(out["runs"][0], worst["metrics"], rel=0.0)
+    assert_same_metrics(worst["metrics"], worst["vectorized_metrics"])
 
 
 @pytest.mark.slow
 def test_one_by_one_path_equals_vectorised():
     """The path --arith fixed takes, run with the float controller."""
-    from ppaftc_discrete.sweep import run_vectorized
     scenarios = draw_scenarios(3, seed=9)
     vec = run_vectorized(scenarios, ControllerConfig(fs_hz=1000.0), 1.5).metrics
     one = run_one_by_one(scenarios, 1000.0, 1.5)
@@ -141,9 +181,18 @@ def test_sweep_json_and_exit_code(capsys, tmp_path):
     (["sweep", "--n", "5", "--arith", "double"], "invalid choice"),
     (["sweep", "--n", "5", "--out", __file__], "is not a directory"),
     (["sweep", "--n", "5", "--out", "/proc/ppaftc-no-such-dir"], "--out: cannot write to"),
+    (["sweep", "--n", "5", "--pwm-bits", "8"], "drive.pwm_bits needs drive.voltage_limit"),
+    (["sweep", "--n", "5", "--voltage-limit", "0"], "--voltage-limit"),
+    (["sweep", "--n", "5", "--delay-samples", "101"], "drive.delay_samples"),
+    # the fixed-point kernel does not implement the drive yet: refused before any work
+    (["sweep", "--n", "5", "--arith", "fixed", "--voltage-limit", "24"],
+     "the fixed-point kernel does not implement the physical-drive law"),
 ])
-def test_bad_sweep_input_gives_one_line_and_exit_2(capsys, argv, fragment):
-    assert_refused_in_one_line(capsys, argv, fragment)
+def test_bad_sweep_input_gives_one_line_and_exit_2(capsys, argv, fragment, tmp_path):
+    out = tmp_path / "never"
+    assert_refused_in_one_line(capsys, argv + ["--out", str(out)] if "--out" not in argv else argv,
+                               fragment)
+    assert not out.exists()
 
 
 
