@@ -14,13 +14,22 @@ from .cliargs import (EXIT_OK, EXIT_VIOLATION, add_command, add_drive_arguments,
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from .compare import compare_controllers, format_table, plot_comparison
+    from .baselines import BASELINES
+    from .baselines.tune import baseline_config
+    from .compare import compare_controllers, comparison_drive, format_table, plot_comparison
+    from .drive import controller_fields
     scenario = load_selected_scenario(args)
     checked_duration(args.duration, scenario, args.fs)
+    overrides = drive_overrides(args)
+    drive = comparison_drive(scenario, overrides)    # every config, checked before any run
+    for spec in scenario.runs:
+        spec.controller(args.fs, **controller_fields(drive))
+    for name in BASELINES:
+        baseline_config(name, drive)
     rows = with_progress(args, f"compare on {scenario.name} at {args.fs:g} Hz",
                          lambda update: compare_controllers(
                              scenario, args.fs, case=args.case, duration_s=args.duration,
-                             progress=update))
+                             progress=update, drive_overrides=overrides))
     if args.plot:
         plot_comparison(rows, args.plot, f"{scenario.name}: PPAFTC and the baselines, "
                                          f"{args.fs:g} Hz, same plant, dead zone and faults")
@@ -91,9 +100,13 @@ def _print_sweep(r: dict) -> None:
 COMPARE_DESCRIPTION = """
 Run PPAFTC and the four baselines (Nussbaum-gain backstepping, PID with
 anti-windup, MPC solved by OSQP every sample, sliding mode with a boundary
-layer) at the same sample rate through the same plant, dead zone, faults and
-disturbances, and print one row per controller.  Baseline gains:
-docs/baselines.md.
+layer) at the same sample rate through the same plant, dead zone, faults,
+disturbances and drive, and print one row per controller.  Baseline gains:
+docs/baselines.md.  With a drive (--voltage-limit etc.) every controller runs
+through it; each baseline's own command limit becomes the voltage limit (its
+anti-windup acts at the rail) and its gains are re-tuned for the drive by the
+same grid search on case 2 (python -m ppaftc_discrete.baselines.tune; a few
+minutes); the JSON says which gains under "tuning".
 """
 SWEEP_DESCRIPTION = """
 Draw N random scenarios (initial state, motor parameters, dead zone, gain/bias
@@ -118,6 +131,8 @@ def register(sub) -> None:
     add_scenario_arguments(p)
     add_fs_argument(p, "sample rate of every controller in Hz (default 1000)")
     add_duration_argument(p)
+    add_drive_arguments(p, "default: the scenario's [drive] table, else ideal; the "
+                           "baselines are re-tuned for it")
     add_json_argument(p, "print a JSON list, one object per controller with the keys of "
                          "'ppaftc simulate --json' plus 'controller'")
     add_plot_argument(p, "save y, e in the funnel, |e| (log) and v of every controller")

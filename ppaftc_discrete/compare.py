@@ -1,16 +1,25 @@
 """PPAFTC against the baselines on one scenario (the paper's case 2).
 
 Every controller runs at the same sample rate through the same plant, actuator
-chain (dead zone, gain and bias faults) and disturbances; only the controller
-step differs (``baselines.controller_arithmetic``).  The metrics are those of
-``ppaftc simulate`` (``metrics.run_metrics``), worst run first.
+chain (dead zone, gain and bias faults), disturbances and drive; only the
+controller step differs (``baselines.baseline_arithmetic`` or the float PPAFTC).  The metrics are
+those of ``ppaftc simulate`` (``metrics.run_metrics``), worst run first.
+
+With a physical drive each baseline's command limit v_max is the voltage limit
+(its anti-windup acts at the rail) and its gains are re-tuned for the drive by
+the grid search of docs/baselines.md (``baselines.tune.tuned_config``); PPAFTC
+learns the drive through ``drive.controller_fields``, as in ``ppaftc simulate``.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-from .baselines import CONTROLLERS, controller_arithmetic
+from .arithmetic import FLOAT
+from .baselines import CONTROLLERS, baseline_arithmetic
+from .drive import DriveConfig
+from .errors import ParameterError
 from .runner import RunResult, run_scenario, scenario_report
 from .scenario import Scenario
 
@@ -22,22 +31,66 @@ class Comparison:
     report: dict          # the keys of ``ppaftc simulate --json`` plus "controller"
 
 
+def comparison_drive(scenario: Scenario, drive_overrides: dict | None = None) -> DriveConfig:
+    """The one drive every run of the comparison has (the scenario's [drive] with the
+    overrides); the baselines are tuned for it, so the runs must share it."""
+    drives = {dataclasses.replace(spec.drive, **(drive_overrides or {})) for spec in scenario.runs}
+    if len(drives) != 1:
+        raise ParameterError(f"compare tunes the baselines for one drive, but the runs of "
+                             f"{scenario.source} have different [drive] tables")
+    return drives.pop()
+
+
+# progress: re-tuning one baseline costs about as much as this many comparison runs
+TUNING_WEIGHT = 30.0
+
+
 def compare_controllers(scenario: Scenario, fs_hz: float, case: int | None = None,
                         duration_s: float | None = None,
                         controllers: tuple[str, ...] = CONTROLLERS,
-                        progress=None) -> list[Comparison]:
-    """Run ``scenario`` once per controller; ``progress(fraction)`` over all of them."""
+                        progress=None, drive_overrides: dict | None = None,
+                        tune=None) -> list[Comparison]:
+    """Run ``scenario`` once per controller, every run through the same drive (the
+    scenario's, with ``drive_overrides``); ``progress(fraction)`` over all of it.
+
+    ``tune(name, fs_hz, drive, progress) -> (config, ranked grid)`` gives each
+    baseline's config (default ``baselines.tune.tuned_config``: the tuned defaults
+    under the ideal drive, re-tuned by the grid search for any other); a re-tuned
+    baseline's report says so under "tuning"."""
+    from .baselines.tune import tuned_config
+    tune = tune or tuned_config
+    drive = comparison_drive(scenario, drive_overrides)
+    retuned = [name != "ppaftc" and not drive.is_ideal for name in controllers]
+    total = sum(1.0 + TUNING_WEIGHT * r for r in retuned)
+    done = 0.0
     out = []
-    for i, name in enumerate(controllers):
-        sub = None if progress is None else (
-            lambda f, i=i: progress((i + f) / len(controllers)))
-        results = run_scenario(scenario, fs_hz, duration_s=duration_s, progress=sub,
-                               arithmetic=controller_arithmetic(name))
+    for name, retune in zip(controllers, retuned):
+        arithmetic, tuning = FLOAT, None
+        if name != "ppaftc":
+            cfg, ranked = tune(name, fs_hz, drive, _part(progress, done, TUNING_WEIGHT, total))
+            arithmetic = baseline_arithmetic(name, cfg)
+            if ranked:
+                tuning = {"params": ranked[0]["params"], "cost": ranked[0]["cost"],
+                          "grid_points": len(ranked), "v_max": cfg.v_max}
+        done += TUNING_WEIGHT * retune
+        results = run_scenario(scenario, fs_hz, duration_s=duration_s,
+                               progress=_part(progress, done, 1.0, total),
+                               arithmetic=arithmetic, drive_overrides=drive_overrides)
+        done += 1.0
         law = "discrete" if name == "ppaftc" else None
         report = {"controller": name,
                   **scenario_report(scenario, results, fs_hz, law, case, "float")}
+        if tuning is not None:
+            report["tuning"] = tuning
         out.append(Comparison(name, results, report))
     return out
+
+
+def _part(progress, start: float, span: float, total: float):
+    """The progress callback of one part of the work, [start, start + span) of total."""
+    if progress is None:
+        return None
+    return lambda f: progress((start + span * f) / total)
 
 
 def comparison_figure(path: str | Path, fs_hz: float = 1000.0,
@@ -65,7 +118,13 @@ def format_table(rows: list[Comparison]) -> str:
             f"{fmt(r['peak_command'], '10.3g')} {fmt(r['rms_command'], '8.3g')} "
             f"{r['step_us']:8.1f}")
     lines.append("settle s: last time |e| > epsilon; steady |e|: max over t >= 5 s; "
-                 "inside: mu|e| < 1 at every sample")
+                 "inside: mu|e| < 1 at every sample (the prescribed funnel)")
+    drive = first["runs"][0]["drive"]
+    if any(value not in (None, 0) for value in drive.values()):
+        set_fields = ", ".join(f"{k} = {v}" for k, v in drive.items() if v not in (None, 0))
+        lines.append(f"drive: {set_fields}; baselines re-tuned for it: " + "; ".join(
+            f"{row.controller} {row.report['tuning']['params']}" for row in rows
+            if "tuning" in row.report))
     return "\n".join(lines)
 
 

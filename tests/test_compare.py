@@ -59,3 +59,77 @@ def test_bench_quick_json_has_every_figure(capsys):
                  if name.startswith("speed-up of the vectorised sweep over solve_ivp"))
     assert ratio["unit"] == "x" and math.isfinite(ratio["value"]) and ratio["value"] > 0
     assert any("fixed-point" in name for name in rows)
+
+
+def test_compare_under_a_drive_runs_every_controller_through_it():
+    """Each baseline's own limit is the voltage limit and its config comes from the tuning
+    for that drive; every controller's command stays within the limit (the bridge and PPAFTC
+    by construction, the baselines by their v_max)."""
+    from ppaftc_discrete.baselines.tune import baseline_config
+    from ppaftc_discrete.compare import compare_controllers
+    from ppaftc_discrete.drive import DriveConfig
+    from ppaftc_discrete.scenario import load_case
+    asked = []
+
+    def tune(name, fs_hz, drive, progress):     # the defaults at this drive, not a grid
+        asked.append((name, drive))
+        return baseline_config(name, drive), [{"params": {}, "cost": 0.0}]
+
+    overrides = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
+    rows = compare_controllers(load_case(2), 1000.0, case=2, duration_s=0.4, tune=tune,
+                               drive_overrides=overrides)
+    assert asked == [(name, DriveConfig(**overrides)) for name in ("nussbaum", "pid", "mpc", "smc")]
+    for row in rows:
+        r = row.report
+        assert r["peak_command"] <= 24.0, row.controller
+        assert r["runs"][0]["drive"]["voltage_limit"] == 24.0
+        assert ("tuning" in r) is (row.controller != "ppaftc")
+        if row.controller != "ppaftc":
+            assert r["tuning"]["v_max"] == 24.0
+    # under the limit every controller saturates at start-up (case 2 needs more than 24 V)
+    assert all(row.report["saturated_samples"] > 0 for row in rows)
+
+
+def test_retuning_for_a_drive_picks_the_cheapest_grid_point_under_that_drive():
+    from dataclasses import replace
+
+    from ppaftc_discrete.baselines import baseline_arithmetic
+    from ppaftc_discrete.baselines.smc import SMCConfig
+    from ppaftc_discrete.baselines.tune import GRIDS, cost, drive_fields, tuned_config
+    from ppaftc_discrete.drive import DriveConfig
+    from ppaftc_discrete.runner import run_scenario
+    from ppaftc_discrete.scenario import load_case
+    drive = DriveConfig(voltage_limit=24.0)
+    cfg, ranked = tuned_config("smc", 1000.0, drive, duration_s=0.5)
+    assert len(ranked) == math.prod(len(v) for v in GRIDS["smc"].values())
+    assert [r["cost"] for r in ranked] == sorted(r["cost"] for r in ranked)
+    assert cfg == replace(SMCConfig(), v_max=24.0, **ranked[0]["params"])
+    # the cost was measured through the drive: running the winner again gives it exactly
+    again = run_scenario(load_case(2), 1000.0, duration_s=0.5, drive_overrides=drive_fields(drive),
+                         arithmetic=baseline_arithmetic("smc", cfg))[0].metrics
+    assert cost(again) == ranked[0]["cost"]
+    assert again["peak_command"] <= 24.0
+    # the ideal drive keeps the tuned defaults of docs/baselines.md, with no grid run
+    assert tuned_config("smc", 1000.0, DriveConfig()) == (SMCConfig(), [])
+
+
+@pytest.mark.slow
+def test_compare_with_a_voltage_limit_retunes_every_baseline(capsys):
+    code = main(["compare", "--case", "2", "--duration", "1", "--voltage-limit", "24", "--json",
+                 "--no-progress"])
+    rows = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert [r["controller"] for r in rows] == ["ppaftc", "nussbaum", "pid", "mpc", "smc"]
+    for r in rows:
+        assert r["peak_command"] <= 24.0
+        if r["controller"] != "ppaftc":
+            assert r["tuning"]["v_max"] == 24.0 and r["tuning"]["grid_points"] > 20
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["compare", "--case", "2", "--voltage-limit", "0"], "--voltage-limit"),
+    (["compare", "--case", "2", "--pwm-bits", "8"], "drive.pwm_bits needs drive.voltage_limit"),
+    (["compare", "--case", "2", "--encoder-cpr", "-4"], "--encoder-cpr"),
+])
+def test_bad_compare_drive_gives_one_line_and_exit_2(capsys, argv, fragment):
+    assert_refused_in_one_line(capsys, argv, fragment)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from functools import partial
 
-from ..arithmetic import FLOAT, Arithmetic
+from ..arithmetic import Arithmetic
 from ..errors import ParameterError
 from . import mpc, nussbaum, pid, smc
 
@@ -48,8 +48,3 @@ def baseline_arithmetic(name: str, cfg=None) -> Arithmetic:
         raise ParameterError(f"the {name} baseline needs a {config_cls.__name__}")
     return Arithmetic(name, partial(_init, module, cfg), partial(_step, module, cfg),
                       module.telemetry)
-
-
-def controller_arithmetic(name: str) -> Arithmetic:
-    """'ppaftc' (the float64 reference) or one of the baselines."""
-    return FLOAT if name == "ppaftc" else baseline_arithmetic(name)

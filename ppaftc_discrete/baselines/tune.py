@@ -13,20 +13,29 @@ the Config classes (docs/baselines.md records the grid and the result).  The
 funnel is not part of the cost: staying inside it is what the comparison then
 checks, not what the tuning was told to achieve.  PPAFTC is not tuned; its
 parameters are the paper's.
+
+With a physical drive (``--voltage-limit`` etc., docs/drive.md) the same grid is
+searched with every run through that drive and each baseline's own command limit
+v_max set to the voltage limit; ``ppaftc compare`` with drive flags does this
+(``tuned_config``) before it compares.
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
 import sys
 from dataclasses import replace
 
+from ..drive import DriveConfig
+from ..errors import ParameterError
 from ..runner import run_scenario
 from ..scenario import load_case
 from . import BASELINES, baseline_arithmetic
 
 LAMBDA = 1e-3
+TUNING_DURATION_S = 5.0
 
 GRIDS: dict[str, dict[str, tuple]] = {
     "pid": {"kp": (1000.0, 2000.0, 4000.0, 8000.0, 16000.0),
@@ -53,16 +62,30 @@ def grid_points(name: str):
         yield dict(zip(keys, values))
 
 
-def tune(name: str, fs_hz: float, duration_s: float, progress=None) -> list[dict]:
-    """Every grid point of baseline ``name`` with its cost, best first."""
-    config_cls = BASELINES[name][0]
+def drive_fields(drive: DriveConfig) -> dict:
+    """The set fields of ``drive``, as ``run_scenario``'s drive overrides."""
+    return {k: v for k, v in dataclasses.asdict(drive).items() if v is not None}
+
+
+def baseline_config(name: str, drive: DriveConfig = DriveConfig(), **params):
+    """The Config of baseline ``name`` with ``params``; under a voltage limit its own
+    command limit v_max is that limit (its anti-windup then acts at the bridge's rail)."""
+    limit = {} if drive.voltage_limit is None else {"v_max": float(drive.voltage_limit)}
+    return replace(BASELINES[name][0](), **params, **limit)
+
+
+def tune(name: str, fs_hz: float, duration_s: float, progress=None,
+         drive: DriveConfig = DriveConfig()) -> list[dict]:
+    """Every grid point of baseline ``name`` with its cost, best first, every run
+    through ``drive`` (default: the ideal drive of the paper)."""
     scenario = load_case(2)
     points = list(grid_points(name))
     out = []
     for i, point in enumerate(points):
-        cfg = replace(config_cls(), **point)
+        cfg = baseline_config(name, drive, **point)
         m = run_scenario(scenario, fs_hz, duration_s=duration_s,
-                         arithmetic=baseline_arithmetic(name, cfg))[0].metrics
+                         arithmetic=baseline_arithmetic(name, cfg),
+                         drive_overrides=drive_fields(drive))[0].metrics
         out.append({"params": point, "cost": cost(m), "iae": m["iae"],
                     "rms_command": m["rms_command"], "inside_funnel": m["inside_funnel"]})
         if progress is not None:
@@ -70,23 +93,39 @@ def tune(name: str, fs_hz: float, duration_s: float, progress=None) -> list[dict
     return sorted(out, key=lambda r: r["cost"])
 
 
+def tuned_config(name: str, fs_hz: float, drive: DriveConfig, progress=None,
+                 duration_s: float = TUNING_DURATION_S):
+    """(the Config of baseline ``name`` re-tuned by the grid search for ``drive``, its
+    ranked grid).  The ideal drive gives the Config defaults, which are that search's
+    result for it (docs/baselines.md), and no grid."""
+    if drive.is_ideal:
+        return BASELINES[name][0](), []
+    ranked = tune(name, fs_hz, duration_s, progress, drive)
+    return baseline_config(name, drive, **ranked[0]["params"]), ranked
+
+
 def main(argv: list[str] | None = None) -> int:
-    from ..cliargs import (Parser, add_duration_argument, add_fs_argument, add_json_argument,
-                           progress_bar)
+    from ..cliargs import (Parser, add_drive_arguments, add_duration_argument, add_fs_argument,
+                           add_json_argument, drive_overrides, progress_bar)
     p = Parser(prog="python -m ppaftc_discrete.baselines.tune",
                description="Grid-tune the case-2 baselines on J = IAE + "
                            f"{LAMBDA:g} RMS(v) (docs/baselines.md).")
     add_fs_argument(p)
-    add_duration_argument(p, "simulated seconds of case 2 per grid point (default 5)",
-                          default=5.0)
+    add_duration_argument(p, f"simulated seconds of case 2 per grid point (default "
+                             f"{TUNING_DURATION_S:g})", default=TUNING_DURATION_S)
     p.add_argument("--only", choices=tuple(GRIDS), help="tune one baseline only")
+    add_drive_arguments(p, "default: ideal; a voltage limit is also each baseline's v_max")
     add_json_argument(p)
     args = p.parse_args(argv)
+    try:
+        drive = DriveConfig(**drive_overrides(args))
+    except ParameterError as exc:
+        p.error(str(exc))
     report = {}
     for name in ([args.only] if args.only else GRIDS):
         update, close = progress_bar(sys.stderr.isatty(), f"tune {name}")
         try:
-            ranked = tune(name, args.fs, args.duration, update)
+            ranked = tune(name, args.fs, args.duration, update, drive)
         finally:
             close()
         report[name] = ranked
