@@ -18,6 +18,7 @@ from pathlib import Path
 
 from .arithmetic import FLOAT
 from .baselines import CONTROLLERS, baseline_arithmetic
+from .baselines.tune import tuned_config
 from .drive import DriveConfig
 from .errors import ParameterError
 from .runner import RunResult, run_scenario, scenario_report
@@ -57,7 +58,6 @@ def compare_controllers(scenario: Scenario, fs_hz: float, case: int | None = Non
     baseline's config (default ``baselines.tune.tuned_config``: the tuned defaults
     under the ideal drive, re-tuned by the grid search for any other); a re-tuned
     baseline's report says so under "tuning"."""
-    from .baselines.tune import tuned_config
     tune = tune or tuned_config
     drive = comparison_drive(scenario, drive_overrides)
     retuned = [name != "ppaftc" and not drive.is_ideal for name in controllers]
