@@ -184,12 +184,15 @@ def run_one_by_one(scenarios: list[SweepScenario], fs_hz: float, duration_s: flo
 
 
 def severity(m: dict) -> tuple:
-    """Sort key, worst first: diverged, left the promised funnel, then the largest mu|e|
-    (of the funnel promised: the effective one under a voltage limit), then the largest IAE."""
-    key = ("max_effective_funnel_ratio" if m["promised_funnel"] == "effective"
-           else "max_funnel_ratio")
-    ratio = m[key] if m[key] is not None else math.inf
-    return (m["diverged_at_s"] is None, m["inside_promised_funnel"], -ratio, -(m["iae"] or 0.0))
+    """Sort key, worst first: diverged, left the funnel it promised, then the largest
+    mu|e|, then the largest IAE.  Under a voltage limit (the effective funnel promised)
+    the widening holds mu_eff|e| near its cap in every saturated start, so what tells
+    scenarios apart is how long they were outside the prescribed funnel; that comes
+    before mu|e| there."""
+    ratio = m["max_funnel_ratio"] if m["max_funnel_ratio"] is not None else math.inf
+    outside = m["prescribed_violation_s"] if m["promised_funnel"] == "effective" else 0.0
+    return (m["diverged_at_s"] is None, m["inside_promised_funnel"], -outside, -ratio,
+            -(m["iae"] or 0.0))
 
 
 def summarise(metrics: list[dict], worst: int) -> dict:

@@ -207,3 +207,15 @@ def test_fixed_sweep_runs_vectorised_and_its_worst_cases_replay(capsys, tmp_path
     assert len(report["worst"]) == 2
     for entry in report["worst"]:
         assert entry["max_rel_deviation"] is not None and entry["max_rel_deviation"] < 1e-6
+
+
+def test_worst_first_under_a_voltage_limit_is_the_longest_outside_the_prescribed_funnel():
+    from ppaftc_discrete.sweep import severity
+
+    def run(outside_s, ratio, promised=True, diverged=None):
+        return {"diverged_at_s": diverged, "inside_promised_funnel": promised,
+                "promised_funnel": "effective", "prescribed_violation_s": outside_s,
+                "max_funnel_ratio": ratio, "iae": 0.1}
+    runs = [run(0.2, 9.0), run(1.5, 2.0), run(0.0, 0.5, promised=False), run(0.1, 1.0, diverged=3.0)]
+    order = sorted(range(len(runs)), key=lambda i: severity(runs[i]))
+    assert order == [3, 2, 1, 0]
