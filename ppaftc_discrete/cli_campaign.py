@@ -44,8 +44,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     arithmetic = get_arithmetic(args.arith)
     checked_duration(args.duration, None, args.fs)
     drive = DriveConfig(**drive_overrides(args))
-    # the controller for this drive, and whether the arithmetic implements it (the
-    # fixed kernel refuses a physical drive), before any work
+    # the controller for this drive, and whether the arithmetic accepts it, before any work
     ctrl = sweep_controller(args.fs, drive)
     if arithmetic.batch_init is not None:
         arithmetic.batch_init(ctrl, 1)
@@ -118,8 +117,9 @@ a scenario file that 'ppaftc simulate --scenario FILE --fs HZ' replays.
 runs the compiled fixed-point kernel on all of them at once (needs a C
 compiler).  The drive flags put the same physical drive under every scenario
 (and into its scenario file); under a voltage limit a violation means leaving
-the effective (input-constrained) funnel, as for 'ppaftc simulate'.  The
-fixed-point kernel does not implement the drive yet and refuses it (exit 2).
+the effective (input-constrained) funnel, as for 'ppaftc simulate'.  An
+arithmetic whose batch step does not report its funnel widening (today the
+fixed-point one) runs a voltage-limited campaign one scenario after another.
 """
 
 

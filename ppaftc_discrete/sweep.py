@@ -268,14 +268,22 @@ def save_worst(scenarios: list[SweepScenario], metrics: list[dict], indices: lis
     return paths
 
 
+def runs_vectorized(arithmetic: Arithmetic, drive: DriveConfig) -> bool:
+    """Whether a campaign runs all scenarios at once: the arithmetic has a batch step and,
+    under a voltage limit, reports the funnel widening of its batch (without it the
+    effective funnel of each loop is unknown; one by one, its telemetry has it)."""
+    return arithmetic.batch_step is not None and (drive.voltage_limit is None
+                                                  or arithmetic.batch_widening is not None)
+
+
 def sweep(n: int, fs_hz: float, seed: int, duration_s: float, arithmetic: Arithmetic = FLOAT,
           worst: int = 5, out_dir: Path | None = None, progress=None,
           bounds: SweepBounds = SweepBounds(),
           drive: DriveConfig = DriveConfig()) -> tuple[dict, list[dict]]:
     """The whole campaign: (the JSON object of ``ppaftc sweep --json``, per-scenario metrics).
 
-    With an arithmetic that has a batch step (float, fixed) all scenarios run
-    vectorised; the worst cases are
+    With an arithmetic that has a batch step (float, fixed; see ``runs_vectorized``)
+    all scenarios run vectorised; the worst cases are
     then run again, one by one, through the scalar loop that ``ppaftc simulate
     --scenario FILE`` uses, and reported with the metrics of that run (so a
     replay gives exactly them) next to the vectorised ones and the largest
@@ -283,7 +291,7 @@ def sweep(n: int, fs_hz: float, seed: int, duration_s: float, arithmetic: Arithm
     """
     c0 = time.perf_counter()
     scenarios = draw_scenarios(n, seed, bounds, drive)
-    vectorized = arithmetic.batch_step is not None
+    vectorized = runs_vectorized(arithmetic, drive)
     share = 0.85 if vectorized else 1.0
     main_progress = None if progress is None else (lambda f: progress(share * f))
     if vectorized:

@@ -27,6 +27,7 @@ import numpy as np
 from .arithmetic import FLOAT, Arithmetic
 from .controller import ControllerConfig, effective_funnel
 from .drive import DriveConfig
+from .errors import ParameterError
 from .funnel import funnel
 from .loop import PlantProcess, default_substeps, diverged, sample_count
 from .metrics import MetricSums, SampleBlock, accumulate, finish
@@ -79,6 +80,10 @@ def simulate(ctrl: ControllerConfig, plants: list[PlantConfig], ref: ReferenceCo
     the scalar loop stops there.  The metrics are ``metrics.accumulate`` over
     blocks of ``metrics_block`` samples, so no trace is stored.
     """
+    if ctrl.output_limit is not None and arithmetic.batch_widening is None:
+        # its effective funnel would read as the prescribed one (sweep.runs_vectorized)
+        raise ParameterError(f"the {arithmetic.name} batch step does not report its funnel "
+                             "widening: run a voltage-limited loop one by one")
     c0 = time.perf_counter()
     h = ctrl.period_s
     n = sample_count(duration_s, ctrl.fs_hz)

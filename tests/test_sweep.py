@@ -184,9 +184,9 @@ def test_sweep_json_and_exit_code(capsys, tmp_path):
     (["sweep", "--n", "5", "--pwm-bits", "8"], "drive.pwm_bits needs drive.voltage_limit"),
     (["sweep", "--n", "5", "--voltage-limit", "0"], "--voltage-limit"),
     (["sweep", "--n", "5", "--delay-samples", "101"], "drive.delay_samples"),
-    # the fixed-point kernel does not implement the drive yet: refused before any work
-    (["sweep", "--n", "5", "--arith", "fixed", "--voltage-limit", "24"],
-     "the fixed-point kernel does not implement the physical-drive law"),
+    # the kernel's delay line is shorter than the float law's: refused before any work
+    (["sweep", "--n", "5", "--arith", "fixed", "--delay-samples", "50"],
+     "the fixed-point kernel delays commands by at most"),
 ])
 def test_bad_sweep_input_gives_one_line_and_exit_2(capsys, argv, fragment, tmp_path):
     out = tmp_path / "never"
@@ -219,3 +219,22 @@ def test_worst_first_under_a_voltage_limit_is_the_longest_outside_the_prescribed
     runs = [run(0.2, 9.0), run(1.5, 2.0), run(0.0, 0.5, promised=False), run(0.1, 1.0, diverged=3.0)]
     order = sorted(range(len(runs)), key=lambda i: severity(runs[i]))
     assert order == [3, 2, 1, 0]
+
+
+def test_fixed_sweep_through_a_physical_drive_reports_simulates_metrics(capsys, tmp_path):
+    """The fixed-point kernel under the drive: every worst case, replayed by
+    ``ppaftc simulate --arith fixed``, gives the metrics the sweep reported for it."""
+    drive = ["--voltage-limit", "24", "--encoder-cpr", "4096", "--delay-samples", "1"]
+    code = main(["sweep", "--n", "3", "--fs", "1000", "--duration", "0.6", "--arith", "fixed",
+                 "--worst", "3", "--out", str(tmp_path), "--json", "--no-progress", *drive])
+    report = json.loads(capsys.readouterr().out)
+    assert code == (0 if report["violations"] == 0 else 1)
+    assert report["arith"] == "fixed" and report["drive"]["encoder_cpr"] == 4096
+    for entry in report["worst"]:
+        main(["simulate", "--scenario", entry["file"], "--fs", "1000", "--arith", "fixed",
+              "--json"])
+        replay = json.loads(capsys.readouterr().out)["runs"][0]
+        assert replay["drive"] == report["drive"]
+        assert_same_metrics(replay, entry["metrics"], rel=0.0)
+        if report["mode"] == "vectorized":
+            assert_same_metrics(entry["metrics"], entry["vectorized_metrics"])
