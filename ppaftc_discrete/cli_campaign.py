@@ -6,8 +6,8 @@ from pathlib import Path
 
 from .arithmetic import ARITHMETICS
 from .cliargs import (EXIT_OK, EXIT_VIOLATION, add_command, add_drive_arguments,
-                      add_duration_argument, add_fs_argument, add_json_argument, add_no_progress_argument,
-                      add_out_dir_argument, add_plot_argument, add_scenario_arguments,
+                      add_duration_argument, add_fs_argument, add_json_argument,
+                      add_no_progress_argument, add_out_dir_argument, add_plot_argument, add_scenario_arguments,
                       add_seed_argument, checked_duration, load_selected_scenario,
                       drive_overrides, make_output_dir, positive_int, print_report,
                       with_progress)
@@ -140,8 +140,8 @@ def register(sub) -> None:
 
     p = add_command(sub, "sweep", cmd_sweep, "Monte-Carlo robustness campaign over random "
                                              "scenarios", SWEEP_DESCRIPTION,
-                    "Example: ppaftc sweep --n 1000 --fs 1000 --out out/sweep --voltage-limit 24.  Exit code 1: "
-                    "some scenario left the funnel it promised or diverged.")
+                    "Example: ppaftc sweep --n 1000 --fs 1000 --out out/sweep --voltage-limit 24.  "
+                    "Exit code 1: some scenario left the funnel it promised or diverged.")
     p.add_argument("--n", type=positive_int, required=True, metavar="N",
                    help="number of random scenarios")
     add_fs_argument(p)

@@ -100,7 +100,8 @@ def accumulate(s: MetricSums, b: SampleBlock) -> MetricSums:
         last_outside_eps_t=_last_t(alive & (abs_e > s.epsilon), b.t, s.last_outside_eps_t),
         last_left_t=_last_t(left, b.t, s.last_left_t),
         left_count=s.left_count + count(left),
-        abs_error_sum=s.abs_error_sum + np.where(alive & np.isfinite(abs_e), abs_e, 0.0).sum(axis=0),
+        abs_error_sum=(s.abs_error_sum
+                       + np.where(alive & np.isfinite(abs_e), abs_e, 0.0).sum(axis=0)),
         v_finite_count=s.v_finite_count + count(v_finite),
         peak_v=_nanmax(np.abs(b.v), v_finite, s.peak_v),
         v2_sum=s.v2_sum + np.where(v_finite, b.v * b.v, 0.0).sum(axis=0),

@@ -216,7 +216,8 @@ def test_worst_first_under_a_voltage_limit_is_the_longest_outside_the_prescribed
         return {"diverged_at_s": diverged, "inside_promised_funnel": promised,
                 "promised_funnel": "effective", "prescribed_violation_s": outside_s,
                 "max_funnel_ratio": ratio, "iae": 0.1}
-    runs = [run(0.2, 9.0), run(1.5, 2.0), run(0.0, 0.5, promised=False), run(0.1, 1.0, diverged=3.0)]
+    runs = [run(0.2, 9.0), run(1.5, 2.0), run(0.0, 0.5, promised=False),
+            run(0.1, 1.0, diverged=3.0)]
     order = sorted(range(len(runs)), key=lambda i: severity(runs[i]))
     assert order == [3, 2, 1, 0]
 
