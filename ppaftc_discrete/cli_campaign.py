@@ -7,10 +7,10 @@ from pathlib import Path
 from .arithmetic import ARITHMETICS
 from .cliargs import (EXIT_OK, EXIT_VIOLATION, add_command, add_drive_arguments,
                       add_duration_argument, add_fs_argument, add_json_argument,
-                      add_no_progress_argument, add_out_dir_argument, add_plot_argument, add_scenario_arguments,
-                      add_seed_argument, checked_duration, load_selected_scenario,
-                      drive_overrides, make_output_dir, positive_int, print_report,
-                      with_progress)
+                      add_no_progress_argument, add_out_dir_argument, add_plot_argument,
+                      add_scenario_arguments, add_seed_argument, checked_duration,
+                      drive_overrides, load_selected_scenario, make_output_dir, positive_int,
+                      print_report, with_progress)
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
