@@ -343,12 +343,19 @@ void ppaftc_init(ppaftc_state_t *s)
     s->v_line1 = 0;
     s->v_line2 = 0;
     s->v_line3 = 0;
+    s->velocity_correction = 0;
 }
 
 void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *out)
 {
     int32_t sat = 0;
-    const int64_t yd = in->yd, dyd = in->dyd, ddyd = in->ddyd;
+    const int64_t yd = in->yd, ddyd = in->ddyd;
+#if PPAFTC_ERROR_INTEGRAL
+    /* the integral action shifts the reference velocity that alpha1 follows */
+    const int64_t dyd = sat32((int64_t)in->dyd - s->velocity_correction, &sat);
+#else
+    const int64_t dyd = in->dyd;
+#endif
     const int64_t x1 = s->x1_hat, x2 = s->x2_hat, th1 = s->theta1_hat, th2 = s->theta2_hat;
     const int64_t D1 = s->D1_hat, xi = s->xi_hat, Xi = s->Xi_hat;
     int32_t mu, rate, rate_scaled, e, e_law, inv_width, alpha, dalpha = 0, sv = 0, th = 0, D1_rate, delta1;
@@ -370,6 +377,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     /* Step 1: alpha1 and the D1 law (31), (33), on the enforced funnel mu_eff. */
     funnel_q(s->k, &mu, &rate_scaled, &sat);
     e = sat32(y_step1 - yd, &sat);
+    rate = rate_scaled;
 #if PPAFTC_DRIVE_WIDENING
     if (s->omega > 0 || s->saturated) {
         int32_t decay_rate, closing;
@@ -385,14 +393,8 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
             mu = mul(mu, inv_grow, 30, &sat);
             rate_scaled = mul(rate_scaled, inv_grow, 30, &sat);
             rate = sat32((int64_t)rate_scaled + mul(mu, closing, PPAFTC_FRAC_Y, &sat), &sat);
-        } else {
-            rate = rate_scaled;
         }
-    } else {
-        rate = rate_scaled;
     }
-#else
-    rate = rate_scaled;
 #endif
     rate = min32(rate, PPAFTC_RATE_CAP);
     rate_scaled = min32(rate_scaled, PPAFTC_RATE_CAP);
@@ -415,9 +417,8 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
 #if PPAFTC_DRIVE_DEADBANDS
         e_p = deadband(e_p, PPAFTC_ERROR_DEADBAND);
 #endif
-        alpha_p = alpha1_q(e_p, s->prev_mu, prev_rate,
-                                   s->prev_D1_hat, s->prev_inv_width, s->prev_dyd, &sat,
-                                   0, 0, 0, 0);
+        alpha_p = alpha1_q(e_p, s->prev_mu, prev_rate, s->prev_D1_hat, s->prev_inv_width,
+                           s->prev_dyd, &sat, 0, 0, 0, 0);
         delta1 = mul((int64_t)alpha - alpha_p, PPAFTC_FS, PPAFTC_FRAC_ALPHA + PPAFTC_FS_F - PPAFTC_FRAC_S, &sat);
     }
 
@@ -524,6 +525,16 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
                                  PPAFTC_XI_MIN, PPAFTC_XI_MAX);
     s->Xi_hat = (int32_t)clamp64(sat32(Xi + mul(PPAFTC_H, Xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
                                  0, PPAFTC_XI_BOUND);
+#if PPAFTC_ERROR_INTEGRAL
+    {   /* c += h gain e, held outside the zone, while widened and when saturated */
+        const int64_t z = (int64_t)mu * e;
+        if (!saturated && omega == 0 && z < PPAFTC_INTEGRAL_ZONE_Q44 && z > -PPAFTC_INTEGRAL_ZONE_Q44) {
+            s->velocity_correction = (int32_t)clamp64(
+                (int64_t)s->velocity_correction + mul(PPAFTC_INTEGRAL_GAIN_H, e, PPAFTC_INTEGRAL_GAIN_H_F, &sat),
+                -(int64_t)PPAFTC_INTEGRAL_LIMIT, PPAFTC_INTEGRAL_LIMIT);
+        }
+    }
+#endif
     s->prev_D1_hat = (int32_t)D1;
     s->prev_yd = (int32_t)yd;
     s->prev_dyd = (int32_t)dyd;
