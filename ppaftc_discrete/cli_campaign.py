@@ -5,21 +5,31 @@ import argparse
 from pathlib import Path
 
 from .arithmetic import ARITHMETICS
-from .cliargs import (EXIT_OK, EXIT_VIOLATION, add_command, add_duration_argument,
-                      add_fs_argument, add_json_argument, add_no_progress_argument,
-                      add_out_dir_argument, add_plot_argument, add_scenario_arguments,
-                      add_seed_argument, checked_duration, load_selected_scenario,
-                      make_output_dir, positive_int, print_report, with_progress)
+from .cliargs import (EXIT_OK, EXIT_VIOLATION, add_command, add_drive_arguments,
+                      add_duration_argument, add_fs_argument, add_json_argument,
+                      add_no_progress_argument, add_out_dir_argument, add_plot_argument,
+                      add_scenario_arguments, add_seed_argument, checked_duration,
+                      drive_overrides, load_selected_scenario, make_output_dir, positive_int,
+                      print_report, with_progress)
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from .compare import compare_controllers, format_table, plot_comparison
+    from .baselines import BASELINES
+    from .baselines.tune import baseline_config
+    from .compare import compare_controllers, comparison_drive, format_table, plot_comparison
+    from .drive import controller_fields
     scenario = load_selected_scenario(args)
     checked_duration(args.duration, scenario, args.fs)
+    overrides = drive_overrides(args)
+    drive = comparison_drive(scenario, overrides)    # every config, checked before any run
+    for spec in scenario.runs:
+        spec.controller(args.fs, **controller_fields(drive))
+    for name in BASELINES:
+        baseline_config(name, drive)
     rows = with_progress(args, f"compare on {scenario.name} at {args.fs:g} Hz",
                          lambda update: compare_controllers(
                              scenario, args.fs, case=args.case, duration_s=args.duration,
-                             progress=update))
+                             progress=update, drive_overrides=overrides))
     if args.plot:
         plot_comparison(rows, args.plot, f"{scenario.name}: PPAFTC and the baselines, "
                                          f"{args.fs:g} Hz, same plant, dead zone and faults")
@@ -29,14 +39,22 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from .arithmetic import get_arithmetic
-    from .sweep import plot_sweep, sweep
+    from .drive import DriveConfig
+    from .sweep import plot_sweep, sweep, sweep_controller
     arithmetic = get_arithmetic(args.arith)
     checked_duration(args.duration, None, args.fs)
+    drive = DriveConfig(**drive_overrides(args))
+    # the controller for this drive, and whether the arithmetic accepts it, before any work
+    ctrl = sweep_controller(args.fs, drive)
+    if arithmetic.batch_init is not None:
+        arithmetic.batch_init(ctrl, 1)
+    else:
+        arithmetic.init(ctrl)
     make_output_dir(args.out)   # before the long run, so that its results are never lost
     report, metrics = with_progress(
         args, f"sweep {args.n} scenarios at {args.fs:g} Hz",
         lambda update: sweep(args.n, args.fs, args.seed, args.duration, arithmetic,
-                             worst=args.worst, out_dir=args.out, progress=update))
+                             worst=args.worst, out_dir=args.out, progress=update, drive=drive))
     if args.plot:
         plot_sweep(metrics, args.plot, f"sweep of {args.n} scenarios, seed {args.seed}, "
                                        f"{args.fs:g} Hz, {args.arith}")
@@ -48,8 +66,12 @@ def _print_sweep(r: dict) -> None:
     print(f"sweep  n={r['n']}  seed={r['seed']}  fs={r['fs_hz']:g} Hz  arith={r['arith']} "
           f"({r['mode']})  duration={r['duration_s']:g} s  wall={r['wall_s']:.1f} s "
           f"(sweep {r['sweep_wall_s']:.1f} s, {r['scenario_steps_per_s']:,} scenario-steps/s)")
-    print(f"funnel violations: {r['violations']} of {r['n']} ({100 * r['violation_rate']:.2f} %), "
+    limited = r["drive"]["voltage_limit"] is not None
+    print(f"funnel violations: {r['violations']} of {r['n']} ({100 * r['violation_rate']:.2f} %"
+          f"{', effective funnel under the voltage limit' if limited else ''}), "
           f"diverged: {r['diverged']}")
+    if limited:
+        print(f"left the prescribed funnel at some time: {r['prescribed_violations']} of {r['n']}")
     q = r["settling_time_s"]
     if q:
         print("settling time s (last |e| > epsilon): "
@@ -77,9 +99,13 @@ def _print_sweep(r: dict) -> None:
 COMPARE_DESCRIPTION = """
 Run PPAFTC and the four baselines (Nussbaum-gain backstepping, PID with
 anti-windup, MPC solved by OSQP every sample, sliding mode with a boundary
-layer) at the same sample rate through the same plant, dead zone, faults and
-disturbances, and print one row per controller.  Baseline gains:
-docs/baselines.md.
+layer) at the same sample rate through the same plant, dead zone, faults,
+disturbances and drive, and print one row per controller.  Baseline gains:
+docs/baselines.md.  With a drive (--voltage-limit etc.) every controller runs
+through it; each baseline's own command limit becomes the voltage limit (its
+anti-windup acts at the rail) and its gains are re-tuned for the drive by the
+same grid search on case 2 (python -m ppaftc_discrete.baselines.tune; a few
+minutes); the JSON says which gains under "tuning".
 """
 SWEEP_DESCRIPTION = """
 Draw N random scenarios (initial state, motor parameters, dead zone, gain/bias
@@ -88,8 +114,12 @@ docs/robustness.md), run PPAFTC on all of them and report the rate of funnel
 violations, the settling-time distribution and the worst cases, each saved as
 a scenario file that 'ppaftc simulate --scenario FILE --fs HZ' replays.
 --arith float runs all scenarios at once, vectorised with numpy; --arith fixed
-runs the fixed-point model one scenario after another (slow; needs
-firmware_model).
+runs the compiled fixed-point kernel on all of them at once (needs a C
+compiler).  The drive flags put the same physical drive under every scenario
+(and into its scenario file); under a voltage limit a violation means leaving
+the effective (input-constrained) funnel, as for 'ppaftc simulate'.  An
+arithmetic whose batch step does not report its funnel widening (today the
+fixed-point one) runs a voltage-limited campaign one scenario after another.
 """
 
 
@@ -101,6 +131,8 @@ def register(sub) -> None:
     add_scenario_arguments(p)
     add_fs_argument(p, "sample rate of every controller in Hz (default 1000)")
     add_duration_argument(p)
+    add_drive_arguments(p, "default: the scenario's [drive] table, else ideal; the "
+                           "baselines are re-tuned for it")
     add_json_argument(p, "print a JSON list, one object per controller with the keys of "
                          "'ppaftc simulate --json' plus 'controller'")
     add_plot_argument(p, "save y, e in the funnel, |e| (log) and v of every controller")
@@ -108,8 +140,8 @@ def register(sub) -> None:
 
     p = add_command(sub, "sweep", cmd_sweep, "Monte-Carlo robustness campaign over random "
                                              "scenarios", SWEEP_DESCRIPTION,
-                    "Example: ppaftc sweep --n 1000 --fs 1000 --out out/sweep.  Exit code 1: "
-                    "some scenario left the funnel or diverged.")
+                    "Example: ppaftc sweep --n 1000 --fs 1000 --out out/sweep --voltage-limit 24.  "
+                    "Exit code 1: some scenario left the funnel it promised or diverged.")
     p.add_argument("--n", type=positive_int, required=True, metavar="N",
                    help="number of random scenarios")
     add_fs_argument(p)
@@ -119,6 +151,7 @@ def register(sub) -> None:
                                    "(default 1)", default=1, metavar="S")
     add_duration_argument(p, "simulated seconds per scenario (default 20, as the paper's cases)",
                           default=20.0)
+    add_drive_arguments(p, "the same drive under every scenario; default: ideal")
     p.add_argument("--worst", type=positive_int, default=5, metavar="K",
                    help="how many worst cases to report and save (default 5)")
     add_out_dir_argument(p, "directory for the worst-case scenario files (default out/sweep)",
