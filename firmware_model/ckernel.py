@@ -217,8 +217,13 @@ def fixed_batch_step(_cfg, st: FixedBatch, y: np.ndarray, ref):
     return out["v"] / V_SCALE, nxt["saturated"] != 0, FixedBatch(st.kernel, nxt)
 
 
+def fixed_batch_widening(st: FixedBatch) -> np.ndarray:
+    """omega (rad) of the input-constrained funnel each controller enforced at its last step."""
+    return st.states["omega"] / 2.0 ** F["y"]
+
+
 FIXED = Arithmetic("fixed", fixed_init, fixed_step, fixed_telemetry,
-                   fixed_batch_init, fixed_batch_step)
+                   fixed_batch_init, fixed_batch_step, fixed_batch_widening)
 
 
 def state_ints(c: CState) -> dict[str, int]:

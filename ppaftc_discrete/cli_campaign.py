@@ -118,8 +118,8 @@ runs the compiled fixed-point kernel on all of them at once (needs a C
 compiler).  The drive flags put the same physical drive under every scenario
 (and into its scenario file); under a voltage limit a violation means leaving
 the effective (input-constrained) funnel, as for 'ppaftc simulate'.  An
-arithmetic whose batch step does not report its funnel widening (today the
-fixed-point one) runs a voltage-limited campaign one scenario after another.
+arithmetic whose batch step does not report its funnel widening runs a
+voltage-limited campaign one scenario after another.
 """
 
 
@@ -146,7 +146,7 @@ def register(sub) -> None:
                    help="number of random scenarios")
     add_fs_argument(p)
     p.add_argument("--arith", choices=ARITHMETICS, default="float",
-                   help="'float' (default, vectorised) or 'fixed' (one by one)")
+                   help="'float' (default) or 'fixed' (the C kernel), both vectorised")
     add_seed_argument(p, "--seed", "seed of the campaign; scenario i depends only on (S, i) "
                                    "(default 1)", default=1, metavar="S")
     add_duration_argument(p, "simulated seconds per scenario (default 20, as the paper's cases)",

@@ -49,6 +49,7 @@ from .validation import require_finite, require_pair
 LAWS = ("discrete", "literal")
 MODES = ("literal", "discrete", "continuous")
 THETA_LAWS = ("corrected", "paper")
+WIDENING_Z_CAP_MIN = 0.01
 
 
 @dataclass(frozen=True)
@@ -223,8 +224,10 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
                              f"got {cfg.error_integral_limit}")
     if cfg.error_integral_gain > 0 and cfg.law != "discrete":
         raise ParameterError("controller.error_integral_gain needs the discrete law")
-    if not 0.0 < cfg.widening_z_cap < 1.0 - cfg.barrier_guard:
-        raise ParameterError(f"controller.widening_z_cap must lie in (0, 1 - barrier_guard), "
+    # (a cap near 0 would make the widening's 1 / (z_cap mu) overflow)
+    if not WIDENING_Z_CAP_MIN <= cfg.widening_z_cap < 1.0 - cfg.barrier_guard:
+        raise ParameterError(f"controller.widening_z_cap must lie in [{WIDENING_Z_CAP_MIN:g}, "
+                             f"1 - barrier_guard), "
                              f"got {cfg.widening_z_cap}")
     if isinstance(cfg.delay_samples, bool) or not isinstance(cfg.delay_samples, int) \
             or cfg.delay_samples < 0:
