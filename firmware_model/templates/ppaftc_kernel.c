@@ -11,39 +11,79 @@
 #include "ppaftc_kernel.h"
 #include "ppaftc_coefficients.h"
 
-#define ONE_Q30 ((int64_t)1 << 30)
+#define ONE_Q30 ((int32_t)1 << 30)
+
+/* Bounds the kernel relies on (a negative array size stops the build otherwise). */
+#define PPAFTC_STATIC_ASSERT(cond, name) typedef char ppaftc_assert_##name[(cond) ? 1 : -1]
+/* |z1| <= z_lim / 2^14 < 2^30 - 2^17, so z1^2 / 2^30 < 2^30 - 2^18 and 1 + z1^2 fits Q1.30 */
+PPAFTC_STATIC_ASSERT(PPAFTC_Z_LIM > 0 && PPAFTC_Z_LIM < ((int64_t)1 << 44) - ((int64_t)1 << 31),
+                     z_lim_below_one);
 
 /* Arithmetic shift right (floor): >> of a negative value is implementation-
- * defined in C, so a negative x is complemented, shifted and complemented back. */
+ * defined in C, so a negative x is complemented, shifted and complemented back
+ * (compilers emit one arithmetic shift for it). */
 static int64_t asr64(int64_t x, int n)
 {
     return x >= 0 ? (x >> n) : ~((~x) >> n);
 }
 
-/* x / 2^n rounded half up; for n <= 0 the exact product x * 2^-n. */
+/* x / 2^n rounded half up, for |x| < 2^62 and 0 < n < 63; for n <= 0 the product
+ * x * 2^-n, saturated to the int64 range (every caller then saturates to int32). */
 static int64_t rshift_round(int64_t x, int n)
 {
+    int64_t limit;
     if (n > 0) {
         return asr64(x + ((int64_t)1 << (n - 1)), n);
+    }
+    limit = INT64_MAX >> (-n);
+    if (x > limit) {
+        return INT64_MAX;
+    }
+    if (x < -limit) {
+        return -INT64_MAX;
     }
     return x * ((int64_t)1 << (-n));
 }
 
-/* Saturate to int32 and count the event (sat == 0: a documented, uncounted clamp). */
+/* Count one saturation event (sat == 0: a documented, uncounted clamp). */
+static void count_event(int32_t *sat)
+{
+    if (sat != 0 && *sat < INT32_MAX) {
+        (*sat)++;
+    }
+}
+
+/* Saturate to int32 and count the event.  x + 2^31 in [0, 2^32) tells that x fits
+ * (unsigned arithmetic, which wraps: one 64-bit add and a test of its high word). */
 static int32_t sat32(int64_t x, int32_t *sat)
 {
-    if (x > INT32_MAX) {
-        if (sat != 0 && *sat < INT32_MAX) { (*sat)++; }
-        return INT32_MAX;
-    }
-    if (x < INT32_MIN) {
-        if (sat != 0 && *sat < INT32_MAX) { (*sat)++; }
-        return INT32_MIN;
+    if ((uint64_t)x + 0x80000000u > 0xFFFFFFFFu) {
+        count_event(sat);
+        return x < 0 ? INT32_MIN : INT32_MAX;
     }
     return (int32_t)x;
 }
 
-static int32_t mul(int64_t a, int64_t b, int shift, int32_t *sat)
+/* GCC replaces the sign extension of an int32 whose range it knows (a saturated or
+ * non-negative value) by a 64-bit operand and then multiplies 64 x 64 (on a Cortex-M
+ * UMULL and two MLA instead of one SMULL).  An empty asm statement, which emits no
+ * instruction, hides the range, so that the product stays 32 x 32 -> 64. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__arm__)
+#define PPAFTC_OPAQUE(x) __asm__("" : "+r"(x))
+#else
+#define PPAFTC_OPAQUE(x) ((void)0)
+#endif
+
+/* a b / 2^shift, rounded half up and saturated: a 32x32 -> 64 product (SMULL, SMLAL). */
+static inline int32_t mul(int32_t a, int32_t b, int shift, int32_t *sat)
+{
+    PPAFTC_OPAQUE(a);
+    PPAFTC_OPAQUE(b);
+    return sat32(rshift_round((int64_t)a * b, shift), sat);
+}
+
+/* The same for a 33-bit a (a difference of two int32), |a| < 2^32. */
+static int32_t mul_wide(int64_t a, int32_t b, int shift, int32_t *sat)
 {
     return sat32(rshift_round(a * b, shift), sat);
 }
@@ -58,136 +98,152 @@ static int64_t clamp64(int64_t x, int64_t lo, int64_t hi)
     return x < lo ? lo : (x > hi ? hi : x);
 }
 
-/* Number of significant bits of x >= 0. */
-static int bitlen64(int64_t x)
+static int32_t clamp32(int32_t x, int32_t lo, int32_t hi)
 {
+    return x < lo ? lo : (x > hi ? hi : x);
+}
+
+/* Number of significant bits of x > 0 (the count-leading-zeros instruction where the
+ * compiler has one: GCC and clang; a binary search otherwise, with the same result). */
+static int bitlen64(uint64_t x)
+{
+#if defined(__GNUC__) || defined(__clang__)
+    return 64 - __builtin_clzll(x);
+#else
     int n = 0;
-    if (x >> 32) { x >>= 32; n += 32; }
-    if (x >> 16) { x >>= 16; n += 16; }
-    if (x >> 8) { x >>= 8; n += 8; }
-    if (x >> 4) { x >>= 4; n += 4; }
-    if (x >> 2) { x >>= 2; n += 2; }
-    if (x >> 1) { x >>= 1; n += 1; }
+    if ((x >> 32) != 0u) { x >>= 32; n += 32; }
+    if ((x >> 16) != 0u) { x >>= 16; n += 16; }
+    if ((x >> 8) != 0u) { x >>= 8; n += 8; }
+    if ((x >> 4) != 0u) { x >>= 4; n += 4; }
+    if ((x >> 2) != 0u) { x >>= 2; n += 2; }
+    if ((x >> 1) != 0u) { x >>= 1; n += 1; }
     return n + (int)x;
+#endif
 }
 
 /* x > 0 scaled into [2^30, 2^31); *b = bitlen64(x). */
-static int64_t normalise31(int64_t x, int *b)
+static uint32_t normalise31(uint64_t x, int *b)
 {
     int n = bitlen64(x);
     *b = n;
-    return n <= 31 ? (x << (31 - n)) : (x >> (n - 31));
+    return (uint32_t)(n <= 31 ? (x << (31 - n)) : (x >> (n - 31)));
 }
 
-/* 1/D in Q30 for D = d / 2^31, d in [2^30, 2^31): table start + Newton. */
-static int64_t recip_q30(int64_t d)
+/* 1/D in Q30 for D = d / 2^31, d in [2^30, 2^31): table start + Newton.  x stays
+ * within (2^30, 2^31 + 4] (1/D in (1, 2]), so it is held unsigned; err is signed. */
+static uint32_t recip_q30(uint32_t d)
 {
-    int64_t x = ppaftc_recip_table[(d >> (30 - PPAFTC_RECIP_TABLE_BITS))
-                                   - ((int64_t)1 << PPAFTC_RECIP_TABLE_BITS)];
+    uint32_t x = (uint32_t)ppaftc_recip_table[(d >> (30 - PPAFTC_RECIP_TABLE_BITS))
+                                              - ((uint32_t)1 << PPAFTC_RECIP_TABLE_BITS)];
     int i;
     for (i = 0; i < PPAFTC_RECIP_ITERATIONS; i++) {
-        int64_t err = ONE_Q30 - ((d * x) >> 31);
-        x = x + asr64(x * err, 30);
+        int32_t err = ONE_Q30 - (int32_t)(((uint64_t)d * x) >> 31);
+        x = (uint32_t)((int64_t)x + asr64((int64_t)x * err, 30));
     }
     return x;
 }
 
-/* 1/sqrt(U) in Q30 for U = u / 2^30 in [1, 4): table start + Newton y (3 - U y^2) / 2. */
-static int64_t rsqrt_q30(int64_t u)
+/* 1/sqrt(U) in Q30 for U = u / 2^30 in [1, 4): table start + Newton y (3 - U y^2) / 2.
+ * Every intermediate is non-negative (U y^2 < 1.04 from the table on), so unsigned. */
+static uint32_t rsqrt_q30(uint32_t u)
 {
-    int64_t y = ppaftc_rsqrt_table[(u >> PPAFTC_RSQRT_TABLE_SHIFT) - 16];
+    uint32_t y = (uint32_t)ppaftc_rsqrt_table[(u >> PPAFTC_RSQRT_TABLE_SHIFT) - 16u];
     int i;
     for (i = 0; i < PPAFTC_RSQRT_ITERATIONS; i++) {
-        int64_t uy2 = (u * ((y * y) >> 30)) >> 30;
-        y = (y * (3 * ONE_Q30 - uy2)) >> 31;
+        uint32_t uy2 = (uint32_t)(((uint64_t)u * (uint32_t)(((uint64_t)y * y) >> 30)) >> 30);
+        y = (uint32_t)(((uint64_t)y * (3u * (uint32_t)ONE_Q30 - uy2)) >> 31);
     }
     return y;
 }
 
 /* num / den * 2^shift, magnitude rounded half up, saturated symmetrically to
- * +-INT32_MAX (a division by zero too), so that the result can always be negated. */
+ * +-INT32_MAX (a division by zero too), so that the result can always be negated.
+ * |num|, |den| < 2^63. */
 static int32_t qdiv(int64_t num, int64_t den, int shift, int32_t *sat)
 {
     int negative, nb, db, sh;
-    int64_t nm, dm, p, q;
+    uint32_t nm, dm;
+    uint64_t p, q;
     if (den == 0) {
-        if (sat != 0 && *sat < INT32_MAX) { (*sat)++; }
+        count_event(sat);
         return num < 0 ? -INT32_MAX : INT32_MAX;
     }
     if (num == 0) {
         return 0;
     }
     negative = (num < 0) != (den < 0);
-    nm = normalise31(num < 0 ? -num : num, &nb);
-    dm = normalise31(den < 0 ? -den : den, &db);
-    p = nm * recip_q30(dm);
+    nm = normalise31(num < 0 ? (uint64_t)-num : (uint64_t)num, &nb);
+    dm = normalise31(den < 0 ? (uint64_t)-den : (uint64_t)den, &db);
+    p = (uint64_t)nm * recip_q30(dm);
     sh = 61 + db - nb - shift;
     if (sh <= 29) {
-        if (sat != 0 && *sat < INT32_MAX) { (*sat)++; }
+        count_event(sat);
         q = INT32_MAX;
     } else if (sh >= 63) {
         q = 0;
     } else {
-        q = (p + ((int64_t)1 << (sh - 1))) >> sh;
+        q = (p + ((uint64_t)1 << (sh - 1))) >> sh;
         if (q > INT32_MAX) {
-            if (sat != 0 && *sat < INT32_MAX) { (*sat)++; }
+            count_event(sat);
             q = INT32_MAX;
         }
     }
-    return (int32_t)(negative ? -q : q);
+    return negative ? -(int32_t)q : (int32_t)q;
 }
 
 /* tanh of a Q24 argument, Q30 result: table + linear interpolation. */
-static int32_t tanh_q30(int64_t x)
+static int32_t tanh_q30(int32_t x)
 {
     const int shift = PPAFTC_FRAC_TARG - PPAFTC_TANH_STEP_BITS;
-    int64_t ax = x < 0 ? -x : x;
-    int64_t idx = ax >> shift;
-    int64_t r;
+    uint32_t ax = x < 0 ? 0u - (uint32_t)x : (uint32_t)x;
+    uint32_t idx = ax >> shift;
+    int32_t r;
     if (idx >= PPAFTC_TANH_SEGMENTS) {
         r = ppaftc_tanh_table[PPAFTC_TANH_SEGMENTS];
     } else {
-        int64_t frac = ax & (((int64_t)1 << shift) - 1);
-        int64_t lo = ppaftc_tanh_table[idx];
-        r = lo + rshift_round((ppaftc_tanh_table[idx + 1] - lo) * frac, shift);
+        int32_t frac = (int32_t)(ax & (((uint32_t)1 << shift) - 1u));
+        int32_t lo = ppaftc_tanh_table[idx];
+        r = lo + (int32_t)rshift_round((int64_t)(ppaftc_tanh_table[idx + 1u] - lo) * frac, shift);
     }
-    return (int32_t)(x < 0 ? -r : r);
+    return x < 0 ? -r : r;
 }
 
 /* x / sqrt(x^2 + c^2) in Q30, c >= 0: both scaled so that the larger lies in
  * [2^30, 2^31), then S = x^2 + c^2 in [2^60, 2^63) and
  * x / sqrt(S) = x rsqrt(S / 2^(60 + e)) / 2^((60 + e) / 2), e in {0, 2}. */
-static int32_t hypot_ratio_q30(int64_t x, int64_t c)
+static int32_t hypot_ratio_q30(int32_t x, int32_t c)
 {
-    int64_t ax = x < 0 ? -x : x;
-    int64_t big = ax > c ? ax : c;
-    int64_t sum, q;
+    uint32_t ax = x < 0 ? 0u - (uint32_t)x : (uint32_t)x;      /* up to 2^31 */
+    uint32_t uc = (uint32_t)c;
+    uint32_t big = ax > uc ? ax : uc;
+    uint64_t sum, q;
     int b, e;
-    if (big == 0) {
+    if (big == 0u) {
         return 0;
     }
     b = bitlen64(big);
     if (b <= 31) {
         ax <<= (31 - b);
-        c <<= (31 - b);
+        uc <<= (31 - b);
     } else {
         ax >>= (b - 31);
-        c >>= (b - 31);
+        uc >>= (b - 31);
     }
-    sum = ax * ax + c * c;
-    e = sum >= ((int64_t)1 << 62) ? 2 : 0;
-    q = (ax * rsqrt_q30(sum >> (30 + e)) + ((int64_t)1 << (29 + e / 2))) >> (30 + e / 2);
-    if (q > ONE_Q30) {          /* rsqrt's last-bit error can exceed |ratio| <= 1 */
-        q = ONE_Q30;
+    sum = (uint64_t)ax * ax + (uint64_t)uc * uc;
+    e = sum >= ((uint64_t)1 << 62) ? 2 : 0;
+    q = ((uint64_t)ax * rsqrt_q30((uint32_t)(sum >> (30 + e))) + ((uint64_t)1 << (29 + e / 2)))
+        >> (30 + e / 2);
+    if (q > (uint64_t)ONE_Q30) {    /* rsqrt's last-bit error can exceed |ratio| <= 1 */
+        q = (uint64_t)ONE_Q30;
     }
-    return (int32_t)(x < 0 ? -q : q);
+    return x < 0 ? -(int32_t)q : (int32_t)q;
 }
 
 /* (mu, mu'/mu) at sample k, both Q20; the rate saturates (uncounted) at the first
  * samples, where it is far beyond the start-up cap that the caller applies. */
-static void funnel_q(int64_t k, int32_t *mu, int32_t *rate, int32_t *sat)
+static void funnel_q(int32_t k, int32_t *mu, int32_t *rate, int32_t *sat)
 {
-    int64_t r;
+    int32_t r;
     if (k == 0) {
         *mu = 0;
         *rate = PPAFTC_RATE_CAP;
@@ -195,30 +251,31 @@ static void funnel_q(int64_t k, int32_t *mu, int32_t *rate, int32_t *sat)
     }
 #if PPAFTC_FUNNEL_RATIONAL
     {
-        int64_t den = (k << 8) + PPAFTC_FUNNEL_C;
-        int64_t one_minus_r;
-        r = qdiv(k << 8, den, 30, 0);
+        int64_t k8 = (int64_t)k * 256;          /* k in Q8, as funnel_c */
+        int32_t one_minus_r;
+        r = qdiv(k8, k8 + PPAFTC_FUNNEL_C, 30, 0);  /* in [0, 2^30] */
         *mu = mul(PPAFTC_MU_MAX, r, PPAFTC_MU_MAX_F + 30 - PPAFTC_FRAC_MU, sat);
         one_minus_r = ONE_Q30 - r;
-        *rate = qdiv(one_minus_r * PPAFTC_FS, k, PPAFTC_FRAC_MU - 30 - PPAFTC_FS_F, 0);
+        *rate = qdiv((int64_t)one_minus_r * PPAFTC_FS, k, PPAFTC_FRAC_MU - 30 - PPAFTC_FS_F, 0);
     }
 #else
     {
-        int64_t r_pm1 = ONE_Q30;
-        int64_t one_minus_rp;
+        int32_t r_pm1 = ONE_Q30;
+        int32_t one_minus_rp;
         int i;
         if (k >= PPAFTC_K_SETTLE) {
             *mu = requant(PPAFTC_INV_EPS, PPAFTC_INV_EPS_F - PPAFTC_FRAC_MU, sat);
             *rate = 0;
             return;
         }
-        r = ONE_Q30 - qdiv(k << 8, PPAFTC_FUNNEL_K, 30, 0);
+        /* k < k_settle <= Ts fs + 1: r = 1 - k / (Ts fs) in (-2^-30 fs, 2^30], |r^j| <= 2^30 */
+        r = ONE_Q30 - qdiv((int64_t)k * 256, PPAFTC_FUNNEL_K, 30, 0);
         for (i = 0; i < PPAFTC_FUNNEL_P - 1; i++) {
-            r_pm1 = rshift_round(r_pm1 * r, 30);
+            r_pm1 = (int32_t)rshift_round((int64_t)r_pm1 * r, 30);
         }
-        one_minus_rp = ONE_Q30 - rshift_round(r_pm1 * r, 30);
+        one_minus_rp = ONE_Q30 - (int32_t)rshift_round((int64_t)r_pm1 * r, 30);
         *mu = mul(PPAFTC_INV_EPS, one_minus_rp, PPAFTC_INV_EPS_F + 30 - PPAFTC_FRAC_MU, sat);
-        *rate = qdiv(PPAFTC_FUNNEL_P * r_pm1, one_minus_rp * PPAFTC_SETTLING_TIME,
+        *rate = qdiv((int64_t)PPAFTC_FUNNEL_P * r_pm1, (int64_t)one_minus_rp * PPAFTC_SETTLING_TIME,
                      PPAFTC_FRAC_MU + PPAFTC_SETTLING_TIME_F, 0);
     }
 #endif
@@ -233,7 +290,7 @@ static int32_t min32(int32_t a, int32_t b)
 /* x - clamp(x, -width, width): zero inside +-width, slope 1 outside. */
 static int32_t deadband(int32_t x, int32_t width)
 {
-    return (int32_t)(x - clamp64(x, -(int64_t)width, width));
+    return x - clamp32(x, -width, width);     /* width >= 0: no overflow */
 }
 #endif
 
@@ -243,7 +300,7 @@ static int32_t deadband(int32_t x, int32_t width)
  * in finite time; after a saturated sample it is raised just enough that
  * mu_eff |e| <= z_cap.  Returns omega; *decay_rate = decay omega_prev + return_rate
  * and *closing = -omega' while omega decays (0 while it holds or grows), Q24 rad/s. */
-static int32_t widening_q(int64_t mu, int64_t abs_e, int32_t omega_prev, int32_t was_saturated,
+static int32_t widening_q(int32_t mu, uint32_t abs_e, int32_t omega_prev, int32_t was_saturated,
                           int32_t *decay_rate, int32_t *closing, int32_t *sat)
 {
     int32_t c = sat32((int64_t)mul(PPAFTC_WIDEN_DECAY, omega_prev, PPAFTC_WIDEN_DECAY_F, sat)
@@ -253,9 +310,10 @@ static int32_t widening_q(int64_t mu, int64_t abs_e, int32_t omega_prev, int32_t
     decayed = decayed > 0 ? decayed : 0;
     omega = decayed;
     if (was_saturated) {
-        int64_t excess = mu * abs_e - PPAFTC_WIDEN_Z_CAP_Q44;     /* Q44 */
-        if (excess > 0) {
-            int32_t need = qdiv(excess, PPAFTC_WIDEN_Z_CAP * mu, PPAFTC_WIDEN_Z_CAP_F, sat);
+        /* mu >= 0 and abs_e <= 2^31: the product is unsigned 32x32 (UMULL) */
+        int64_t excess = (int64_t)((uint64_t)(uint32_t)mu * abs_e) - PPAFTC_WIDEN_Z_CAP_Q44;
+        if (excess > 0) {                                           /* Q44 */
+            int32_t need = qdiv(excess, (int64_t)PPAFTC_WIDEN_Z_CAP * mu, PPAFTC_WIDEN_Z_CAP_F, sat);
             omega = need > omega ? need : omega;
         }
     }
@@ -266,7 +324,7 @@ static int32_t widening_q(int64_t mu, int64_t abs_e, int32_t omega_prev, int32_t
 #endif
 
 /* max(m, D1 mu^2 width_gain), Q20; width_gain = max(h / kappa_outer, 1 / outer_slope_max). */
-static int32_t width_q(int64_t D1, int64_t mu, int32_t *sat)
+static int32_t width_q(int32_t D1, int32_t mu, int32_t *sat)
 {
     int32_t mu2 = mul(mu, mu, 2 * PPAFTC_FRAC_MU - PPAFTC_FRAC_MU2, sat);
     int32_t d1mu2 = mul(D1, mu2, PPAFTC_FRAC_THETA, sat);
@@ -276,20 +334,21 @@ static int32_t width_q(int64_t D1, int64_t mu, int32_t *sat)
 
 /* Virtual control (31): alpha1 Q22; with derivative != 0 also d alpha1/d x1 Q16,
  * s Q16 and tanh(s / width) Q30.  inv_width = 1 / width, Q29. */
-static int32_t alpha1_q(int64_t e, int64_t mu, int64_t rate, int64_t D1, int64_t inv_width,
-                        int64_t dyd, int32_t *sat, int derivative,
+static int32_t alpha1_q(int32_t e, int32_t mu, int32_t rate, int32_t D1, int32_t inv_width,
+                        int32_t dyd, int32_t *sat, int derivative,
                         int32_t *dalpha, int32_t *s_out, int32_t *th_out)
 {
-    int64_t z = mu * e;
-    int64_t z1, z1sq, one_minus, g;
+    int64_t z = (int64_t)mu * e;
+    int32_t z1, z1sq, one_minus, g;
     int32_t chi, mz, s, th, t1, t2, t3, alpha, mc, lin;
     int32_t sech2;
     if (z > PPAFTC_Z_LIM || z < -PPAFTC_Z_LIM) {      /* barrier guard */
         z = z > 0 ? PPAFTC_Z_LIM : -PPAFTC_Z_LIM;
         e = qdiv(z, mu, PPAFTC_FRAC_Y + PPAFTC_FRAC_MU - 44, sat);
     }
-    z1 = rshift_round(z, 44 - PPAFTC_FRAC_Z1);
-    z1sq = rshift_round(z1 * z1, PPAFTC_FRAC_Z1);
+    /* |z| <= z_lim < 2^44 - 2^31 (asserted above): |z1| < 2^30 and z1sq < 2^30 */
+    z1 = (int32_t)rshift_round(z, 44 - PPAFTC_FRAC_Z1);
+    z1sq = (int32_t)rshift_round((int64_t)z1 * z1, PPAFTC_FRAC_Z1);
     one_minus = ONE_Q30 - z1sq;
     chi = qdiv(ONE_Q30, one_minus, PPAFTC_FRAC_MU, sat);
     mz = mul(mu, z1, PPAFTC_FRAC_Z1, sat);
@@ -302,14 +361,16 @@ static int32_t alpha1_q(int64_t e, int64_t mu, int64_t rate, int64_t D1, int64_t
     if (!derivative) {
         return alpha;
     }
-    sech2 = (int32_t)(ONE_Q30 - rshift_round((int64_t)th * th, PPAFTC_FRAC_Z1));
+    sech2 = ONE_Q30 - (int32_t)rshift_round((int64_t)th * th, PPAFTC_FRAC_Z1);
     mc = mul(mu, chi, 2 * PPAFTC_FRAC_MU - PPAFTC_FRAC_S, sat);
     g = mul(D1, sech2, PPAFTC_FRAC_Z1, sat);
     g = mul(g, mc, PPAFTC_FRAC_THETA, sat);
     g = mul(g, mc, PPAFTC_FRAC_S, sat);
-    g = mul(g, ONE_Q30 + z1sq, PPAFTC_FRAC_Z1, sat);
+    g = mul(g, ONE_Q30 + z1sq, PPAFTC_FRAC_Z1, sat);       /* < 2^31: z1sq < 2^30 - 2^18 */
     g = mul(g, inv_width, PPAFTC_FRAC_INVW, sat);
-    lin = mul(PPAFTC_C1, ONE_Q30 - 3 * z1sq, PPAFTC_C1_F + PPAFTC_FRAC_Z1 - PPAFTC_FRAC_S, sat);
+    /* 1 - 3 z1^2 in (-2, 1]: in int32 from 2^30 - 3 (2^30 - 2^18) > INT32_MIN */
+    lin = mul(PPAFTC_C1, (int32_t)((int64_t)ONE_Q30 - 3 * (int64_t)z1sq),
+              PPAFTC_C1_F + PPAFTC_FRAC_Z1 - PPAFTC_FRAC_S, sat);
     *dalpha = sat32(-(int64_t)lin - requant(rate, PPAFTC_FRAC_MU - PPAFTC_FRAC_S, sat) - g, sat);
     *s_out = s;
     *th_out = th;
@@ -348,14 +409,14 @@ void ppaftc_init(ppaftc_state_t *s)
 void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *out)
 {
     int32_t sat = 0;
-    const int64_t yd = in->yd, dyd = in->dyd, ddyd = in->ddyd;
-    const int64_t x1 = s->x1_hat, x2 = s->x2_hat, th1 = s->theta1_hat, th2 = s->theta2_hat;
-    const int64_t D1 = s->D1_hat, xi = s->xi_hat, Xi = s->Xi_hat;
+    const int32_t yd = in->yd, dyd = in->dyd, ddyd = in->ddyd;
+    const int32_t x1 = s->x1_hat, x2 = s->x2_hat, th1 = s->theta1_hat, th2 = s->theta2_hat;
+    const int32_t D1 = s->D1_hat, xi = s->xi_hat, Xi = s->Xi_hat;
     int32_t mu, rate, rate_scaled, e, e_law, inv_width, alpha, dalpha = 0, sv = 0, th = 0, D1_rate, delta1;
     int32_t phi_b, theta_phi, z2, tz2, dal2, beta, a, v, v_unlimited, v_motor, zb, saturated = 0;
     int32_t xi_rate, Xi_rate, innov, gain, leak1, leak2, th1_rate, th2_rate, x1_rate, x2_rate;
     int32_t omega = 0, prev_rate = s->prev_rate;
-    int64_t lim = PPAFTC_ADAPT_RATE_MAX;
+    int32_t lim = PPAFTC_ADAPT_RATE_MAX;
     int64_t xi_rate64;
     /* A quadrature counter reading y says the angle lies in [y, y + count): the law
      * uses the centre of that interval (PPAFTC_ENCODER_HALF_COUNT is 0 without encoder). */
@@ -373,7 +434,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
 #if PPAFTC_DRIVE_WIDENING
     if (s->omega > 0 || s->saturated) {
         int32_t decay_rate, closing;
-        omega = widening_q(mu, e < 0 ? -(int64_t)e : e, s->omega, s->saturated, &decay_rate,
+        omega = widening_q(mu, e < 0 ? 0u - (uint32_t)e : (uint32_t)e, s->omega, s->saturated, &decay_rate,
                            &closing, &sat);
         if (s->omega > 0) {     /* the previous sample's funnel, closing as it is now */
             prev_rate = min32(sat32((int64_t)prev_rate + mul(s->prev_mu, decay_rate, PPAFTC_FRAC_Y, &sat), &sat),
@@ -418,14 +479,14 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
         alpha_p = alpha1_q(e_p, s->prev_mu, prev_rate,
                                    s->prev_D1_hat, s->prev_inv_width, s->prev_dyd, &sat,
                                    0, 0, 0, 0);
-        delta1 = mul((int64_t)alpha - alpha_p, PPAFTC_FS, PPAFTC_FRAC_ALPHA + PPAFTC_FS_F - PPAFTC_FRAC_S, &sat);
+        delta1 = mul_wide((int64_t)alpha - alpha_p, PPAFTC_FS, PPAFTC_FRAC_ALPHA + PPAFTC_FS_F - PPAFTC_FRAC_S, &sat);
     }
 
     /* Step 2: z2, beta (50), the command (52). */
     phi_b = tanh_q30(mul(PPAFTC_FRICTION_SLOPE, x2, PPAFTC_FRICTION_SLOPE_F + PPAFTC_FRAC_X2 - PPAFTC_FRAC_TARG, 0));
     theta_phi = sat32((int64_t)mul(th1, x2, PPAFTC_FRAC_THETA, &sat)
                       + mul(th2, phi_b, PPAFTC_FRAC_THETA + PPAFTC_FRAC_Z1 - PPAFTC_FRAC_X2, &sat), &sat);
-    z2 = sat32(x2 - requant(alpha, PPAFTC_FRAC_ALPHA - PPAFTC_FRAC_X2, &sat), &sat);
+    z2 = sat32((int64_t)x2 - requant(alpha, PPAFTC_FRAC_ALPHA - PPAFTC_FRAC_X2, &sat), &sat);
     tz2 = tanh_q30(mul(PPAFTC_INV_M, z2, PPAFTC_INV_M_F + PPAFTC_FRAC_X2 - PPAFTC_FRAC_TARG, 0));
     dal2 = sat32((int64_t)requant(PPAFTC_HALF_L2SQ, PPAFTC_HALF_L2SQ_F - PPAFTC_FRAC_DAL2, &sat)
                  + mul(dalpha, dalpha, 2 * PPAFTC_FRAC_S - PPAFTC_FRAC_DAL2, &sat), &sat);
@@ -437,8 +498,8 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
                  + mul(tz2, Xi, PPAFTC_FRAC_Z1 + PPAFTC_FRAC_THETA - PPAFTC_FRAC_BETA, &sat)
                  + mul(z2, dal2, PPAFTC_FRAC_X2 + PPAFTC_FRAC_DAL2 - PPAFTC_FRAC_BETA, &sat), &sat);
     {
-        int64_t xb = mul(xi, beta, PPAFTC_FRAC_XI, &sat);
-        a = sat32(xb < 0 ? -xb : xb, &sat);
+        int32_t xb = mul(xi, beta, PPAFTC_FRAC_XI, &sat);
+        a = sat32(xb < 0 ? -(int64_t)xb : xb, &sat);
     }
     if (a == 0) {
         v = 0;
@@ -452,7 +513,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
 #if PPAFTC_DRIVE_LIMIT
     /* the H-bridge's limit, and its PWM step: the observer integrates what it applies */
     saturated = v > PPAFTC_OUTPUT_LIMIT || v < -PPAFTC_OUTPUT_LIMIT;
-    v = (int32_t)clamp64(v, -(int64_t)PPAFTC_OUTPUT_LIMIT, PPAFTC_OUTPUT_LIMIT);
+    v = clamp32(v, -PPAFTC_OUTPUT_LIMIT, PPAFTC_OUTPUT_LIMIT);
 #if PPAFTC_DRIVE_PWM
     v = requant(rshift_round((int64_t)v * PPAFTC_PWM_INV_LSB, PPAFTC_PWM_INV_LSB_F + PPAFTC_FRAC_BETA)
                 * PPAFTC_PWM_LSB, PPAFTC_PWM_LSB_F - PPAFTC_FRAC_BETA, &sat);
@@ -500,33 +561,33 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     gain = mul(PPAFTC_THETA_GAIN, innov, PPAFTC_THETA_GAIN_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_MU, &sat);
     leak1 = mul(PPAFTC_SIGMA0, th1, PPAFTC_SIGMA0_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat);
     leak2 = mul(PPAFTC_SIGMA0, th2, PPAFTC_SIGMA0_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat);
-    th1_rate = (int32_t)clamp64(sat32((int64_t)mul(gain, x2, PPAFTC_FRAC_X2, &sat) - leak1, &sat), -lim, lim);
-    th2_rate = (int32_t)clamp64(sat32((int64_t)mul(gain, phi_b, PPAFTC_FRAC_Z1, &sat) - leak2, &sat), -lim, lim);
-    D1_rate = (int32_t)clamp64(D1_rate, -lim, lim);
+    th1_rate = clamp32(sat32((int64_t)mul(gain, x2, PPAFTC_FRAC_X2, &sat) - leak1, &sat), -lim, lim);
+    th2_rate = clamp32(sat32((int64_t)mul(gain, phi_b, PPAFTC_FRAC_Z1, &sat) - leak2, &sat), -lim, lim);
+    D1_rate = clamp32(D1_rate, -lim, lim);
     xi_rate = (int32_t)clamp64(xi_rate64, -lim, lim);
-    Xi_rate = (int32_t)clamp64(Xi_rate, -lim, lim);
-    x1_rate = sat32(x2 + mul(PPAFTC_L1, innov, PPAFTC_L1_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_MU, &sat), &sat);
+    Xi_rate = clamp32(Xi_rate, -lim, lim);
+    x1_rate = sat32((int64_t)x2 + mul(PPAFTC_L1, innov, PPAFTC_L1_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_MU, &sat), &sat);
     x2_rate = sat32((int64_t)mul(PPAFTC_B_NOM, v_motor, PPAFTC_B_NOM_F, &sat)
                     + requant(theta_phi, PPAFTC_FRAC_X2 - PPAFTC_FRAC_BETA, &sat)
                     + mul(PPAFTC_L2, innov, PPAFTC_L2_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_BETA, &sat), &sat);
 
     /* Forward Euler and projection onto the bounds. */
     s->k = s->k < INT32_MAX ? s->k + 1 : s->k;
-    s->x1_hat = sat32(x1 + mul(PPAFTC_H, x1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_Y, &sat), &sat);
-    s->x2_hat = sat32(x2 + mul(PPAFTC_H, x2_rate, PPAFTC_H_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat), &sat);
-    s->theta1_hat = (int32_t)clamp64(sat32(th1 + mul(PPAFTC_H, th1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
-                                     -(int64_t)PPAFTC_THETA_BOUND, PPAFTC_THETA_BOUND);
-    s->theta2_hat = (int32_t)clamp64(sat32(th2 + mul(PPAFTC_H, th2_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
-                                     -(int64_t)PPAFTC_THETA_BOUND, PPAFTC_THETA_BOUND);
-    s->D1_hat = (int32_t)clamp64(sat32(D1 + mul(PPAFTC_H, D1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
+    s->x1_hat = sat32((int64_t)x1 + mul(PPAFTC_H, x1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_Y, &sat), &sat);
+    s->x2_hat = sat32((int64_t)x2 + mul(PPAFTC_H, x2_rate, PPAFTC_H_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat), &sat);
+    s->theta1_hat = clamp32(sat32((int64_t)th1 + mul(PPAFTC_H, th1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
+                                     -PPAFTC_THETA_BOUND, PPAFTC_THETA_BOUND);
+    s->theta2_hat = clamp32(sat32((int64_t)th2 + mul(PPAFTC_H, th2_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
+                                     -PPAFTC_THETA_BOUND, PPAFTC_THETA_BOUND);
+    s->D1_hat = clamp32(sat32((int64_t)D1 + mul(PPAFTC_H, D1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
                                  0, PPAFTC_D1_MAX);
-    s->xi_hat = (int32_t)clamp64(sat32(xi + mul(PPAFTC_H, xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_XI, &sat), &sat),
+    s->xi_hat = clamp32(sat32((int64_t)xi + mul(PPAFTC_H, xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_XI, &sat), &sat),
                                  PPAFTC_XI_MIN, PPAFTC_XI_MAX);
-    s->Xi_hat = (int32_t)clamp64(sat32(Xi + mul(PPAFTC_H, Xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
+    s->Xi_hat = clamp32(sat32((int64_t)Xi + mul(PPAFTC_H, Xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
                                  0, PPAFTC_XI_BOUND);
-    s->prev_D1_hat = (int32_t)D1;
-    s->prev_yd = (int32_t)yd;
-    s->prev_dyd = (int32_t)dyd;
+    s->prev_D1_hat = D1;
+    s->prev_yd = yd;
+    s->prev_dyd = dyd;
     s->prev_mu = mu;
     s->prev_rate = rate_scaled;
     s->prev_inv_width = inv_width;
