@@ -82,7 +82,7 @@ def callgrind_instructions(work: Path, rows) -> float | None:
     (work / "driver.c").write_text(DRIVER)
     exe = work / "driver"
     subprocess.run([host_compiler(), *CFLAGS, "-o", str(exe), str(work / "driver.c"),
-                    str(work / "ppaftc_kernel.c")], check=True)
+                    str(work / "ppaftc_kernel.c"), str(work / "ppaftc_coefficients.c")], check=True)
     out = work / "callgrind.out"
     subprocess.run(["valgrind", "--tool=callgrind", "--toggle-collect=ppaftc_step",
                     f"--callgrind-out-file={out}", str(exe), str(work / "inputs.bin")],
@@ -96,14 +96,19 @@ def arm_sizes(work: Path) -> dict | None:
     cc, size = shutil.which("arm-none-eabi-gcc"), shutil.which("arm-none-eabi-size")
     if cc is None or size is None:
         return None
-    obj = work / "ppaftc_kernel.o"
-    res = subprocess.run([cc, *ARM_FLAGS, "-c", "-o", str(obj), str(work / "ppaftc_kernel.c")],
-                         capture_output=True, text=True, check=True)
-    sections = subprocess.run([size, "-A", str(obj)], capture_output=True, text=True,
-                              check=True).stdout
-    found = dict(re.findall(r"^(\.text|\.rodata)\s+(\d+)", sections, re.M))
-    return {"text": int(found.get(".text", 0)), "rodata": int(found.get(".rodata", 0)),
-            "warnings": res.stderr.strip()}
+    found = {".text": 0, ".rodata": 0}
+    warnings = []
+    for name in ("ppaftc_kernel", "ppaftc_coefficients"):     # the kernel and its tables
+        obj = work / f"{name}.o"
+        res = subprocess.run([cc, *ARM_FLAGS, "-c", "-o", str(obj), str(work / f"{name}.c")],
+                             capture_output=True, text=True, check=True)
+        warnings.append(res.stderr.strip())
+        sections = subprocess.run([size, "-A", str(obj)], capture_output=True, text=True,
+                                  check=True).stdout
+        for section, n in re.findall(r"^(\.text|\.rodata)\s+(\d+)", sections, re.M):
+            found[section] += int(n)
+    return {"text": found[".text"], "rodata": found[".rodata"],
+            "warnings": "\n".join(w for w in warnings if w)}
 
 
 def python_step_us(cfg, rows) -> tuple[float, float]:

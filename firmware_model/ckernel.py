@@ -32,7 +32,7 @@ from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.errors import ParameterError
 
 from .coefficients import F, to_q
-from .export import kernel_source, write_controller_files
+from .export import TABLES_SOURCE_NAME, kernel_source, write_controller_files
 from .layout import DIAGNOSTIC_FIELDS, INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS, names
 from .qmath import INT32_MAX
 
@@ -75,8 +75,8 @@ def build_shared(cfg: ControllerConfig, workdir: Path) -> Path:
     write_controller_files(workdir, cfg)
     (workdir / HOST_SOURCE_NAME).write_text(kernel_source(HOST_SOURCE_NAME), encoding="utf-8")
     lib = workdir / "libppaftc.so"
-    done = subprocess.run([cc, *HOST_FLAGS, "-o", str(lib), str(workdir / HOST_SOURCE_NAME)],
-                          capture_output=True, text=True)
+    done = subprocess.run([cc, *HOST_FLAGS, "-o", str(lib), str(workdir / HOST_SOURCE_NAME),
+                           str(workdir / TABLES_SOURCE_NAME)], capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"compiling the kernel failed:\n{done.stderr}")
     return lib

@@ -11,14 +11,17 @@ fraction bits from the header, so every shift in the step is exact.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from dataclasses import dataclass, field
 
 from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.errors import ParameterError
 
-from .layout import DELAY_SLOTS
-from .qmath import INT32_MAX, tanh_table
+from .layout import DELAY_SLOTS, INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS, names
+from .qmath import (INT32_MAX, RECIP_ITERATIONS, RECIP_TABLE, RECIP_TABLE_BITS, RSQRT_ITERATIONS,
+                    RSQRT_TABLE, RSQRT_TABLE_SHIFT, TANH_STEP_BITS, tanh_table)
 
 # name -> (fraction bits, what it is).  Word length is 32 for every signal.
 SIGNAL_FORMATS: dict[str, tuple[int, str]] = {
@@ -39,6 +42,9 @@ SIGNAL_FORMATS: dict[str, tuple[int, str]] = {
 }
 F = {name: frac for name, (frac, _) in SIGNAL_FORMATS.items()}
 MAX_COEF_FRAC = 50
+# A PWM step of at least limit / 2^24: the kernel's count of steps (<= 2^24 + 1) times
+# the step (< 2^30) then stays far inside int64.
+PWM_STEPS_MAX = 1 << 24
 
 
 def q_label(frac: int, word: int = 32) -> str:
@@ -118,6 +124,10 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     if cfg.pwm_lsb > 0.0 and cfg.output_limit is None:
         raise ParameterError("controller.pwm_lsb needs controller.output_limit (the PWM spans "
                              "-limit..+limit)")
+    if cfg.pwm_lsb > 0.0 and cfg.output_limit / cfg.pwm_lsb > PWM_STEPS_MAX:
+        raise ParameterError(f"controller.pwm_lsb = {cfg.pwm_lsb:g} is finer than output_limit / "
+                             f"2^{PWM_STEPS_MAX.bit_length() - 1} (the kernel counts PWM steps "
+                             "in 25 bits)")
     fc = cfg.funnel
     h = cfg.period_s
     fs = cfg.fs_hz
@@ -255,3 +265,21 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     return FixedCoefficients(coefs=tuple(coefs), tanh=tanh_table(), funnel_form=fc.form,
                              funnel_p=int(fc.p),
                              flags=tuple((name, int(value), doc) for name, value, doc in flags))
+
+
+def config_id(coef: FixedCoefficients) -> int:
+    """The configuration ID of a kernel build: 31 bits of a SHA-256 over every integer the
+    generated files hold (constants with their formats, drive switches, tables and their
+    parameters, signal formats, struct layout).  The header defines it, the JSON names it
+    and ppaftc_init writes it into the state, so the golden vectors carry it."""
+    canonical = json.dumps({
+        "coefs": [(c.name, c.q, c.frac, c.wide) for c in coef.coefs],
+        "flags": [(name, value) for name, value, _ in coef.flags],
+        "funnel": (coef.funnel_form, coef.funnel_p),
+        "tanh": (TANH_STEP_BITS, list(coef.tanh)),
+        "recip": (RECIP_TABLE_BITS, RECIP_ITERATIONS, list(RECIP_TABLE)),
+        "rsqrt": (RSQRT_TABLE_SHIFT, RSQRT_ITERATIONS, list(RSQRT_TABLE)),
+        "formats": sorted(F.items()),
+        "layout": [names(INPUT_FIELDS), names(OUTPUT_FIELDS), names(STATE_FIELDS)],
+    }, separators=(",", ":"))
+    return int.from_bytes(hashlib.sha256(canonical.encode()).digest()[:4], "big") & INT32_MAX

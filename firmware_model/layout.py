@@ -45,6 +45,9 @@ STATE_FIELDS: tuple[Field, ...] = (
     Field("v_line1", "beta", "command in flight"),
     Field("v_line2", "beta", "command in flight"),
     Field("v_line3", "beta", "command in flight, newest with a delay of 4"),
+    # set by ppaftc_init from the generated header: the golden vectors carry it in every
+    # row, so a replay of vectors made for other constants fails at its first row
+    Field("config_id", None, "configuration ID of the constants (PPAFTC_CONFIG_ID)"),
 )
 DELAY_SLOTS = 4
 

@@ -61,7 +61,7 @@ def test_export_writes_the_documented_files(tmp_path, capsys):
     for run in ("run1", "run2"):
         files = {p.name for p in (out / run).iterdir()}
         assert {"ppaftc_coefficients.h", "ppaftc_coefficients.json", "ppaftc_kernel.h",
-                "ppaftc_kernel.c", "golden_vectors.csv"} <= files
+                "ppaftc_kernel.c", "ppaftc_coefficients.c", "golden_vectors.csv"} <= files
     cfg = load_case(1).runs[0].controller(1000.0)
     coef = derive_coefficients(cfg)
     data = json.loads((out / "run1" / "ppaftc_coefficients.json").read_text())
@@ -94,7 +94,8 @@ def test_golden_vectors_replay_on_the_exported_files(tmp_path, capsys):
         run_dir = out / f"run{i}"
         lib = run_dir / "lib.so"
         subprocess.run([host_compiler(), *CFLAGS, "-pedantic", "-fPIC", "-shared", "-o",
-                        str(lib), str(run_dir / "ppaftc_kernel.c")], check=True)
+                        str(lib), str(run_dir / "ppaftc_kernel.c"),
+                        str(run_dir / "ppaftc_coefficients.c")], check=True)
         kernel = Kernel(lib)
         st = kernel.init()
         rows = read_golden(run_dir / "golden_vectors.csv")
@@ -200,7 +201,8 @@ def test_drive_golden_vectors_replay_on_the_exported_files(tmp_path, capsys):
     run_dir = out / "run1"
     lib = run_dir / "lib.so"
     subprocess.run([host_compiler(), *CFLAGS, "-pedantic", "-fPIC", "-shared", "-o",
-                    str(lib), str(run_dir / "ppaftc_kernel.c")], check=True)
+                    str(lib), str(run_dir / "ppaftc_kernel.c"),
+                        str(run_dir / "ppaftc_coefficients.c")], check=True)
     kernel = Kernel(lib)
     st = kernel.init()
     rows = read_golden(run_dir / "golden_vectors.csv")

@@ -22,10 +22,10 @@ _P32 = ctypes.POINTER(ctypes.c_int32)
 asr = _K.primitive("asr", _i64, _i64, _int)
 rshift_round = _K.primitive("rshift_round", _i64, _i64, _int)
 rsqrt_q30 = _K.primitive("rsqrt_q30", _i64, _i64)
-_tanh = _K.primitive("tanh_q30", _i32, _i64)
-hypot_ratio_q30 = _K.primitive("hypot_ratio_q30", _i32, _i64, _i64)
+_tanh = _K.primitive("tanh_q30", _i32, _i32)
+hypot_ratio_q30 = _K.primitive("hypot_ratio_q30", _i32, _i32, _i32)
 _sat32 = _K.primitive("sat32", _i32, _i64, _P32)
-_mul = _K.primitive("mul", _i32, _i64, _i64, _int, _P32)
+_mul = _K.primitive("mul", _i32, _i32, _i32, _int, _P32)
 _requant = _K.primitive("requant", _i32, _i64, _int, _P32)
 _qdiv = _K.primitive("qdiv", _i32, _i64, _i64, _int, _P32)
 
@@ -78,6 +78,15 @@ def apy_int(a) -> int:
 def test_rshift_round_is_round_half_up(x, n):
     oracle = apy_value(x, n).cast(int_bits=64, frac_bits=0, quantization=RND)
     assert rshift_round(x, n) == apy_int(oracle)
+
+
+@given(st.integers(min_value=-(1 << 63), max_value=(1 << 63) - 1), st.integers(0, 62))
+def test_rshift_round_left_is_exact_or_saturates_at_two_to_the_62(x, n):
+    """A shift count <= 0 multiplies by 2**-n: exact where the product lies within
+    +-2**62, +-2**62 beyond (no overflow, and an int32 can still be added to it)."""
+    exact = x * 2 ** n
+    limit = 1 << 62
+    assert rshift_round(x, -n) == max(-limit, min(limit, exact))
 
 
 @given(int62s, st.integers(min_value=1, max_value=40))

@@ -17,12 +17,13 @@ void ppaftc_step_many(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output
     }
 }
 
+/* The primitives with a run-time shift (the step's shifts are constants, checked at build). */
 int64_t ppaftc_test_asr(int64_t x, int n) { return asr64(x, n); }
-int64_t ppaftc_test_rshift_round(int64_t x, int n) { return rshift_round(x, n); }
+int64_t ppaftc_test_rshift_round(int64_t x, int n) { return rshift_round_n(x, n); }
 int32_t ppaftc_test_sat32(int64_t x, int32_t *sat) { return sat32(x, sat); }
-int32_t ppaftc_test_mul(int64_t a, int64_t b, int shift, int32_t *sat) { return mul(a, b, shift, sat); }
-int32_t ppaftc_test_requant(int64_t x, int shift, int32_t *sat) { return requant(x, shift, sat); }
+int32_t ppaftc_test_mul(int32_t a, int32_t b, int shift, int32_t *sat) { return mul_n(a, b, shift, sat); }
+int32_t ppaftc_test_requant(int64_t x, int shift, int32_t *sat) { return requant_n(x, shift, sat); }
 int32_t ppaftc_test_qdiv(int64_t num, int64_t den, int shift, int32_t *sat) { return qdiv(num, den, shift, sat); }
-int64_t ppaftc_test_rsqrt_q30(int64_t u) { return rsqrt_q30(u); }
-int32_t ppaftc_test_tanh_q30(int64_t x) { return tanh_q30(x); }
-int32_t ppaftc_test_hypot_ratio_q30(int64_t x, int64_t c) { return hypot_ratio_q30(x, c); }
+int64_t ppaftc_test_rsqrt_q30(int64_t u) { return rsqrt_q30((uint32_t)u); }          /* u in [2^30, 2^32) */
+int32_t ppaftc_test_tanh_q30(int32_t x) { return tanh_q30(x); }
+int32_t ppaftc_test_hypot_ratio_q30(int32_t x, int32_t c) { return hypot_ratio_q30(x, c); }  /* c >= 0 */

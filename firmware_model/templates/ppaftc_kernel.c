@@ -4,7 +4,8 @@
  * Python side (firmware_model/ckernel.py) compiles and drives this same file.
  * C99, int32_t / int64_t only: no float, no libm, no division instruction.
  * The signal formats PPAFTC_FRAC_* (fraction bits) come from ppaftc_kernel.h,
- * the constants and their formats from ppaftc_coefficients.h, both generated.
+ * the constants and their formats from ppaftc_coefficients.h, both generated; the
+ * tables are defined in ppaftc_coefficients.c (generated), which the image links too.
  */
 #include <stdint.h>
 
@@ -16,6 +17,10 @@
 /* Bounds the kernel relies on (a negative array size stops the build otherwise). */
 #define PPAFTC_STATIC_ASSERT(cond, name) typedef char ppaftc_assert_##name[(cond) ? 1 : -1]
 /* |z1| <= z_lim / 2^14 < 2^30 - 2^17, so z1^2 / 2^30 < 2^30 - 2^18 and 1 + z1^2 fits Q1.30 */
+PPAFTC_STATIC_ASSERT(PPAFTC_RECIP_TABLE_BITS > 0 && PPAFTC_RECIP_TABLE_BITS < 30, recip_index);
+PPAFTC_STATIC_ASSERT(PPAFTC_RSQRT_TABLE_SHIFT == 26, rsqrt_index);       /* 48 entries, u >> 26 */
+PPAFTC_STATIC_ASSERT(PPAFTC_FRAC_TARG > PPAFTC_TANH_STEP_BITS
+                     && PPAFTC_FRAC_TARG - PPAFTC_TANH_STEP_BITS < 31, tanh_index);
 PPAFTC_STATIC_ASSERT(PPAFTC_Z_LIM > 0 && PPAFTC_Z_LIM < ((int64_t)1 << 44) - ((int64_t)1 << 31),
                      z_lim_below_one);
 
@@ -27,20 +32,22 @@ static int64_t asr64(int64_t x, int n)
     return x >= 0 ? (x >> n) : ~((~x) >> n);
 }
 
-/* x / 2^n rounded half up, for |x| < 2^62 and 0 < n < 63; for n <= 0 the product
- * x * 2^-n, saturated to the int64 range (every caller then saturates to int32). */
-static int64_t rshift_round(int64_t x, int n)
+/* x / 2^n rounded half up, for |x| <= 2^62 and 0 < n <= 62; for -62 <= n <= 0 the
+ * product x * 2^-n, saturated to +-2^62 (every caller saturates it further, to int32 or
+ * to a rate limit, and an int32 can still be added to it without overflow). */
+#define RSHIFT_SAT ((int64_t)1 << 62)
+static int64_t rshift_round_n(int64_t x, int n)
 {
     int64_t limit;
     if (n > 0) {
         return asr64(x + ((int64_t)1 << (n - 1)), n);
     }
-    limit = INT64_MAX >> (-n);
+    limit = RSHIFT_SAT >> (-n);
     if (x > limit) {
-        return INT64_MAX;
+        return RSHIFT_SAT;
     }
     if (x < -limit) {
-        return -INT64_MAX;
+        return -RSHIFT_SAT;
     }
     return x * ((int64_t)1 << (-n));
 }
@@ -75,23 +82,34 @@ static int32_t sat32(int64_t x, int32_t *sat)
 #endif
 
 /* a b / 2^shift, rounded half up and saturated: a 32x32 -> 64 product (SMULL, SMLAL). */
-static inline int32_t mul(int32_t a, int32_t b, int shift, int32_t *sat)
+static inline int32_t mul_n(int32_t a, int32_t b, int shift, int32_t *sat)
 {
     PPAFTC_OPAQUE(a);
     PPAFTC_OPAQUE(b);
-    return sat32(rshift_round((int64_t)a * b, shift), sat);
+    return sat32(rshift_round_n((int64_t)a * b, shift), sat);
 }
 
 /* The same for a 33-bit a (a difference of two int32), |a| < 2^32. */
-static int32_t mul_wide(int64_t a, int32_t b, int shift, int32_t *sat)
+static int32_t mul_wide_n(int64_t a, int32_t b, int shift, int32_t *sat)
 {
-    return sat32(rshift_round(a * b, shift), sat);
+    return sat32(rshift_round_n(a * b, shift), sat);
 }
 
-static int32_t requant(int64_t x, int shift, int32_t *sat)
+static int32_t requant_n(int64_t x, int shift, int32_t *sat)
 {
-    return sat32(rshift_round(x, shift), sat);
+    return sat32(rshift_round_n(x, shift), sat);
 }
+
+/* Every shift count of the step is an integer constant expression of the generated
+ * formats.  PPAFTC_SHIFT(n) is n, and stops the build (an array of negative size)
+ * unless -62 <= n <= 62, where rshift_round is defined: the shifts are checked against
+ * the formats of each configuration when it is compiled. */
+#define PPAFTC_SHIFT(n) \
+    ((int)(0u * sizeof(struct { char in_range[((n) >= -62 && (n) <= 62) ? 1 : -1]; })) + (n))
+#define rshift_round(x, n) rshift_round_n((x), PPAFTC_SHIFT(n))
+#define mul(a, b, n, sat) mul_n((a), (b), PPAFTC_SHIFT(n), (sat))
+#define mul_wide(a, b, n, sat) mul_wide_n((a), (b), PPAFTC_SHIFT(n), (sat))
+#define requant(x, n, sat) requant_n((x), PPAFTC_SHIFT(n), (sat))
 
 static int64_t clamp64(int64_t x, int64_t lo, int64_t hi)
 {
@@ -194,7 +212,7 @@ static int32_t qdiv(int64_t num, int64_t den, int shift, int32_t *sat)
 /* tanh of a Q24 argument, Q30 result: table + linear interpolation. */
 static int32_t tanh_q30(int32_t x)
 {
-    const int shift = PPAFTC_FRAC_TARG - PPAFTC_TANH_STEP_BITS;
+    const int shift = PPAFTC_FRAC_TARG - PPAFTC_TANH_STEP_BITS;  /* 17 */
     uint32_t ax = x < 0 ? 0u - (uint32_t)x : (uint32_t)x;
     uint32_t idx = ax >> shift;
     int32_t r;
@@ -203,7 +221,8 @@ static int32_t tanh_q30(int32_t x)
     } else {
         int32_t frac = (int32_t)(ax & (((uint32_t)1 << shift) - 1u));
         int32_t lo = ppaftc_tanh_table[idx];
-        r = lo + (int32_t)rshift_round((int64_t)(ppaftc_tanh_table[idx + 1u] - lo) * frac, shift);
+        r = lo + (int32_t)rshift_round((int64_t)(ppaftc_tanh_table[idx + 1u] - lo) * frac,
+                                       PPAFTC_FRAC_TARG - PPAFTC_TANH_STEP_BITS);
     }
     return x < 0 ? -r : r;
 }
@@ -404,6 +423,7 @@ void ppaftc_init(ppaftc_state_t *s)
     s->v_line1 = 0;
     s->v_line2 = 0;
     s->v_line3 = 0;
+    s->config_id = PPAFTC_CONFIG_ID;
 }
 
 void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *out)
