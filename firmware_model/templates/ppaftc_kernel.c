@@ -7,6 +7,7 @@
  * the constants and their formats from ppaftc_coefficients.h, both generated; the
  * tables are defined in ppaftc_coefficients.c (generated), which the image links too.
  */
+#include <stddef.h>
 #include <stdint.h>
 
 #include "ppaftc_kernel.h"
@@ -55,7 +56,7 @@ static int64_t rshift_round_n(int64_t x, int n)
 /* Count one saturation event (sat == 0: a documented, uncounted clamp). */
 static void count_event(int32_t *sat)
 {
-    if (sat != 0 && *sat < INT32_MAX) {
+    if (sat != NULL && *sat < INT32_MAX) {
         (*sat)++;
     }
 }
@@ -105,7 +106,7 @@ static int32_t requant_n(int64_t x, int shift, int32_t *sat)
  * unless -62 <= n <= 62, where rshift_round is defined: the shifts are checked against
  * the formats of each configuration when it is compiled. */
 #define PPAFTC_SHIFT(n) \
-    ((int)(0u * sizeof(struct { char in_range[((n) >= -62 && (n) <= 62) ? 1 : -1]; })) + (n))
+    ((n) + (0 * (int)sizeof(struct { char in_range[(((n) >= -62) && ((n) <= 62)) ? 1 : -1]; })))
 #define rshift_round(x, n) rshift_round_n((x), PPAFTC_SHIFT(n))
 #define mul(a, b, n, sat) mul_n((a), (b), PPAFTC_SHIFT(n), (sat))
 #define mul_wide(a, b, n, sat) mul_wide_n((a), (b), PPAFTC_SHIFT(n), (sat))
@@ -128,14 +129,15 @@ static int bitlen64(uint64_t x)
 #if defined(__GNUC__) || defined(__clang__)
     return 64 - __builtin_clzll(x);
 #else
+    uint64_t v = x;
     int n = 0;
-    if ((x >> 32) != 0u) { x >>= 32; n += 32; }
-    if ((x >> 16) != 0u) { x >>= 16; n += 16; }
-    if ((x >> 8) != 0u) { x >>= 8; n += 8; }
-    if ((x >> 4) != 0u) { x >>= 4; n += 4; }
-    if ((x >> 2) != 0u) { x >>= 2; n += 2; }
-    if ((x >> 1) != 0u) { x >>= 1; n += 1; }
-    return n + (int)x;
+    if ((v >> 32) != 0u) { v >>= 32; n += 32; }
+    if ((v >> 16) != 0u) { v >>= 16; n += 16; }
+    if ((v >> 8) != 0u) { v >>= 8; n += 8; }
+    if ((v >> 4) != 0u) { v >>= 4; n += 4; }
+    if ((v >> 2) != 0u) { v >>= 2; n += 2; }
+    if ((v >> 1) != 0u) { v >>= 1; n += 1; }
+    return n + (int)v;
 #endif
 }
 
@@ -353,10 +355,11 @@ static int32_t width_q(int32_t D1, int32_t mu, int32_t *sat)
 
 /* Virtual control (31): alpha1 Q22; with derivative != 0 also d alpha1/d x1 Q16,
  * s Q16 and tanh(s / width) Q30.  inv_width = 1 / width, Q29. */
-static int32_t alpha1_q(int32_t e, int32_t mu, int32_t rate, int32_t D1, int32_t inv_width,
+static int32_t alpha1_q(int32_t e_in, int32_t mu, int32_t rate, int32_t D1, int32_t inv_width,
                         int32_t dyd, int32_t *sat, int derivative,
                         int32_t *dalpha, int32_t *s_out, int32_t *th_out)
 {
+    int32_t e = e_in;
     int64_t z = (int64_t)mu * e;
     int32_t z1, z1sq, one_minus, g;
     int32_t chi, mz, s, th, t1, t2, t3, alpha, mc, lin;
