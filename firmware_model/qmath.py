@@ -2,9 +2,9 @@
 
 The primitives themselves live once, in ``templates/ppaftc_kernel.c``:
 
-* storage is int32, products and sums are formed in int64;
+* storage and product operands are int32 (32x32->64), sums are formed in int64;
 * ``rshift_round`` rounds half up (towards +inf): ``floor((x + 2**(n-1)) / 2**n)``;
-  a negative shift is an exact multiplication by 2**-n;
+  a shift n <= 0 multiplies by 2**-n, saturated at +-2**62;
 * ``sat32`` saturates to [INT32_MIN, INT32_MAX], never wraps, and counts each event;
 * ``qdiv`` divides by a normalised Newton reciprocal (no division instruction);
 * ``rsqrt_q30`` is 1/sqrt by a table start and Newton iterations;

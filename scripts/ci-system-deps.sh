@@ -9,6 +9,10 @@ packages+=(gcc-arm-none-eabi)       # the Cortex-M4 build test of the exported C
 packages+=(binutils-arm-none-eabi)  # arm-none-eabi-nm/size for that test and the benchmark
 packages+=(libnewlib-arm-none-eabi) # nano.specs and memcpy for the bare-metal QEMU harness image
 packages+=(qemu-system-arm)         # runs the kernel on emulated Cortex-M4/M3 boards (mps2-an386/an385)
+packages+=(clang)                   # tests/test_fixed_lint.py (-Weverything) and the UBSan test, which
+                                    # reports an overflow that gcc's sanitizer misses
+packages+=(libclang-rt-14-dev)      # clang's UBSan runtime (only recommended by clang-14 on Debian 12)
+packages+=(cppcheck)                # tests/test_fixed_lint.py: the MISRA C:2012 addon
 packages+=(iproute2)   # hil: `ip` sets up loopback multicast in a private netns (udp_multicast test)
 # scripts/test-vcan.sh: a virtme-ng guest with vcan0 where this kernel has no CAN
 packages+=(linux-image-amd64)   # the guest kernel, with the vcan and can-raw modules

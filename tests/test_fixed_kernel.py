@@ -241,3 +241,26 @@ def test_kernel_builds_for_cortex_m4_without_float_helpers(tmp_path, extra):
     symbols = subprocess.run([nm, str(obj)], capture_output=True, text=True, check=True).stdout
     assert "ppaftc_step" in symbols
     assert not [s for s in symbols.split() if s.startswith(("__aeabi_f", "__aeabi_d"))]
+
+
+@needs_cc
+def test_the_configuration_id_ties_header_json_state_and_golden_vectors(tmp_path, capsys):
+    """PPAFTC_CONFIG_ID of the header = config_id of the JSON = the state field that
+    ppaftc_init sets = the golden column; another configuration has another ID, so its
+    kernel fails the first golden row on that field."""
+    import re
+    out = tmp_path / "fw"
+    assert main(["export", "--out", str(out), "--case", "1", "--golden-duration", "0.01",
+                 "--no-progress"]) == 0
+    run_dir = out / "run1"
+    header = (run_dir / "ppaftc_coefficients.h").read_text()
+    ident = int(re.search(r"#define PPAFTC_CONFIG_ID \(\(int32_t\)(\d+)\)", header).group(1))
+    assert json.loads((run_dir / "ppaftc_coefficients.json").read_text())["config_id"] == ident
+    rows = read_golden(run_dir / "golden_vectors.csv")
+    assert {row["config_id"] for row in rows} == {ident}
+    spec = load_case(1).runs[0]
+    assert kernel_for(spec.controller(1000.0)).init().config_id == ident
+    other = kernel_for(spec.controller(1000.0, c2=11.0))
+    assert other.init().config_id != ident
+    _, st = other.step(other.init(), (rows[0]["y"], rows[0]["yd"], rows[0]["dyd"], rows[0]["ddyd"]))
+    assert st.config_id != rows[0]["config_id"]
