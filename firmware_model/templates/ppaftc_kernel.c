@@ -87,17 +87,6 @@ static inline int32_t mul_n(int32_t a, int32_t b, int shift, int32_t *sat)
 {
     PPAFTC_OPAQUE(a);
     PPAFTC_OPAQUE(b);
-    if (shift > 0 && shift < 32) {
-        /* the same result, tested on the high word before the shift: t / 2^shift fits
-         * int32 iff hi = floor(t / 2^32) lies in [-2^(shift-1), 2^(shift-1)) */
-        int64_t t = (int64_t)a * b + ((int64_t)1 << (shift - 1));
-        uint32_t hi = (uint32_t)((uint64_t)t >> 32);
-        if (((hi + ((uint32_t)1 << (shift - 1))) >> shift) != 0u) {
-            count_event(sat);
-            return t < 0 ? INT32_MIN : INT32_MAX;
-        }
-        return (int32_t)asr64(t, shift);
-    }
     return sat32(rshift_round_n((int64_t)a * b, shift), sat);
 }
 
