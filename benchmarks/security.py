@@ -11,10 +11,16 @@ model"):
   bit-identical to ``ppaftc simulate``;
 * replay: a recorded session (``hil run`` log) replayed with python-can's
   ``can.player`` onto the hub of a live ``hil run``: frames accepted, exit code;
-* flood: foreign frames at a given rate during a lockstep ``hil run`` of case
-  1: inside the funnel, exit code, log size against its cap;
+* flood: foreign frames at a given rate (``--flood-rate``, 20,000/s) during a
+  lockstep ``hil run`` of case 1, written straight to the hub's socket in
+  batches by ``--flood-senders`` raw clients: the rate offered, the frames the
+  recorder saw, exit code, max mu|e|, whether the run's metrics equal those
+  of an unattacked run, each process's CPU, log size against its cap;
 * SIGTERM to ``hil run`` at plant time 2 s: exit code, log read to the end,
-  ``"interrupted"`` in the results.
+  ``"interrupted"`` in the results;
+* relay (``--only relay``): the frames/s each hub (``hil.hub`` and
+  python-can-remote's own server) relays to a reader without filters while a
+  raw client offers ``--flood-rate``, and the hub's CPU.
 
 A benchmark, not a test: the rates depend on the machine and its load.
 """
@@ -25,6 +31,8 @@ import json
 import os
 import select
 import signal
+import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -39,7 +47,7 @@ from hil import protocol as P
 from hil.bus import bus_errors, close_bus, hub_channel, start_hub, stop_process
 from hil.e2e import e2e_crc
 from hil.nodes import load_emulator_result
-from hil.secoc import Authenticator, SessionKey, write_key_file
+from hil.secoc import Authenticator, SessionKey, now_us, write_key_file
 from ppaftc_discrete.scenario import load_case
 from ppaftc_discrete.simulate import simulate
 
@@ -115,6 +123,66 @@ def _send_all(channel: str, frames, rate_hz: float | None, stop: threading.Event
     seconds = time.monotonic() - t0
     return {"sent": sent, "seconds": round(seconds, 2), "rate_per_s": round(sent / seconds),
             "ended": ended}
+
+
+IS_FD = 0x08          # python-can-remote's binary flag of a CAN FD frame
+
+
+def raw_frames(ids, data: bytes = bytes(8), fd: bool = False) -> bytes:
+    """Frames of ``ids`` as a client's WebSocket messages in python-can-remote's
+    binary protocol (a zero mask key: the payload goes as it is), ready to write;
+    ``data``: one payload for all, or a callable giving each frame's."""
+    out = bytearray()
+    for frame_id in ids:
+        payload = data() if callable(data) else data
+        body = (bytes((1,)) + struct.pack(">dIBB", 0.0, frame_id, len(payload),
+                                          IS_FD if fd else 0) + payload)
+        out += bytes((0x82, 0x80 | len(body))) + bytes(4) + body
+    return bytes(out)
+
+
+FORGED_IDS = (P.SENSOR_ID, P.EMU_STATUS_ID, P.COMMAND_ID, P.CTRL_STATUS_ID)
+
+
+def forged_batch(n: int, rng: np.random.Generator) -> bytes:
+    """``n`` secured frames of the nodes' own IDs with random payloads and MACs and a
+    freshness 0.2 s ahead of now: inside every receiver's window and newer than any
+    genuine frame, so each one costs its receiver a full MAC check."""
+    wire = (now_us() + 200_000) % (1 << 24)
+    return raw_frames((FORGED_IDS[i % len(FORGED_IDS)] for i in range(n)),
+                      lambda: (rng.integers(0, 256, 8, dtype=np.uint8).tobytes()
+                               + wire.to_bytes(3, "little")
+                               + rng.integers(0, 256, 4, dtype=np.uint8).tobytes() + b"\x01"),
+                      fd=True)
+
+
+def _flood_raw(channel: str, rate_hz: float, stop: threading.Event, ids=range(0x20),
+               batch_s: float = 0.005, forged: bool = False) -> dict:
+    """Foreign frames (``forged``: forged frames of the nodes' own IDs, made anew for
+    each batch) at ``rate_hz``, written straight to the hub's socket in batches of
+    ``batch_s`` (python-can's RemoteBus.send masks byte by byte in Python and tops
+    out at a few thousand frames/s).  A hub that does not keep up slows the writes
+    (TCP flow control): the rate reported is what the hub took."""
+    bus = can.Bus(interface="remote", channel=channel)     # the handshake
+    sock, ids = bus.socket, list(ids)
+    per_batch = max(1, round(rate_hz * batch_s))
+    rng = np.random.default_rng(11)
+    batch = raw_frames(ids[i % len(ids)] for i in range(per_batch))
+    sent, t0, ended = 0, time.monotonic(), "done"
+    try:
+        while not stop.is_set():
+            sock.sendall(forged_batch(per_batch, rng) if forged else batch)
+            sent += per_batch
+            ahead = t0 + sent / rate_hz - time.monotonic()
+            if ahead > 0:
+                time.sleep(ahead)
+    except OSError as exc:          # the hub went away at the end of the run
+        ended = type(exc).__name__
+    finally:
+        close_bus(bus)
+    seconds = time.monotonic() - t0
+    return {"sent": sent, "seconds": round(seconds, 2), "rate_per_s": round(sent / seconds),
+            "asked_per_s": rate_hz, "ended": ended}
 
 
 def forgery(duration_s: float, count: int, rate_hz: float | None) -> dict:
@@ -208,26 +276,203 @@ def replay(duration_s: float) -> dict:
                 report.get("max_funnel_ratio") == clean["max_funnel_ratio"]}
 
 
-def flood(duration_s: float, rate_hz: float, log_limit_mib: float) -> dict:
+ROLES = (("hil.hub", "hub"), ("node emulator", "emulator"), ("node controller", "controller"),
+         ("hil run", "launcher (recorder)"))
+_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_seconds(pid: int) -> tuple[int, float] | None:
+    """(parent pid, user + system CPU seconds) of a process, None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return int(fields[1]), (int(fields[11]) + int(fields[12])) * _TICK_S
+
+
+def _role(pid: int) -> str | None:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            cmdline = f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return None
+    return next((role for key, role in ROLES if key in cmdline), None)
+
+
+def _sample_cpu(root: int, stop: threading.Event, every_s: float = 0.5) -> dict:
+    """CPU time of the launcher ``root`` and its children, by role, while ``stop``
+    is not set: what each process of the session costs under the attack (a
+    process's time before the first sample or after its last is not counted)."""
+    first: dict[int, float] = {}
+    last: dict[int, float] = {}
+    roles: dict[int, str] = {}
+    me, t0 = os.getpid(), time.monotonic()
+    me_first = _cpu_seconds(me)[1]
+    while not stop.wait(every_s):
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            pid = int(entry)
+            got = _cpu_seconds(pid)
+            if got is None or (pid != root and got[0] != root):
+                continue
+            if pid not in roles:
+                roles[pid] = _role(pid) or "other"
+                first[pid] = got[1]
+            last[pid] = got[1]
+    wall = time.monotonic() - t0
+    used: dict[str, float] = {}
+    for pid, role in roles.items():
+        used[role] = used.get(role, 0.0) + last[pid] - first[pid]
+    used["flooder (this process)"] = _cpu_seconds(me)[1] - me_first
+    return {"wall_s": round(wall, 1),
+            "percent_of_one_core": {k: round(100 * v / wall) for k, v in sorted(used.items())}}
+
+
+def _start_relay(kind: str) -> tuple[subprocess.Popen, int]:
+    if kind == "hil.hub":
+        return start_hub()
+    with socket.socket() as s:          # python-can-remote's server takes no port 0
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "hub",
+                             "-H", "127.0.0.1", "-p", str(port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return proc, port
+        except OSError:
+            time.sleep(0.1)
+    stop_process(proc)
+    raise RuntimeError("python-can-remote's server did not start")
+
+
+def relay(seconds: float, rate_hz: float) -> dict:
+    """What each hub relays: a raw client offers foreign frames at ``rate_hz``
+    for ``seconds``; a reader without filters (as the recorder) counts what
+    reaches it, two clients with the nodes' acceptance filters (as the nodes)
+    count theirs (none should arrive), and the hub's CPU is measured."""
+    out = {}
+    for kind in ("hil.hub", "can_remote"):
+        proc, port = _start_relay(kind)
+        channel = hub_channel(port)
+        try:
+            reader = can.Bus(interface="remote", channel=channel)
+            nodes = [can.Bus(interface="remote", channel=channel, can_filters=[
+                {"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
+                for ids in (P.EMULATOR_READS, P.CONTROLLER_READS)]
+            stop, counts = threading.Event(), {"reader": 0, "nodes": 0}
+
+            def count(bus, key):
+                while not stop.is_set():
+                    if bus.recv(0.2) is not None:
+                        counts[key] += 1
+            threads = [threading.Thread(target=count, args=(reader, "reader"))]
+            threads += [threading.Thread(target=count, args=(b, "nodes")) for b in nodes]
+            flood_out: dict = {}
+            threads.append(threading.Thread(target=lambda: flood_out.update(
+                _flood_raw(channel, rate_hz, stop))))
+            cpu0 = _cpu_seconds(proc.pid)[1]
+            for t in threads:
+                t.start()
+            time.sleep(seconds)
+            cpu1 = _cpu_seconds(proc.pid)[1]
+            stop.set()
+            for t in threads:
+                t.join()
+            for bus in (reader, *nodes):
+                close_bus(bus)
+        finally:
+            stop_process(proc)
+        out[kind] = {"offered_per_s": flood_out.get("rate_per_s"),
+                     "reader_got_per_s": round(counts["reader"] / seconds),
+                     "filtered_nodes_got": counts["nodes"],
+                     "hub_cpu_percent_of_one_core": round(100 * (cpu1 - cpu0) / seconds)}
+    return out
+
+
+def _bus_values(log: Path) -> dict[str, dict[int, float]]:
+    """y (Sensor) and v (Command) of each step as the log carries them (a lockstep
+    retry repeats a step's frame with the same value)."""
+    from hil.logtools import log_series
+    series = log_series(log)
+    return {name: dict(zip(series[name][0].tolist(), series[name][1].tolist()))
+            for name in ("y", "v")}
+
+
+def _same_on_the_bus(clean_logs: list[Path], flood_logs: list[Path]) -> dict:
+    """Whether every y and v the two sessions put on the bus are the same numbers,
+    compared step by step over the steps both logs hold (a capped log stops early)."""
+    compared, equal = 0, True
+    for a, b in zip(clean_logs, flood_logs):
+        va, vb = _bus_values(a), _bus_values(b)
+        for name in ("y", "v"):
+            common = va[name].keys() & vb[name].keys()
+            compared += len(common)
+            equal &= all(va[name][k] == vb[name][k] for k in common)
+            equal &= len(common) > 0
+    return {"y_v_bit_identical_on_the_bus": equal and len(flood_logs) == len(clean_logs) > 0,
+            "values_compared": compared}
+
+
+def _plant_metrics(report: dict) -> list[dict]:
+    """Each run's metrics, without what depends on the machine (timing, bus)."""
+    return [{k: v for k, v in run.items() if k not in ("bus", "step_us")}
+            for run in report.get("runs", [])]
+
+
+def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int = 1,
+          forged: bool = False) -> dict:
+    """A lockstep ``hil run`` of case 1 without an attack, then one under a flood of
+    foreign IDs (0x000-0x01F) from ``senders`` raw clients sharing ``rate_hz``, from
+    the moment the bus is up to the end of the run; the flooded run's metrics must
+    equal the clean run's (equal metrics of y and v: the same numbers)."""
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        live = _launcher(["--duration", str(duration_s), "--log-limit", str(log_limit_mib)], tmp)
+        clean = subprocess.run([*CLI, "run", "--case", "1", "--duration", str(duration_s),
+                                "--no-progress", "--json", "--out", str(tmp / "clean")],
+                               capture_output=True, text=True)
+        live = _launcher(["--duration", str(duration_s), "--log-limit", str(log_limit_mib)],
+                         tmp / "flood")
         channel = _channel_of(live)
-        stop, sent = threading.Event(), {}
-        foreign = (can.Message(arbitration_id=i % 0x20, is_extended_id=False, data=bytes(8))
-                   for i in range(10**9))
-        attack = threading.Thread(target=lambda: sent.update(
-            _send_all(channel, foreign, rate_hz, stop)))
-        time.sleep(2.0)
-        attack.start()
-        out, _ = _drain(live)
+        stop, results = threading.Event(), [{} for _ in range(senders)]
+        attackers = [threading.Thread(target=lambda r=r: r.update(
+            _flood_raw(channel, rate_hz / senders, stop, forged=forged))) for r in results]
+        for a in attackers:
+            a.start()
+        cpu: dict = {}
+        sampler = threading.Thread(target=lambda: cpu.update(_sample_cpu(live.pid, stop)))
+        sampler.start()
+        out, err = _drain(live)
         stop.set()
-        attack.join()
-        log = tmp / "hil-case1-run1.asc"
-        size_mib = log.stat().st_size / 2**20 if log.exists() else None
+        for a in [*attackers, sampler]:
+            a.join()
+        logs = sorted((tmp / "flood").glob("*.asc"))
+        sizes = [round(p.stat().st_size / 2**20, 2) for p in logs]
+        same = _same_on_the_bus(sorted((tmp / "clean").glob("*.asc")), logs)
     report = json.loads(out) if out.strip() else {}
-    return {"flood": sent, "exit": live.returncode, **_summary(report),
-            "log_mib": round(size_mib, 2) if size_mib else None, "log_limit_mib": log_limit_mib}
+    reference = json.loads(clean.stdout) if clean.stdout.strip() else {}
+    sent = sum(r.get("sent", 0) for r in results)
+    seconds = max((r.get("seconds", 0) for r in results), default=0)
+    runs = report.get("runs", [])
+    return {"flood": {"kind": "forged frames of the nodes' IDs" if forged else "foreign IDs",
+                      "senders": senders, "asked_per_s": rate_hz, "sent": sent,
+                      "seconds": seconds,
+                      "offered_per_s": round(sent / seconds) if seconds else None},
+            "exit": live.returncode, "clean_exit": clean.returncode, **_summary(report),
+            "watchdog_trips": report.get("bus", {}).get("watchdog_trips"),
+            "periods_per_s": [r["bus"]["periods_per_s"] for r in runs],
+            # the hub says when it had to drop frames for a client that did not read
+            "hub_warnings": [line for line in err.splitlines() if "hil.hub" in line][:5],
+            "events": [e for r in runs for e in r["bus"]["events"]],
+            "cpu": cpu,
+            "metrics_identical_to_unattacked_run": bool(runs) and
+                _plant_metrics(report) == _plant_metrics(reference),
+            **same,
+            "log_mib": sizes, "log_limit_mib": log_limit_mib}
 
 
 def sigterm(at_s: float) -> dict:
@@ -260,17 +505,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--forge-rate", type=float, default=0.0,
                    help="forged frames/s (0: as fast as the client can)")
     p.add_argument("--flood-rate", type=float, default=20_000.0, help="foreign frames/s (20000)")
+    p.add_argument("--flood-kind", choices=("foreign", "forged"), default="foreign",
+                   help="flood with foreign IDs (default), or with forged frames of the "
+                        "nodes' own IDs that each cost a MAC check")
+    p.add_argument("--flood-senders", type=int, default=1,
+                   help="flooding clients sharing --flood-rate (1)")
     p.add_argument("--log-limit", type=float, default=64.0, help="log cap of the flooded run, MiB")
-    p.add_argument("--only", choices=("cost", "forgery", "replay", "flood", "sigterm"),
+    p.add_argument("--relay-seconds", type=float, default=10.0,
+                   help="seconds of the relay measurement per hub (10)")
+    p.add_argument("--only", choices=("cost", "forgery", "replay", "flood", "sigterm", "relay"),
                    action="append", help="run only these parts (repeatable)")
     args = p.parse_args(argv)
-    parts = args.only or ["cost", "forgery", "replay", "flood", "sigterm"]
+    parts = args.only or ["cost", "forgery", "replay", "flood", "sigterm", "relay"]
     print(f"load average before: {os.getloadavg()[0]:.2f}")
     runs = {"cost": cost_figures,
             "forgery": lambda: forgery(args.duration, args.forged, args.forge_rate or None),
             "replay": lambda: replay(args.duration),
-            "flood": lambda: flood(args.duration, args.flood_rate, args.log_limit),
-            "sigterm": lambda: sigterm(2.0)}
+            "flood": lambda: flood(args.duration, args.flood_rate, args.log_limit,
+                                   args.flood_senders, args.flood_kind == "forged"),
+            "sigterm": lambda: sigterm(2.0),
+            "relay": lambda: relay(args.relay_seconds, args.flood_rate)}
     results = {}
     for part in parts:
         results[part] = runs[part]()

@@ -18,7 +18,8 @@ from ppaftc_discrete.cliargs import (EXIT_CODES, EXIT_INTERRUPTED, EXIT_OK, EXIT
                                      add_plot_argument, add_scenario_arguments,
                                      add_seed_argument, checked_duration, input_file,
                                      load_selected_scenario, make_output_dir, nonnegative_float,
-                                     output_file, percentage, positive_float, positive_int,
+                                     float_pair, output_file, percentage, positive_float,
+                                     positive_int,
                                      whole_number_in)
 from ppaftc_discrete.controller import LAWS
 
@@ -108,12 +109,41 @@ def add_log_arguments(p: argparse.ArgumentParser) -> None:
     add_dbc_argument(p)
 
 
-def add_auth_arguments(p: argparse.ArgumentParser, key_file: bool) -> None:
+KEY_FILE_HELP = ("the session key (mode 0600; `ppaftc hil keygen FILE` makes one); both "
+                 "nodes need the same")
+RUN_KEY_FILE_HELP = ("use this key (mode 0600, `ppaftc hil keygen FILE`) instead of a fresh "
+                     "session key, so that `hil decode --key-file FILE` can check the log's "
+                     "MACs later; a recording then stays valid under the key, and only the "
+                     "freshness window refuses its replay")
+
+
+def freshness_window(text: str) -> tuple[float, float]:
+    """AGE,AHEAD in seconds: the receiver's freshness window (secoc.FreshnessWindow)."""
+    from ppaftc_discrete.errors import ParameterError
+    from .secoc import FreshnessWindow
+    age, ahead = float_pair(text)
+    try:
+        FreshnessWindow.of_seconds(age, ahead)
+    except ParameterError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return age, ahead
+
+
+def add_freshness_argument(p) -> None:
+    from .secoc import MAX_AGE_US, MAX_AHEAD_US, WINDOW_LIMIT_US
+    p.add_argument("--freshness-window", type=freshness_window, metavar="AGE,AHEAD",
+                   help=f"accept a frame whose freshness (the sender's clock) is at most AGE "
+                        f"seconds older and AHEAD seconds newer than this node's clock "
+                        f"(default {MAX_AGE_US / 1e6:g},{MAX_AHEAD_US / 1e6:g}; each at most "
+                        f"{WINDOW_LIMIT_US / 1e6:.3f}); nodes on different hosts need clocks "
+                        f"that agree within AHEAD (docs/protocol.md, \"Clocks\")")
+
+
+def add_auth_arguments(p: argparse.ArgumentParser, key_file_help: str | None) -> None:
     g = p.add_argument_group("authentication (SecOC-style, docs/protocol.md)")
-    if key_file:
-        g.add_argument("--key-file", type=Path, metavar="FILE",
-                       help="the session key (mode 0600; `ppaftc hil keygen FILE` makes one); "
-                            "both nodes need the same")
+    if key_file_help:
+        g.add_argument("--key-file", type=input_file, metavar="FILE", help=key_file_help)
+    add_freshness_argument(g)
     g.add_argument("--no-auth", action="store_true",
                    help="classic frames with E2E protection only, no MAC: for tools that "
                         "cannot sign; no protection against a client of the bus")
@@ -225,16 +255,37 @@ def cmd_keygen(args) -> int:
     return EXIT_OK
 
 
+def _checked_key_file(args) -> None:
+    """hil run --key-file: a key of the right form (secoc.read_key_file), with
+    authentication on."""
+    from ppaftc_discrete.errors import ParameterError
+    from .secoc import read_key_file
+    if args.key_file is not None:
+        if args.no_auth:
+            raise ParameterError("--key-file and --no-auth exclude each other")
+        read_key_file(args.key_file)
+
+
 def cmd_run(args) -> int:
     from .launcher import run_launcher
     checked_duration(args.duration, load_selected_scenario(args), args.fs)
+    _checked_key_file(args)
     make_output_dir(args.out)           # before the hub and the nodes start
     return run_launcher(args)
 
 
 def cmd_decode(args) -> int:
+    from ppaftc_discrete.errors import ParameterError
     from .logtools import print_decoded
-    return print_decoded(args.log, args.dbc, limit=args.limit)
+    from .secoc import read_key_file
+    if args.unverified == "drop" and args.key_file is None:
+        raise ParameterError("--unverified drop needs --key-file (without the key no frame "
+                             "is verified)")
+    from .secoc import FreshnessWindow
+    key = read_key_file(args.key_file) if args.key_file is not None else None
+    window = FreshnessWindow.of_seconds(*args.freshness_window) if args.freshness_window else None
+    return print_decoded(args.log, args.dbc, limit=args.limit, key=key,
+                         drop_unverified=args.unverified == "drop", window=window)
 
 
 def cmd_plot(args) -> int:
@@ -297,7 +348,7 @@ def register(subparsers) -> None:
                         "it are counted (default 64 MiB)")
     add_no_progress_argument(p)
     add_common_arguments(p)
-    add_auth_arguments(p, key_file=False)
+    add_auth_arguments(p, RUN_KEY_FILE_HELP)
 
     p = add_node_command(sub, "emulator", cmd_emulator, "the plant emulator node (one run of a "
                                                         "scenario)",
@@ -308,7 +359,7 @@ def register(subparsers) -> None:
                    help="how long to wait for a controller heartbeat (default 30)")
     p.add_argument("--trace", type=output_file, metavar="FILE.npz",
                    help="write the period-by-period record here")
-    add_auth_arguments(p, key_file=True)
+    add_auth_arguments(p, KEY_FILE_HELP)
 
     p = add_node_command(sub, "controller", cmd_controller, "the controller node",
                          "Answer every sensor frame with a command; report lost and stale "
@@ -319,7 +370,7 @@ def register(subparsers) -> None:
                    help="write the node's counters here on exit")
     p.add_argument("--idle-timeout", type=nonnegative_float, default=0.0, metavar="S",
                    help="end after S seconds without any frame (default 0: never)")
-    add_auth_arguments(p, key_file=True)
+    add_auth_arguments(p, KEY_FILE_HELP)
 
     p = add_command(sub, "node", cmd_node, "a node of `hil run`, from the run configuration "
                                            "it wrote",
@@ -340,9 +391,20 @@ def register(subparsers) -> None:
 
     p = add_command(sub, "decode", cmd_decode, "print the decoded signals of a CAN log",
                     "Decode every frame of a python-can log (.asc, .blf, ...) with the "
-                    "project's DBC; bad frames are marked.")
+                    "project's DBC; bad frames are marked.  With --key-file the MAC of every "
+                    "authenticated frame is checked (the log needs absolute timestamps: ASC, "
+                    "BLF, candump -L, CSV do).")
     add_log_arguments(p)
     p.add_argument("--limit", type=positive_int, metavar="N", help="print at most N frames")
+    p.add_argument("--key-file", type=input_file, metavar="FILE",
+                   help="the session key of the recording (mode 0600, as `hil keygen` writes "
+                        "and `hil run --key-file` uses): check every MAC and mark each frame "
+                        "MAC-ok, MAC-BAD, MAC-STALE (a replay) or NO-MAC, with the counts on "
+                        "stderr; without it the MACs are not checked (MAC-unchecked)")
+    p.add_argument("--unverified", choices=("mark", "drop"), default="mark",
+                   help="with --key-file: mark the frames whose MAC is not ok (default) or "
+                        "drop them from the output (they are still counted)")
+    add_freshness_argument(p)
 
     p = add_command(sub, "plot", cmd_plot, "plot y, v and z1 from a CAN log",
                     "Plot the position, the command and the telemetry of a log.")

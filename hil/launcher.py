@@ -49,7 +49,12 @@ from .secoc import SessionKey, write_key_file
 # A controller that hears nothing this long ends by itself (e.g. its launcher
 # was killed); far longer than any start-up of the emulator.
 CONTROLLER_IDLE_S = 15.0
-LOG_CHECK_EVERY = 1000          # frames between two looks at the log's size
+LOG_CHECK_EVERY = 1000          # frames between two looks at the log's size, far from the cap
+# The cap is kept: the recorder stops while the file plus what its writer may
+# still hold (Python's file buffer of 8 KiB for ASC; a BLF container of 128 KiB
+# before compression) plus one more frame fits under it.
+LOG_FRAME_BYTES = 400           # an ASC line of a 64-byte CAN FD frame is about 330
+LOG_HELD_BYTES = {".asc": 16 << 10, ".blf": 192 << 10}
 AUTH_LAYOUT = "CAN FD 16 bytes: payload 8, freshness 24 bits, AES-128-CMAC 32 bits, version"
 NO_AUTH_LAYOUT = "classic CAN 8 bytes, E2E CRC-8 and alive counter only (no MAC)"
 
@@ -82,6 +87,8 @@ class _Recorder(can.Listener):
         self.link, self.n = link, n
         self.frames = self.written = self.not_written = 0
         self.capped = False
+        self._held = LOG_HELD_BYTES.get(path.suffix.lower(), max(LOG_HELD_BYTES.values()))
+        self._until_check = 1
         self.socket_drops: int | None = None   # what a full SocketCAN buffer dropped
         self.rejected = dict.fromkeys(P.REJECT_REASONS, 0)
         self.steps = 0                # unwrapped step of the newest sensor frame
@@ -120,7 +127,13 @@ class _Recorder(can.Listener):
             return
         self.writer.on_message_received(msg)
         self.written += 1
-        if self.written % LOG_CHECK_EVERY == 0 and self.path.stat().st_size >= self.limit_bytes:
+        self._until_check -= 1
+        if self._until_check > 0:
+            return
+        room = self.limit_bytes - self._held - self.path.stat().st_size
+        # near the cap the checks come closer: at most room / LOG_FRAME_BYTES frames apart
+        self._until_check = min(LOG_CHECK_EVERY, room // LOG_FRAME_BYTES)
+        if self._until_check < 1:
             self.capped = True
             print(f"hil run: WARNING: the CAN log {self.path} reached its cap of "
                   f"{self.limit_bytes / 2**20:g} MiB (--log-limit); further frames are counted, "
@@ -371,7 +384,8 @@ def _launch(args) -> int:
         print(f"hil run: bus {bus.describe()} (attach with: python -m can.logger "
               f"-i {bus.interface} -c {bus.channel})", file=sys.stderr, flush=True)
         with tempfile.TemporaryDirectory(prefix="ppaftc-hil-") as tmp:
-            key_file = None if args.no_auth else _session_key_file(Path(tmp))
+            key_file = (None if args.no_auth else
+                        args.key_file.resolve() if args.key_file else _session_key_file(Path(tmp)))
             for i, spec in enumerate(scenario.runs):
                 cfg = run_config_from_args(args, bus, i + 1, scenario_source,
                                            key_file=key_file and str(key_file),
@@ -393,7 +407,8 @@ def _launch(args) -> int:
                 stats = [json.loads(p.read_text()) for p in session.files.controller_stats
                          if p.exists()]
                 step_us = stats[0]["step_us"] if stats else float("nan")
-                trace = emulator_trace(emu, spec, step_us, outcome.recorder.telemetry)
+                trace = emulator_trace(emu, spec, step_us, outcome.recorder.telemetry,
+                                       stats[0].get("funnel_widening", ()) if stats else ())
                 ran_s = (len(emu.t) - 1) / cfg.fs_hz if emu.interrupted else session.duration
                 metrics = run_metrics(trace, spec.funnel.epsilon, ran_s,
                                       voltage_limited=spec.drive.voltage_limit is not None)
@@ -424,7 +439,8 @@ def _launch(args) -> int:
         print(json.dumps(report, indent=2))
     else:
         _print_summary(report, results_path, plot_path)
-    return EXIT_OK if report["inside_funnel"] else EXIT_VIOLATION
+    # the funnel promised: the prescribed one, or the effective one under a voltage limit
+    return EXIT_OK if report["inside_promised_funnel"] else EXIT_VIOLATION
 
 
 def _report(args, scenario, results, bus_stats, bus: BusSpec, signum) -> dict:

@@ -161,6 +161,11 @@ def paths(tmp_path_factory) -> dict[str, str]:
     (d / "garbage.dbc").write_text("garbage\n")
     (d / "nosensor.dbc").write_text('VERSION ""\n')
     p.update(garbage_dbc=str(d / "garbage.dbc"), nosensor_dbc=str(d / "nosensor.dbc"))
+    for name, text, mode in (("bad", "not hex\n", 0o600), ("open", "00" * 16 + "\n", 0o644),
+                             ("good", "00" * 16 + "\n", 0o600)):
+        (d / f"{name}.key").write_text(text)
+        os.chmod(d / f"{name}.key", mode)
+        p[f"{name}_key"] = str(d / f"{name}.key")
     return p
 
 
@@ -219,6 +224,17 @@ TABLE += [(["hil", node, "--case", "1"] + a, flag) for node in ("emulator", "con
           for a, flag in ((["--fault-seed", "1.5"], "--fault-seed"), (["--dbc", "{subdir}"], "--dbc"),
                           (["--dbc", "{garbage_dbc}"], "garbage.dbc"), (["--run", "3"], "run"),
                           (["--fs", "1e-320"], "--fs"))]
+# The scenario of a run configuration (hil/runconfig.read_scenario) gets the
+# same file checks as every command's: no hang on a FIFO or /dev/zero.
+TABLE += [(["hil", node, "--no-auth", "--scenario", scenario], fragment)
+          for node in ("emulator", "controller")
+          for scenario, fragment in (
+              ("{fifo}", "not a regular file"), ("/dev/zero", "not a regular file"),
+              ("{huge}", "limit"), ("{non_utf8}", "not valid UTF-8"), ("{missing}", "not found"),
+              ("{x0_deep}", "nested"), ("{not_toml}", "not valid TOML"))]
+TABLE += [(["hil", "node", "emulator", "--config", config], fragment) for config, fragment in (
+    ("{fifo}", "not a regular file"), ("{non_utf8}", "not valid UTF-8"),
+    ("{existing}", "not a valid run configuration"))]
 TABLE += [(["hil", "emulator", "--case", "1"] + a, flag) for a, flag in (
     (["--duration", "1e308"], "--duration"), (["--trace", "{dir}/no-such-dir/x.npz"], "--trace"))]
 TABLE += [(["hil", "decode", "{%s_%s}" % (stem, s.lstrip("."))], f"{stem}{s}")
@@ -229,7 +245,24 @@ TABLE += [(["hil", "decode"] + a, fragment) for a, fragment in (
     (["--dbc", "{subdir}", "{text_asc}"], "--dbc"),
     (["--dbc", "{garbage_dbc}", "{text_asc}"], "garbage.dbc"),
     (["--dbc", "{nosensor_dbc}", "{text_asc}"], "Sensor"),
-    (["--limit", "0", "{text_asc}"], "--limit"))]
+    (["--limit", "0", "{text_asc}"], "--limit"),
+    (["--unverified", "drop", "{text_asc}"], "--unverified"),
+    (["--unverified", "all", "{text_asc}"], "--unverified"),
+    (["--key-file", "{fifo}", "{text_asc}"], "--key-file"),
+    (["--key-file", "{missing}", "{text_asc}"], "--key-file"),
+    (["--key-file", "{bad_key}", "{text_asc}"], "bad.key"),
+    (["--key-file", "{open_key}", "{text_asc}"], "readable by others"))]
+TABLE += [(["hil", "run", "--case", "1"] + a, fragment) for a, fragment in (
+    (["--key-file", "{fifo}"], "--key-file"), (["--key-file", "{bad_key}"], "bad.key"),
+    (["--key-file", "{open_key}"], "readable by others"),
+    (["--key-file", "{good_key}", "--no-auth"], "--no-auth"),
+    (["--freshness-window", "9,0.3"], "--freshness-window"),
+    (["--freshness-window", "8,0"], "--freshness-window"),
+    (["--freshness-window", "8"], "--freshness-window"),
+    (["--freshness-window", "inf,1"], "--freshness-window"))]
+TABLE += [(["hil", "controller", "--case", "1", "--no-auth", "--freshness-window", w],
+           "--freshness-window") for w in ("0,0.3", "8,9", "a,b")]
+TABLE += [(["hil", "decode", "--freshness-window", "8,9", "{text_asc}"], "--freshness-window")]
 TABLE += [(["hil", "plot"] + a, fragment) for a, fragment in (
     (["{garbage_asc}"], "garbage.asc"), (["--out", "{dir}/x.xyz", "{text_asc}"], "--out"),
     (["--fs", "inf", "{text_asc}"], "--fs"))]

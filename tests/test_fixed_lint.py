@@ -29,7 +29,8 @@ CONFIGS = {
     "every-switch-polynomial": ControllerConfig(
         funnel=FunnelConfig(form="polynomial", p=3), output_limit=12.0, pwm_lsb=12.0 / 1024,
         encoder_count_rad=6.283185307179586 / 1024, encoder_interpolation=True,
-        error_deadband=1e-4, innovation_deadband=1e-4, delay_samples=4, anti_windup=False),
+        error_deadband=1e-4, innovation_deadband=1e-4, delay_samples=4, anti_windup=False,
+        error_integral_gain=100.0),
 }
 configs = pytest.mark.parametrize("cfg", CONFIGS.values(), ids=CONFIGS.keys())
 

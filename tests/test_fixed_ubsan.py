@@ -134,7 +134,9 @@ def random_config(rng: random.Random) -> ControllerConfig:
                       else 0.0,
                       delay_samples=rng.randint(0, 4), anti_windup=rng.random() < 0.8,
                       widening_decay=log_uniform(rng, 0.01, 100.0),
-                      widening_return_rate=log_uniform(rng, 1e-4, 1.0))
+                      widening_return_rate=log_uniform(rng, 1e-4, 1.0),
+                      error_integral_gain=log_uniform(rng, 0.1, 1e4) if rng.random() < 0.4
+                      else 0.0)
     return cfg
 
 
