@@ -33,6 +33,22 @@ def hostile_inputs(n: int, seed: int = 7) -> list[tuple[int, int, int, int]]:
     return rows
 
 
+def batch_and_single_steps(kernel, n_steps: int, n_streams: int):
+    """Step n_streams controllers on hostile inputs both ways, ppaftc_step_many and
+    ppaftc_step each, asserting them equal bit for bit; yields (k, i, output, state)."""
+    streams = [hostile_inputs(n_steps, seed) for seed in range(n_streams)]
+    singles = [kernel.init() for _ in streams]
+    batch = kernel.init_many(n_streams)
+    for k in range(n_steps):
+        inputs = np.array([s[k] for s in streams], dtype=INPUT_DTYPE)
+        out, batch = kernel.step_many(batch, inputs)
+        for i, stream in enumerate(streams):
+            one, singles[i] = kernel.step(singles[i], stream[k])
+            assert out["v"][i] == one.v, (k, i)
+            assert tuple(batch[i]) == tuple(state_ints(singles[i]).values()), (k, i)
+            yield k, i, one, singles[i]
+
+
 @needs_cc
 @pytest.mark.parametrize("cfg", [
     ControllerConfig(), ControllerConfig(fs_hz=10000.0, c2=20.0),
@@ -40,18 +56,9 @@ def hostile_inputs(n: int, seed: int = 7) -> list[tuple[int, int, int, int]]:
     ids=["default", "10kHz", "polynomial"])
 def test_batch_step_equals_single_steps_on_hostile_inputs(cfg):
     """ppaftc_step_many over 4 independent controllers = ppaftc_step on each, bit for bit."""
-    kernel = kernel_for(cfg)
-    streams = [hostile_inputs(1500, seed) for seed in range(4)]
-    singles = [kernel.init() for _ in streams]
-    batch = kernel.init_many(len(streams))
-    for k in range(1500):
-        inputs = np.array([s[k] for s in streams], dtype=INPUT_DTYPE)
-        out, batch = kernel.step_many(batch, inputs)
-        for i, stream in enumerate(streams):
-            one, singles[i] = kernel.step(singles[i], stream[k])
-            assert out["v"][i] == one.v, (k, i)
-            assert tuple(batch[i]) == tuple(state_ints(singles[i]).values()), (k, i)
-    assert min(s.sat_events for s in singles) > 0   # the saturating paths were reached
+    steps = batch_and_single_steps(kernel_for(cfg), 1500, 4)
+    sat_events = {i: st.sat_events for _, i, _, st in steps}
+    assert min(sat_events.values()) > 0     # the saturating paths were reached
 
 
 def test_export_writes_the_documented_files(tmp_path, capsys):
@@ -154,37 +161,26 @@ def test_drive_kernels_batch_equals_single_steps_and_hold_the_limit(extra):
     """Each drive build: batch = single steps bit for bit on hostile inputs, the command
     never leaves +-limit, the flags report the limit, and the delay line shifts."""
     cfg = ControllerConfig(**extra)
-    kernel = kernel_for(cfg)
     limit_q = round((cfg.output_limit or 0.0) * 2 ** 12)
-    streams = [hostile_inputs(800, seed) for seed in range(3)]
-    singles = [kernel.init() for _ in streams]
-    batch = kernel.init_many(len(streams))
-    history: list[list[int]] = [[] for _ in streams]
+    history: list[list[int]] = [[] for _ in range(3)]
     saturated = widened = 0
-    for k in range(800):
-        inputs = np.array([s[k] for s in streams], dtype=INPUT_DTYPE)
-        out, batch = kernel.step_many(batch, inputs)
-        for i, stream in enumerate(streams):
-            one, singles[i] = kernel.step(singles[i], stream[k])
-            assert out["v"][i] == one.v, (k, i)
-            assert tuple(batch[i]) == tuple(state_ints(singles[i]).values()), (k, i)
-            history[i].append(one.v)
-            st = singles[i]
-            if cfg.pwm_lsb:         # 12 V / 512 = 96 LSB of Q19.12: exactly representable
-                assert one.v % round(cfg.pwm_lsb * 2 ** 12) == 0, (k, i, one.v)
-            if cfg.output_limit is not None:
-                assert abs(one.v) <= limit_q, (k, i, one.v)
-                assert st.saturated == (abs(st.v_unlimited) > limit_q), (k, i)
-            else:
-                assert st.saturated == 0
-            saturated += st.saturated
-            widened += st.omega > 0
-            if cfg.error_integral_gain:
-                assert abs(st.velocity_correction) <= round(cfg.error_integral_limit * 2 ** 24)
-            d = cfg.delay_samples
-            line = [getattr(st, f"v_line{j}") for j in range(d)]
-            want = ([0] * d + history[i])[-d:] if d else []
-            assert line == want, (k, i)
+    for k, i, one, st in batch_and_single_steps(kernel_for(cfg), 800, 3):
+        history[i].append(one.v)
+        if cfg.pwm_lsb:         # 12 V / 512 = 96 LSB of Q19.12: exactly representable
+            assert one.v % round(cfg.pwm_lsb * 2 ** 12) == 0, (k, i, one.v)
+        if cfg.output_limit is not None:
+            assert abs(one.v) <= limit_q, (k, i, one.v)
+            assert st.saturated == (abs(st.v_unlimited) > limit_q), (k, i)
+        else:
+            assert st.saturated == 0
+        saturated += st.saturated
+        widened += st.omega > 0
+        if cfg.error_integral_gain:
+            assert abs(st.velocity_correction) <= round(cfg.error_integral_limit * 2 ** 24)
+        d = cfg.delay_samples
+        line = [getattr(st, f"v_line{j}") for j in range(d)]
+        want = ([0] * d + history[i])[-d:] if d else []
+        assert line == want, (k, i)
     if cfg.output_limit is not None:
         assert saturated > 0 and widened > 0     # the drive paths were reached
 
