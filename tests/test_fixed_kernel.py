@@ -97,20 +97,25 @@ def test_golden_vectors_replay_on_the_exported_files(tmp_path, capsys):
     out = tmp_path / "fw"
     assert main(["export", "--out", str(out), "--case", "7", "--golden-duration", "1",
                  "--no-progress"]) == 0
-    for i, spec in enumerate(load_case(7).runs, start=1):
-        run_dir = out / f"run{i}"
-        lib = run_dir / "lib.so"
-        subprocess.run([host_compiler(), *CFLAGS, "-pedantic", "-fPIC", "-shared", "-o",
-                        str(lib), str(run_dir / "ppaftc_kernel.c"),
-                        str(run_dir / "ppaftc_coefficients.c")], check=True)
-        kernel = Kernel(lib)
-        st = kernel.init()
-        rows = read_golden(run_dir / "golden_vectors.csv")
-        assert len(rows) == 1001
-        for row in rows:
-            out_, st = kernel.step(st, (row["y"], row["yd"], row["dyd"], row["ddyd"]))
-            assert out_.v == row["v"]
-            assert state_ints(st) == {name: row[name] for name in names(STATE_FIELDS)}
+    for i in range(1, len(load_case(7).runs) + 1):
+        assert len(replay_exported_golden(out / f"run{i}")) == 1001
+
+
+def replay_exported_golden(run_dir):
+    """Build the exported files of ``run_dir`` alone (-pedantic, no host shim) and replay
+    its golden vectors, output and state bit for bit; the rows."""
+    lib = run_dir / "lib.so"
+    subprocess.run([host_compiler(), *CFLAGS, "-pedantic", "-fPIC", "-shared", "-o",
+                    str(lib), str(run_dir / "ppaftc_kernel.c"),
+                    str(run_dir / "ppaftc_coefficients.c")], check=True)
+    kernel = Kernel(lib)
+    st = kernel.init()
+    rows = read_golden(run_dir / "golden_vectors.csv")
+    for row in rows:
+        out_, st = kernel.step(st, (row["y"], row["yd"], row["dyd"], row["ddyd"]))
+        assert out_.v == row["v"]
+        assert state_ints(st) == {name: row[name] for name in names(STATE_FIELDS)}
+    return rows
 
 
 @pytest.mark.parametrize("argv, fragment", [
@@ -198,20 +203,9 @@ def test_drive_golden_vectors_replay_on_the_exported_files(tmp_path, capsys):
     assert "#define PPAFTC_OUTPUT_LIMIT ((int32_t)98304)" in header      # 24 V in Q19.12
     data = json.loads((out / "run1" / "ppaftc_coefficients.json").read_text())
     assert data["drive"]["delay_samples"] == 1 and data["drive"]["anti_windup"] == 1
-    run_dir = out / "run1"
-    lib = run_dir / "lib.so"
-    subprocess.run([host_compiler(), *CFLAGS, "-pedantic", "-fPIC", "-shared", "-o",
-                    str(lib), str(run_dir / "ppaftc_kernel.c"),
-                        str(run_dir / "ppaftc_coefficients.c")], check=True)
-    kernel = Kernel(lib)
-    st = kernel.init()
-    rows = read_golden(run_dir / "golden_vectors.csv")
+    rows = replay_exported_golden(out / "run1")
     assert len(rows) == 1001 and max(abs(r["v"]) for r in rows) == 98304
     assert any(r["saturated"] for r in rows) and any(r["omega"] for r in rows)
-    for row in rows:
-        out_, st = kernel.step(st, (row["y"], row["yd"], row["dyd"], row["ddyd"]))
-        assert out_.v == row["v"]
-        assert state_ints(st) == {name: row[name] for name in names(STATE_FIELDS)}
 
 
 def test_a_missing_compiler_is_one_clear_error(monkeypatch, tmp_path):
