@@ -33,6 +33,7 @@ if [ "${PPAFTC_VCAN_INSIDE:-}" = 1 ]; then
     { modprobe vcan && ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 \
         && ip link set up vcan0; } \
         || { echo "test-vcan: cannot create vcan0 in the guest" >&2; echo 2 > "$rc_file"; exit 2; }
+    echo "test-vcan: vcan0 is up in the guest, $(cut -d' ' -f1 /proc/uptime) s after its kernel started" >&2
     set +e
     .venv/bin/python "${PYTEST[@]}" "$@"
     echo $? > "$rc_file"
@@ -59,6 +60,10 @@ if ! .venv-vng/bin/vng --version 2>/dev/null | grep -q " $VIRTME_NG_VERSION\$"; 
     python3 -m venv .venv-vng
     .venv-vng/bin/python -m pip install --quiet "virtme-ng==$VIRTME_NG_VERSION"
 fi
+# The project's bytecode, compiled here once: the guest's filesystem is
+# read-only, and every Python process there would compile the sources again
+# (slowly, under emulation).  The installed packages have theirs from pip.
+.venv/bin/python -m compileall -q -j0 hil ppaftc_discrete firmware_model tests >/dev/null
 kvm=(--disable-kvm)
 [ "${PPAFTC_VCAN_KVM:-}" = 1 ] && kvm=()
 rw=$(mktemp -d "${TMPDIR:-/tmp}/ppaftc-vcan.XXXXXX")
@@ -69,6 +74,7 @@ mkdir -p "$rw/mpl"
 cp -r "$(.venv/bin/python -c 'import matplotlib; print(matplotlib.get_cachedir())')/." "$rw/mpl/" \
     2>/dev/null || true
 printf -v args ' %q' "$@"
+start=$SECONDS
 # vng --exec runs through sh; QEMU truncates a file its stdout is redirected
 # into, so the output is piped.
 PATH="$PWD/.venv-vng/bin:$PATH" vng --run "$kernel" "${kvm[@]}" --cpus 2 --memory 2G \
@@ -76,4 +82,6 @@ PATH="$PWD/.venv-vng/bin:$PATH" vng --run "$kernel" "${kvm[@]}" --cpus 2 --memor
     --exec "PPAFTC_VCAN_INSIDE=1 PPAFTC_VCAN_INSIDE_RC=$rw/rc PPAFTC_VCAN_INSIDE_MPL=$rw/mpl \
             bash scripts/test-vcan.sh$args" \
     2>&1 | cat
-exit "$(cat "$rw/rc")"
+rc=$(cat "$rw/rc")
+echo "test-vcan: the guest ran for $((SECONDS - start)) s (exit code $rc)" >&2
+exit "$rc"
