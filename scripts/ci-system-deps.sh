@@ -12,11 +12,14 @@ packages+=(qemu-system-arm)         # runs the kernel on emulated Cortex-M4/M3 b
 packages+=(iproute2)   # hil: `ip` sets up loopback multicast in a private netns (udp_multicast test)
 # scripts/test-vcan.sh: a virtme-ng guest with vcan0 where this kernel has no CAN
 packages+=(linux-image-amd64)   # the guest kernel, with the vcan and can-raw modules
-packages+=(qemu-system-x86)     # runs the guest (TCG when KVM is not usable)
-packages+=(kmod)                # modprobe vcan in the guest
+packages+=(qemu-system-x86)     # runs the guest (TCG when KVM is not usable; with seabios)
+packages+=(kmod)                # modprobe vcan in the guest; virtme-ng's module lookup
 packages+=(busybox-static)      # virtme-ng's guest init tools
 packages+=(can-utils)           # candump, cansend, canplayer in the vcan tests
 if [ ${#packages[@]} -gt 0 ] && [ "$(id -u)" = 0 ]; then
     apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${packages[@]}"
+    # INITRD=No: the kernel's own initramfs is not built (the guest boots on
+    # virtme-ng's), which saves a minute on a fresh machine.
+    DEBIAN_FRONTEND=noninteractive INITRD=No \
+        apt-get install -y -qq --no-install-recommends "${packages[@]}"
 fi

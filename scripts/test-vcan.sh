@@ -19,20 +19,34 @@ export PYTHONDONTWRITEBYTECODE=1
 
 PYTEST=(-m pytest -m vcan -p no:cacheprovider tests/test_vcan.py)
 
+# vcan0 as the README sets it up: the module, the link, MTU 72 (CAN FD: the
+# authenticated frames are FD) and up, in the README's three commands.
+make_vcan() {
+    modprobe vcan && ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 up
+}
+
+vcan_ready() {     # up (IFF_UP) with MTU 72
+    [ "$(cat /sys/class/net/vcan0/mtu)" = 72 ] && [ $(($(cat /sys/class/net/vcan0/flags) & 1)) = 1 ]
+}
+
+# vcan0 here, up with MTU 72, if it is or can be made so (root: the vcan module).
 have_vcan() {
-    [ -e /sys/class/net/vcan0 ] && return 0
-    [ "$(id -u)" = 0 ] || return 1
-    { modprobe vcan && ip link add dev vcan0 type vcan; } >/dev/null 2>&1 || return 1
-    ip link set vcan0 mtu 72 >/dev/null 2>&1      # CAN FD: the authenticated frames are FD
+    if [ ! -e /sys/class/net/vcan0 ]; then
+        [ "$(id -u)" = 0 ] && make_vcan >/dev/null 2>&1 || return 1
+    fi
+    vcan_ready && return 0
+    # an MTU changes only while the link is down
+    [ "$(id -u)" = 0 ] && ip link set vcan0 down && ip link set vcan0 mtu 72 up && return 0
+    echo "test-vcan: vcan0 is down or has MTU $(cat /sys/class/net/vcan0/mtu) (CAN FD needs 72):" \
+         "sudo ip link set vcan0 down && sudo ip link set vcan0 mtu 72 up" >&2
+    exit 2
 }
 
 if [ "${PPAFTC_VCAN_INSIDE:-}" = 1 ]; then
     # In the guest: the filesystem is read-only but /tmp, and the rc goes to the host.
     rc_file=$PPAFTC_VCAN_INSIDE_RC
     export MPLCONFIGDIR=${PPAFTC_VCAN_INSIDE_MPL:-/tmp/mpl} HOME=/tmp
-    { modprobe vcan && ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 \
-        && ip link set up vcan0; } \
-        || { echo "test-vcan: cannot create vcan0 in the guest" >&2; echo 2 > "$rc_file"; exit 2; }
+    make_vcan || { echo "test-vcan: cannot create vcan0 in the guest" >&2; echo 2 > "$rc_file"; exit 2; }
     echo "test-vcan: vcan0 is up in the guest, $(cut -d' ' -f1 /proc/uptime) s after its kernel started" >&2
     set +e
     .venv/bin/python "${PYTEST[@]}" "$@"
@@ -42,8 +56,6 @@ fi
 
 scripts/setup-venv.sh
 if [ "${PPAFTC_VCAN_GUEST:-}" != 1 ] && have_vcan; then
-    ip link set vcan0 mtu 72 2>/dev/null || true    # CAN FD (authenticated frames)
-    ip link set up vcan0 2>/dev/null || true
     exec .venv/bin/python "${PYTEST[@]}" "$@"
 fi
 
