@@ -18,7 +18,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections import Counter
 from contextlib import contextmanager
@@ -52,9 +51,9 @@ START_TIMEOUT_S = 600.0        # a node's start-up takes tens of seconds in an e
 # stalls a node for longer than the default, so it gets seconds here.
 LOCKSTEP_WATCHDOG_PERIODS = 5000          # 5 s at 1 kHz
 CANDUMP_RCVBUF = 8 << 20       # so that candump itself drops nothing
-# Sensor frames of a running session recorded before a test acts on it
+# The emulator's sensor frame before which a test acts on a lockstep run
 # (replay, injection): well into the run, far from its end.
-ACT_AFTER_SENSOR_FRAMES = 200
+ACT_AT_SENSOR_FRAME = 200
 # The replay takes the frames of this many seconds before it: far younger than
 # the receivers' window (8 s), so that each is refused as a replay.  (A frame
 # about 16.5-16.8 s old, 2^24 us, would come back with its truncated freshness
@@ -65,6 +64,8 @@ REPLAY_S = 2.0
 # than any genuine frame they accept before it arrives, so that what refuses
 # it is the MAC.
 FORGED_AHEAD_US = 200_000
+# A heartbeat (every 0.1 s) this long after a frame has counted it.
+HEARTBEAT_AFTER_S = 1.0
 
 
 _T0 = time.monotonic()
@@ -237,26 +238,32 @@ def forged_fd(name: str, signals: dict) -> tuple[int, bytes]:
                                 + bytes((LAYOUT_VERSION,)))
 
 
-class WhenUnderWay(threading.Thread):
-    """Runs ``act(lines)`` with the lines recorded so far once ``candump`` has
-    recorded ACT_AFTER_SENSOR_FRAMES sensor frames (unless ``stop`` is set
-    first); keeps what it raised."""
+class ActBeforeSensorFrame:
+    """The emulator's bus, which runs ``act()`` once, just before its
+    ACT_AT_SENSOR_FRAME-th sensor frame goes out: in lockstep the session
+    waits for it, however fast the host, and nothing counts the wait as
+    silence.  Keeps what ``act`` raised, for the test to report."""
 
-    def __init__(self, candump: Candump, act):
-        super().__init__(daemon=True)
-        self.candump, self.act = candump, act
-        self.stop, self.done, self.error = threading.Event(), False, None
+    def __init__(self, bus, act):
+        self.bus, self.act = bus, act
+        self.sensor_frames, self.done, self.error = 0, False, None
 
-    def run(self) -> None:
-        try:
-            while not self.stop.wait(0.05):
-                lines = self.candump.lines()
-                if sum(line_id(x) == P.SENSOR_ID for x in lines) >= ACT_AFTER_SENSOR_FRAMES:
-                    self.act(lines)
+    def send(self, msg, timeout=None) -> None:
+        if msg.arbitration_id == P.SENSOR_ID:
+            self.sensor_frames += 1
+            if self.sensor_frames == ACT_AT_SENSOR_FRAME:
+                try:
+                    self.act()
                     self.done = True
-                    return
-        except Exception as exc:                  # reported by the test
-            self.error = exc
+                except Exception as exc:         # not the emulator's to handle
+                    self.error = exc
+        self.bus.send(msg, timeout)
+
+    def recv(self, timeout=None):
+        return self.bus.recv(timeout)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
 
 
 # --- lockstep: two processes, vcan0 between ----------------------------------------
@@ -276,16 +283,16 @@ def lockstep(tmp_path_factory):
     text = case_path(1).read_text(encoding="utf-8")
     runs = {}
 
-    def replay(lines):
+    def replay():
         """canplayer sends the frames of the last REPLAY_S again, at their own pace."""
         since = time.time() - REPLAY_S
-        recent = [line for line in lines if line_time(line) >= since]
+        recent = [line for line in candump.lines() if line_time(line) >= since]
         replayed = tmp / "replay.log"
         replayed.write_text("\n".join(recent) + "\n")
         subprocess.run([tool("canplayer"), "-I", str(replayed)], check=True, timeout=120)
         runs[1]["replayed"] = recent
 
-    def inject(lines):
+    def inject():
         for msg in injected:
             cansend(msg.arbitration_id, bytes(msg.data), fd=False)
 
@@ -313,23 +320,19 @@ def lockstep(tmp_path_factory):
                                  watchdog_periods=cfg.watchdog_periods,
                                  start_timeout_s=cfg.start_timeout_s,
                                  config_hash=config_hash(cfg, link))
-            bus = node_bus(cfg, 1, P.EMULATOR_READS)
-            actor = WhenUnderWay(candump, act)
-            actor.start()
+            bus = ActBeforeSensorFrame(node_bus(cfg, 1, P.EMULATOR_READS), act)
             try:
                 result = runs[run]["result"] = run_emulator(emu, cfg.spec(), bus, link)
                 note(f"lockstep run {run}: {len(result.t)} periods in {result.wall_s:.1f} s")
-                runs[run]["socket_drops"] = socket_drops(bus)
+                runs[run]["socket_drops"] = socket_drops(bus.bus)
             finally:
-                actor.stop.set()
-                actor.join(130)
-                close_bus(bus)
+                close_bus(bus.bus)
                 try:
                     runs[run]["ctrl_rc"] = ctrl.wait(60)
                 except subprocess.TimeoutExpired:
                     ctrl.kill()
                     raise
-        runs[run] |= {"acted": actor.done, "act_error": actor.error, "dump": dump,
+        runs[run] |= {"acted": bus.done, "act_error": bus.error, "dump": dump,
                       "ctrl": json.loads(stats.read_text()),
                       "backlog_drops": backlog_drops() - backlog}
     runs[2]["injected"] = [(m.arbitration_id, bytes(m.data)) for m in injected]
@@ -371,7 +374,7 @@ def test_canplayer_replay_is_refused_for_freshness_and_counted(lockstep):
     accepted newer frames of those IDs: every replayed frame a node reads is
     refused for its freshness and counted, and nothing else is refused."""
     r = lockstep[1]
-    assert r["act_error"] is None and r["acted"], "the replay did not happen during the run"
+    assert r["act_error"] is None and r["acted"]
     replayed = r["replayed"]
     ids = Counter(line_id(line) for line in replayed)
     to_emulator = sum(n for i, n in ids.items() if i in P.EMULATOR_READS)
@@ -393,7 +396,7 @@ def test_e2e_frames_injected_with_cansend_are_rejected_and_counted(lockstep):
     with cansend, are refused for their CRC by the node that reads each, counted
     once, and change nothing (the run stays bit-exact)."""
     r = lockstep[2]
-    assert r["act_error"] is None and r["acted"], "the injection did not happen during the run"
+    assert r["act_error"] is None and r["acted"]
     only_crc = dict.fromkeys(P.REJECT_REASONS, 0) | {"crc": 1}
     assert r["result"].counts.rejected == only_crc
     assert r["ctrl"]["rejected"] == only_crc
@@ -404,13 +407,15 @@ def test_e2e_frames_injected_with_cansend_are_rejected_and_counted(lockstep):
 
 # --- one `hil run` session, recorded ------------------------------------------------
 
-def wait_for_frame(bus, frame_id: int, timeout_s: float) -> None:
+def wait_for_frame(bus, frame_id: int, proc: subprocess.Popen, timeout_s: float) -> None:
+    """Until a frame of this ID is on the bus, while ``proc`` runs."""
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and proc.poll() is None:
         msg = bus.recv(1.0)
         if msg is not None and msg.arbitration_id == frame_id:
             return
-    raise AssertionError(f"no frame {frame_id:#x} on vcan0 within {timeout_s:g} s")
+    raise AssertionError(f"no frame {frame_id:#x} on vcan0 within {timeout_s:g} s "
+                         f"(exit code {proc.returncode})")
 
 
 @pytest.fixture(scope="module")
@@ -428,13 +433,14 @@ def session(tmp_path_factory):
         launcher = subprocess.Popen(
             [*CLI, "run", "--scenario", str(tmp / "one.toml"), "--duration", str(DURATION_S),
              "--kill-controller-at", "0.5", "--drop", "5", "--duplicate", "5", "--json",
-             "--out", str(tmp), "--watchdog", str(LOCKSTEP_WATCHDOG_PERIODS)],
+             "--out", str(tmp), "--watchdog", str(LOCKSTEP_WATCHDOG_PERIODS),
+             "--start-timeout", str(START_TIMEOUT_S)],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True, env=no_can_config(tmp))
         note("session: hil run started")
         try:
             os.sched_setaffinity(launcher.pid, {CPU_A})
             pin_children(launcher.pid, (CPU_A, CPU_B), START_TIMEOUT_S)
-            wait_for_frame(watch, P.SENSOR_ID, START_TIMEOUT_S)
+            wait_for_frame(watch, P.SENSOR_ID, launcher, START_TIMEOUT_S)
             note("session: the first sensor frame")
             for name, signals in (("Sensor", {"Sensor_Seq": 7, "Sensor_Position": 0.25}),
                                   ("Command", {"Command_Seq": 7, "Command_Voltage": 1.0})):
@@ -492,10 +498,16 @@ def test_forged_fd_frames_injected_with_cansend_are_rejected_and_counted(session
     assert emulator["mac"] + emulator["freshness"] == sum(emulator.values()) == 1 + to_emulator
     assert recorder["mac"] + recorder["freshness"] == sum(recorder.values()) == 2 + sum(
         copies.values())
-    heartbeats = [int(s["CtrlStatus_Rejected"]) for _, name, s in log_frames(session["dump"])
-                  if name == "CtrlStatus"]
-    # the controller (killed, so no counters of its own) reports them in its heartbeat
-    assert 1 <= max(heartbeats) <= 1 + to_controller
+    # The controller (killed, so no counters of its own) reports the forged
+    # sensor frame in every heartbeat it sends a while after it.
+    frames = log_frames(session["dump"])
+    forged_at = next(t for (t, _, _), frame in zip(frames, session["frames"])
+                     if frame == session["injected"][0])
+    later = [(name, s) for t, name, s in frames if t > forged_at + HEARTBEAT_AFTER_S]
+    heartbeats = [int(s["CtrlStatus_Rejected"]) for name, s in later if name == "CtrlStatus"]
+    assert all(1 <= n <= 1 + to_controller for n in heartbeats)
+    assert heartbeats or not any(name == "Command" for name, _ in later), \
+        "the controller answered after the forged frame but sent no heartbeat"
     dumped = session["frames"]
     assert all(dumped.count(frame) == 1 for frame in session["injected"])
 
