@@ -19,20 +19,35 @@ export PYTHONDONTWRITEBYTECODE=1
 
 PYTEST=(-m pytest -m vcan -p no:cacheprovider tests/test_vcan.py)
 
+# vcan0 as the README sets it up: the module, the link, MTU 72 (CAN FD: the
+# authenticated frames are FD) and up, in the README's three commands.
+make_vcan() {
+    modprobe vcan && ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 up
+}
+
+vcan_ready() {     # up (IFF_UP) with MTU 72
+    [ "$(cat /sys/class/net/vcan0/mtu)" = 72 ] && [ $(($(cat /sys/class/net/vcan0/flags) & 1)) = 1 ]
+}
+
+# vcan0 here, up with MTU 72, if it is or can be made so (root: the vcan module).
 have_vcan() {
-    [ -e /sys/class/net/vcan0 ] && return 0
-    [ "$(id -u)" = 0 ] || return 1
-    { modprobe vcan && ip link add dev vcan0 type vcan; } >/dev/null 2>&1 || return 1
-    ip link set vcan0 mtu 72 >/dev/null 2>&1      # CAN FD: the authenticated frames are FD
+    if [ ! -e /sys/class/net/vcan0 ]; then
+        [ "$(id -u)" = 0 ] && make_vcan >/dev/null 2>&1 || return 1
+    fi
+    vcan_ready && return 0
+    # an MTU changes only while the link is down
+    [ "$(id -u)" = 0 ] && ip link set vcan0 down && ip link set vcan0 mtu 72 up && return 0
+    echo "test-vcan: vcan0 is down or has MTU $(cat /sys/class/net/vcan0/mtu) (CAN FD needs 72):" \
+         "sudo ip link set vcan0 down && sudo ip link set vcan0 mtu 72 up" >&2
+    exit 2
 }
 
 if [ "${PPAFTC_VCAN_INSIDE:-}" = 1 ]; then
     # In the guest: the filesystem is read-only but /tmp, and the rc goes to the host.
     rc_file=$PPAFTC_VCAN_INSIDE_RC
     export MPLCONFIGDIR=${PPAFTC_VCAN_INSIDE_MPL:-/tmp/mpl} HOME=/tmp
-    { modprobe vcan && ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 \
-        && ip link set up vcan0; } \
-        || { echo "test-vcan: cannot create vcan0 in the guest" >&2; echo 2 > "$rc_file"; exit 2; }
+    make_vcan || { echo "test-vcan: cannot create vcan0 in the guest" >&2; echo 2 > "$rc_file"; exit 2; }
+    echo "test-vcan: vcan0 is up in the guest, $(cut -d' ' -f1 /proc/uptime) s after its kernel started" >&2
     set +e
     .venv/bin/python "${PYTEST[@]}" "$@"
     echo $? > "$rc_file"
@@ -41,8 +56,6 @@ fi
 
 scripts/setup-venv.sh
 if [ "${PPAFTC_VCAN_GUEST:-}" != 1 ] && have_vcan; then
-    ip link set vcan0 mtu 72 2>/dev/null || true    # CAN FD (authenticated frames)
-    ip link set up vcan0 2>/dev/null || true
     exec .venv/bin/python "${PYTEST[@]}" "$@"
 fi
 
@@ -59,6 +72,10 @@ if ! .venv-vng/bin/vng --version 2>/dev/null | grep -q " $VIRTME_NG_VERSION\$"; 
     python3 -m venv .venv-vng
     .venv-vng/bin/python -m pip install --quiet "virtme-ng==$VIRTME_NG_VERSION"
 fi
+# The project's bytecode, compiled here once: the guest's filesystem is
+# read-only, and every Python process there would compile the sources again
+# (slowly, under emulation).  The installed packages have theirs from pip.
+.venv/bin/python -m compileall -q -j0 hil ppaftc_discrete firmware_model tests >/dev/null
 kvm=(--disable-kvm)
 [ "${PPAFTC_VCAN_KVM:-}" = 1 ] && kvm=()
 rw=$(mktemp -d "${TMPDIR:-/tmp}/ppaftc-vcan.XXXXXX")
@@ -69,6 +86,7 @@ mkdir -p "$rw/mpl"
 cp -r "$(.venv/bin/python -c 'import matplotlib; print(matplotlib.get_cachedir())')/." "$rw/mpl/" \
     2>/dev/null || true
 printf -v args ' %q' "$@"
+start=$SECONDS
 # vng --exec runs through sh; QEMU truncates a file its stdout is redirected
 # into, so the output is piped.
 PATH="$PWD/.venv-vng/bin:$PATH" vng --run "$kernel" "${kvm[@]}" --cpus 2 --memory 2G \
@@ -76,4 +94,6 @@ PATH="$PWD/.venv-vng/bin:$PATH" vng --run "$kernel" "${kvm[@]}" --cpus 2 --memor
     --exec "PPAFTC_VCAN_INSIDE=1 PPAFTC_VCAN_INSIDE_RC=$rw/rc PPAFTC_VCAN_INSIDE_MPL=$rw/mpl \
             bash scripts/test-vcan.sh$args" \
     2>&1 | cat
-exit "$(cat "$rw/rc")"
+rc=$(cat "$rw/rc")
+echo "test-vcan: the guest ran for $((SECONDS - start)) s (exit code $rc)" >&2
+exit "$rc"
