@@ -34,7 +34,7 @@ from ppaftc_discrete.cliargs import EXIT_OK, EXIT_USAGE, EXIT_VIOLATION, progres
 from ppaftc_discrete.arithmetic import get_arithmetic
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.metrics import run_metrics
-from ppaftc_discrete.runner import RunResult, scenario_report
+from ppaftc_discrete.runner import RunResult, effective_funnel_line, scenario_report
 from ppaftc_discrete.loop import check_run_size, default_substeps, sample_count
 
 from . import protocol as P
@@ -482,6 +482,9 @@ def _print_summary(report: dict, results_path: Path, plot_path: Path) -> None:
         inside = "yes" if r["inside_funnel"] else "NO"
         print(f"{r['label']}: inside funnel {inside}, max mu|e| {r['max_funnel_ratio']:.4f}, "
               f"{b['periods']} periods at {b['periods_per_s']} periods/s")
+        line = effective_funnel_line(r)
+        if line is not None:
+            print(f"  {line}")
         reasons = {k: v for k, v in b["rejected"]["emulator"].items() if v}
         for k, v in b["rejected"]["controller"].items():
             if v:

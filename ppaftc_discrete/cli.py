@@ -52,6 +52,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _print_summary(report: dict) -> None:
+    from .runner import effective_funnel_line
     def fmt(x, spec):
         width = int(spec.split(".")[0])
         return "-".rjust(width) if x is None else format(x, spec)
@@ -64,11 +65,9 @@ def _print_summary(report: dict) -> None:
         print(f"{r['label'][:38]:<38} {status:>6} {fmt(r['max_funnel_ratio'], '10.4f')} "
               f"{fmt(r['settling_time_s'], '9.3f')} {fmt(r['steady_max_abs_error'], '10.2e')} "
               f"{fmt(r['peak_command'], '10.3g')} {fmt(r['rms_command'], '8.3g')}")
-        if r.get("promised_funnel") == "effective" and r["max_effective_funnel_ratio"] is not None:
-            print(f"  voltage-limited: effective funnel {'kept' if r['inside_effective_funnel'] else 'LEFT'}"
-                  f" (max mu_eff|e| {r['max_effective_funnel_ratio']:.3f}); outside the prescribed "
-                  f"funnel for {r['prescribed_violation_s']:.3f} s, inside from "
-                  f"t = {r['funnel_recovered_s']:.3f} s")
+        line = effective_funnel_line(r)
+        if line is not None:
+            print(f"  {line}")
         if r["diverged_at_s"] is not None:
             print(f"  diverged at t = {r['diverged_at_s']:.4f} s: the state left every "
                   "physical range and the run was stopped there")

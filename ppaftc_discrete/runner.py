@@ -48,6 +48,17 @@ def run_scenario(scenario: Scenario, fs_hz: float, law: str = "discrete",
     return results
 
 
+def effective_funnel_line(run: dict) -> str | None:
+    """The summary line of a voltage-limited run of a report (None for any other run):
+    the funnel it promised, and when it was back inside the prescribed one."""
+    if run.get("promised_funnel") != "effective" or run.get("max_effective_funnel_ratio") is None:
+        return None
+    kept = "kept" if run["inside_effective_funnel"] else "LEFT"
+    return (f"voltage-limited: effective funnel {kept} (max mu_eff|e| "
+            f"{run['max_effective_funnel_ratio']:.3f}); outside the prescribed funnel for "
+            f"{run['prescribed_violation_s']:.3f} s, inside from t = {run['funnel_recovered_s']:.3f} s")
+
+
 def scenario_report(scenario: Scenario, results: list[RunResult], fs_hz: float, law: str,
                     case: int | None, arith: str = "float") -> dict:
     """The JSON object of ``ppaftc simulate --json``: worst case first, then each run."""
