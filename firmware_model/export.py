@@ -13,6 +13,7 @@ from importlib import resources
 from pathlib import Path
 
 from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.drive import physical_drive
 from ppaftc_discrete.scenario import RunSpec
 from ppaftc_discrete.simulate import simulate
 
@@ -196,7 +197,7 @@ def golden_rows(cfg: ControllerConfig, spec: RunSpec, duration_s: float, progres
     recorder, rows = recording_fixed()
     simulate(cfg, spec.plant, spec.reference, spec.x0, duration_s,
              sensor_noise_std=spec.sensor_noise_std, progress=progress, arithmetic=recorder,
-             drive=None if spec.drive.is_ideal else spec.drive)
+             drive=physical_drive(spec.drive))
     return rows
 
 

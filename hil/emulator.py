@@ -258,7 +258,7 @@ class _Emulator:
         status_every = max(1, round(cfg.status_period_s * cfg.fs_hz))
         proc = PlantProcess(spec.plant, spec.x0, cfg.fs_hz, n, substeps,
                             noise.tolist().__getitem__, sensor.tolist().__getitem__,
-                            None if spec.drive.is_ideal else spec.drive)
+                            spec.drive)
         diverged_at = None
         interrupted = False
         self.wait_for_controller()

@@ -98,6 +98,13 @@ def pwm_lsb(voltage_limit: float | None, pwm_bits: int | None) -> float:
     return voltage_limit / float(1 << (pwm_bits - 1))
 
 
+def physical_drive(drive: DriveConfig | None) -> DriveConfig | None:
+    """``drive``, or None where it changes nothing (no drive, or the paper's ideal one).
+    The plant process applies it so (a caller passes a run's drive as it is);
+    ``simulate`` records the enforced funnel only for a drive it is given."""
+    return None if drive is None or drive.is_ideal else drive
+
+
 def measured_angle(drive: DriveConfig, x1, ops: Ops = SCALAR):
     """The angle a quadrature counter reports: floor(x1 / count) counts.
 

@@ -20,7 +20,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .drive import DriveConfig, applied_voltage, delay_init, delay_push, measured_angle
+from .drive import (DriveConfig, applied_voltage, delay_init, delay_push, measured_angle,
+                    physical_drive)
 from .errors import ParameterError
 from .ops import ARRAY, SCALAR
 from .plant import PlantConfig, dead_zone, plant_params, plant_params_of, rk4_period, \
@@ -98,7 +99,7 @@ class PlantProcess:
         else:
             self.x1, self.x2 = float(x0[0]), float(x0[1])
         self.k = 0
-        self.drive = drive
+        self.drive = drive = physical_drive(drive)
         # commands computed but not yet applied, oldest first; the motor sees 0 V
         # until the first computed command arrives
         self.in_flight = delay_init(drive) if drive is not None else ()

@@ -5,7 +5,7 @@ import dataclasses
 from dataclasses import dataclass, replace
 
 from .arithmetic import FLOAT, Arithmetic
-from .drive import controller_fields
+from .drive import controller_fields, physical_drive
 from .metrics import aggregate, run_metrics
 from .scenario import RunSpec, Scenario
 from .simulate import Trace, simulate
@@ -41,7 +41,7 @@ def run_scenario(scenario: Scenario, fs_hz: float, law: str = "discrete",
         trace = simulate(ctrl, spec.plant, spec.reference, spec.x0, duration,
                          sensor_noise_std=spec.sensor_noise_std, progress=sub,
                          arithmetic=arithmetic,
-                         drive=None if spec.drive.is_ideal else spec.drive)
+                         drive=physical_drive(spec.drive))
         limited = ctrl.output_limit is not None
         results.append(RunResult(spec, trace, run_metrics(trace, spec.funnel.epsilon, duration,
                                                           voltage_limited=limited)))

@@ -168,7 +168,7 @@ def run_vectorized(scenarios: list[SweepScenario], ctrl: ControllerConfig, durat
     drive = campaign_drive(scenarios)
     return simulate_vectorized(ctrl, plants, ReferenceConfig(), x0, duration_s,
                                record_y=record_y, progress=progress, arithmetic=arithmetic,
-                               drive=None if drive.is_ideal else drive)
+                               drive=drive)
 
 
 def run_one_by_one(scenarios: list[SweepScenario], fs_hz: float, duration_s: float,
