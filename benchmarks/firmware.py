@@ -35,7 +35,6 @@ import shutil
 import subprocess
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from firmware_model import qemu
@@ -43,7 +42,6 @@ from firmware_model.ckernel import ARM_FLAGS, CFLAGS, host_compiler
 from firmware_model.export import golden_rows, write_controller_files
 from firmware_model.ckernel import fixed_init, fixed_step
 from ppaftc_discrete.controller import controller_init, controller_step
-from ppaftc_discrete.drive import DriveConfig, controller_fields
 from ppaftc_discrete.scenario import load_case
 
 # the drive of the issue's goals; (name, drive overrides) of the measured variants
@@ -129,8 +127,8 @@ def measure(steps: int, drive: dict) -> dict:
     """Every figure of this benchmark for the first ``steps`` steps of case 1 at 1 kHz
     with the drive overrides ``drive``."""
     spec = load_case(1).runs[0]
-    spec = replace(spec, drive=DriveConfig(**drive))
-    cfg = spec.controller(1000.0, **controller_fields(spec.drive))
+    spec = spec.with_drive(drive)
+    cfg = spec.drive_controller(1000.0)
     rows = golden_rows(cfg, spec, (steps - 1) / 1000.0)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

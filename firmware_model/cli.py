@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 from ppaftc_discrete.cliargs import (EXIT_OK, UsageError, add_command, add_drive_arguments,
@@ -70,9 +69,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         return EXIT_OK
     scenario = load_selected_scenario(args)
     duration = checked_duration(args.golden_duration, scenario, args.fs, "--golden-duration")
-    specs = [replace(spec, drive=replace(spec.drive, **overrides)) for spec in scenario.runs]
-    configs = [checked_coefficients(spec.controller(args.fs, **controller_fields(spec.drive)))
-               for spec in specs]
+    specs = [spec.with_drive(overrides) for spec in scenario.runs]
+    configs = [checked_coefficients(spec.drive_controller(args.fs)) for spec in specs]
     make_output_dir(args.out)
     show = show_progress(args)
     n = len(specs)

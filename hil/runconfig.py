@@ -59,8 +59,7 @@ class RunConfig:
         scenario = self.scenario()
         if not 1 <= self.run <= len(scenario.runs):
             raise ParameterError(f"{scenario.name} has {len(scenario.runs)} run(s), not {self.run}")
-        spec = scenario.runs[self.run - 1]
-        return dataclasses.replace(spec, drive=dataclasses.replace(spec.drive, **self.drive))
+        return scenario.runs[self.run - 1].with_drive(self.drive)
 
     def window(self):
         from .secoc import FreshnessWindow

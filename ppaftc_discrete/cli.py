@@ -6,7 +6,6 @@ stderr, never a traceback, and is found before any work starts.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from importlib.metadata import entry_points
 import sys
@@ -20,7 +19,6 @@ from .cliargs import (EXIT_CODES, add_drive_arguments, drive_overrides, EXIT_INT
                       load_selected_scenario, make_output_dir, one_line,
                       print_report, progress_bar, show_progress)
 from .controller import LAWS
-from .drive import controller_fields
 from .errors import InputFileError, ParameterError
 
 
@@ -32,8 +30,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     checked_duration(args.duration, scenario, args.fs)
     overrides = drive_overrides(args)
     for spec in scenario.runs:          # every run's drive and controller, checked before any runs
-        drive = dataclasses.replace(spec.drive, **overrides)
-        spec.controller(args.fs, args.law, **controller_fields(drive))
+        spec.with_drive(overrides).drive_controller(args.fs, args.law)
     update, close = progress_bar(show_progress(args), f"simulate {scenario.name} at {args.fs:g} Hz")
     try:
         results = run_scenario(scenario, args.fs, args.law, x0=args.x0, duration_s=args.duration,

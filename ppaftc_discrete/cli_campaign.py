@@ -17,13 +17,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from .baselines import BASELINES
     from .baselines.tune import baseline_config
     from .compare import compare_controllers, comparison_drive, format_table, plot_comparison
-    from .drive import controller_fields
     scenario = load_selected_scenario(args)
     checked_duration(args.duration, scenario, args.fs)
     overrides = drive_overrides(args)
     drive = comparison_drive(scenario, overrides)    # every config, checked before any run
     for spec in scenario.runs:
-        spec.controller(args.fs, **controller_fields(drive))
+        spec.with_drive(overrides).drive_controller(args.fs)
     for name in BASELINES:
         baseline_config(name, drive)
     rows = with_progress(args, f"compare on {scenario.name} at {args.fs:g} Hz",

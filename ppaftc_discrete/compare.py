@@ -12,7 +12,6 @@ learns the drive through ``drive.controller_fields``, as in ``ppaftc simulate``.
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,7 +34,7 @@ class Comparison:
 def comparison_drive(scenario: Scenario, drive_overrides: dict | None = None) -> DriveConfig:
     """The one drive every run of the comparison has (the scenario's [drive] with the
     overrides); the baselines are tuned for it, so the runs must share it."""
-    drives = {dataclasses.replace(spec.drive, **(drive_overrides or {})) for spec in scenario.runs}
+    drives = {spec.with_drive(drive_overrides).drive for spec in scenario.runs}
     if len(drives) != 1:
         raise ParameterError(f"compare tunes the baselines for one drive, but the runs of "
                              f"{scenario.source} have different [drive] tables")

@@ -171,7 +171,7 @@ def feasibility_report(scenario: Scenario, duration_s: float | None = None,
     duration = duration_s or scenario.duration_s
     runs = []
     for spec in scenario.runs:
-        drive = dataclasses.replace(spec.drive, **(drive_overrides or {}))
+        drive = spec.with_drive(drive_overrides).drive
         limit = drive.voltage_limit
         ok, margin = run_feasible(spec, limit, duration)
         need = min_voltage_limit(spec, duration)

@@ -5,7 +5,7 @@ import dataclasses
 from dataclasses import dataclass, replace
 
 from .arithmetic import FLOAT, Arithmetic
-from .drive import controller_fields, physical_drive
+from .drive import physical_drive
 from .metrics import aggregate, run_metrics
 from .scenario import RunSpec, Scenario
 from .simulate import Trace, simulate
@@ -33,10 +33,8 @@ def run_scenario(scenario: Scenario, fs_hz: float, law: str = "discrete",
     for i, spec in enumerate(scenario.runs):
         if x0 is not None:
             spec = replace(spec, x0=x0)
-        if drive_overrides:
-            spec = replace(spec, drive=replace(spec.drive, **drive_overrides))
-        ctrl = spec.controller(fs_hz, law, **{**controller_fields(spec.drive),
-                                              **(controller_extra or {})})
+        spec = spec.with_drive(drive_overrides)
+        ctrl = spec.drive_controller(fs_hz, law, **(controller_extra or {}))
         sub = None if progress is None else (lambda f, i=i: progress((i + f) / n))
         trace = simulate(ctrl, spec.plant, spec.reference, spec.x0, duration,
                          sensor_noise_std=spec.sensor_noise_std, progress=sub,

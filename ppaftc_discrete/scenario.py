@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from .controller import ControllerConfig
-from .drive import DriveConfig
+from .drive import DriveConfig, controller_fields
 from .errors import ParameterError, ScenarioError
 from .funnel import FunnelConfig
 from .plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig, PlantConfig
@@ -67,6 +67,17 @@ class RunSpec:
         """The controller config of this run at sample rate fs_hz."""
         kwargs = {**self.controller_overrides, **extra}
         return ControllerConfig(fs_hz=fs_hz, law=law, funnel=self.funnel, **kwargs)
+
+    def drive_controller(self, fs_hz: float, law: str = "discrete", **extra: Any) -> ControllerConfig:
+        """The controller config of this run, knowing the run's drive
+        (``drive.controller_fields``; ``extra`` wins over both)."""
+        return self.controller(fs_hz, law, **{**controller_fields(self.drive), **extra})
+
+    def with_drive(self, overrides: dict | None) -> RunSpec:
+        """This run with some fields of its drive replaced (e.g. from the command line)."""
+        if not overrides:
+            return self
+        return dataclasses.replace(self, drive=dataclasses.replace(self.drive, **overrides))
 
 
 @dataclass(frozen=True)

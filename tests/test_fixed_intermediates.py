@@ -11,14 +11,12 @@ documented approximations of the primitives (docs/fixed-point.md): tanh table
 6e-6 absolute, reciprocal and rsqrt below 4e-9 relative.
 """
 import math
-from dataclasses import replace
 
 import pytest
 
 from firmware_model.ckernel import host_compiler, kernel_for, recording_fixed
 from firmware_model.coefficients import F
 from ppaftc_discrete.controller import ControllerState, controller_update
-from ppaftc_discrete.drive import controller_fields
 from ppaftc_discrete.runner import run_scenario
 from ppaftc_discrete.scenario import load_case
 
@@ -107,8 +105,7 @@ def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, flo
     for row in rows:
         if row[0] == 0:
             spec = next(runs)
-            drive = spec.drive if not drive_overrides else replace(spec.drive, **drive_overrides)
-            cfg = spec.controller(FS, **controller_fields(drive))
+            cfg = spec.with_drive(drive_overrides).drive_controller(FS)
             kernel = kernel_for(cfg)
             c = kernel.init()
         inputs = row[1:5]

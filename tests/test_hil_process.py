@@ -96,8 +96,6 @@ def test_physical_drive_run_is_judged_on_the_funnel_the_controller_enforced(hub,
     """The demo's drive (24 V, 4096 counts, one-sample delay) in lockstep: the prescribed
     funnel is left at start-up while the bridge saturates, the enforced one never, and the
     launcher's metrics are those of ``simulate`` with the same drive and quantisation."""
-    from dataclasses import replace
-    from ppaftc_discrete.drive import controller_fields
     from ppaftc_discrete.metrics import run_metrics
     drive_flags = ["--voltage-limit", "24", "--encoder-cpr", "4096", "--delay-samples", "1"]
     r = hil("run", "--case", "1", "--duration", "1.5", "--json", "--out", str(tmp_path / "out"),
@@ -106,9 +104,8 @@ def test_physical_drive_run_is_judged_on_the_funnel_the_controller_enforced(hub,
     report = json.loads(r.stdout)
     assert not report["inside_funnel"] and report["inside_promised_funnel"]
     for spec, run in zip(load_case(1).runs, report["runs"]):
-        spec = replace(spec, drive=replace(spec.drive, voltage_limit=24.0, encoder_cpr=4096,
-                                           delay_samples=1))
-        trace = simulate(spec.controller(1000.0, **controller_fields(spec.drive)), spec.plant,
+        spec = spec.with_drive({"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1})
+        trace = simulate(spec.drive_controller(1000.0), spec.plant,
                          spec.reference, spec.x0, 1.5, sensor_quantiser=PROTO.position,
                          command_quantiser=PROTO.voltage, drive=spec.drive)
         want = run_metrics(trace, spec.funnel.epsilon, 1.5, voltage_limited=True)
