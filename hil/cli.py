@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 from pathlib import Path
@@ -290,7 +291,8 @@ def cmd_decode(args) -> int:
 def cmd_plot(args) -> int:
     from .logtools import plot_log
     out = args.out or args.log.with_suffix(".png")
-    print(plot_log(args.log, out, args.dbc, fs_hz=args.fs))
+    count_rad = 2.0 * math.pi / args.encoder_cpr if args.encoder_cpr else 0.0
+    print(plot_log(args.log, out, args.dbc, fs_hz=args.fs, count_rad=count_rad))
     return EXIT_OK
 
 
@@ -412,3 +414,6 @@ def register(subparsers) -> None:
     add_log_arguments(p)
     add_plot_argument(p, "image (default LOG.png)", flag="--out")
     add_fs_argument(p, "sample rate, to put the sequence numbers on a time axis")
+    p.add_argument("--encoder-cpr", type=positive_int, metavar="N",
+                   help="counts per revolution of the run's encoder: plot its counts as an "
+                        "angle in rad (without it a log of encoder counts is plotted in counts)")

@@ -132,6 +132,10 @@ class _ControllerNode:
         if not self.config_seen:
             self.counts.before_config += 1       # the emulator will send it again
             return
+        y = P.sensor_reading(frame, self.ctrl.encoder_count_rad)
+        if y is None:                    # an angle for a counter or a count for an angle sensor
+            self.counts.rejected["range"] += 1
+            return
         seq = int(frame.signals["Sensor_Seq"])
         k = P.unwrap_seq(seq, self.last_k if self.last_k is not None else self.emulator_step)
         if k > max(self.last_k if self.last_k is not None else 0,
@@ -157,7 +161,6 @@ class _ControllerNode:
             self.counts.lost += k - self.last_k - 1
             flags |= P.COMMAND_SENSOR_LOST
         self.last_k = k
-        y = frame.signals["Sensor_Position"]
         r = reference(self.ref, k * self.ctrl.period_s)
         c0 = time.perf_counter()
         v, self.state = self.arith.step(self.ctrl, self.state, y, r)

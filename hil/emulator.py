@@ -124,7 +124,8 @@ class _Emulator:
     def send_sensor(self, y: float, flags: int) -> None:
         self.send(self.link.encode("Sensor", {
             "Sensor_Counter": self.tx_counter, "Sensor_Flags": flags,
-            "Sensor_Seq": self.k % P.SEQ_MODULO, "Sensor_Position": y}))
+            "Sensor_Seq": self.k % P.SEQ_MODULO,
+            **P.sensor_signals(y, self.spec.drive.count_rad)}))
         self.tx_counter = next_counter(self.tx_counter)
 
     def send_status(self, state: int) -> None:
@@ -272,7 +273,7 @@ class _Emulator:
                 self.k = k
                 t = k * h
                 x1, x2 = proc.x1, proc.x2
-                y = proc.measure()              # the link quantises it, in the frame
+                y = proc.measure()              # the frame carries it (P.sensor_signals)
                 flags = (P.SENSOR_SAFE_STATE if self.safe else 0) | (
                     P.SENSOR_LAST_SAMPLE if k == n - 1 else 0)
                 if k % status_every == 0:

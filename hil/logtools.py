@@ -7,6 +7,7 @@ import struct
 import sys
 import zlib
 from pathlib import Path
+from typing import NamedTuple
 
 import can
 import numpy as np
@@ -140,10 +141,32 @@ def _fmt(value) -> str:
     return f"{value:.6g}" if isinstance(value, float) else str(value)
 
 
-def log_series(log: Path, dbc: Path | None = None) -> dict[str, np.ndarray]:
-    """Step numbers and values of y (sensor), v (command) and z1 (telemetry)."""
+class Series(NamedTuple):
+    """One signal of a log: step numbers, values, and their unit."""
+
+    k: np.ndarray
+    values: np.ndarray
+    unit: str
+
+
+def _sensor_value(signals: dict, count_rad: float) -> tuple[float, str]:
+    """y of a Sensor frame: its angle, or its encoder count (in rad if one count of
+    ``count_rad`` rad is given, else in counts)."""
+    if int(signals["Sensor_Kind"]) != P.SENSOR_COUNT:
+        return signals["Sensor_Position"], "rad"
+    if count_rad > 0.0:
+        return signals["Sensor_Count"] * count_rad, "rad"
+    return signals["Sensor_Count"], "counts"
+
+
+def log_series(log: Path, dbc: Path | None = None, count_rad: float = 0.0) -> dict[str, Series]:
+    """Step numbers and values of y (sensor), v (command) and z1 (telemetry).
+
+    y is in rad, or in counts where the frames carry an encoder's count and
+    ``count_rad`` (one count in rad) is not given."""
     series = {name: ([], []) for name in ("y", "v", "z1")}
-    keys = {"Sensor": ("y", "Sensor_Seq", "Sensor_Position"),
+    units = {"y": "rad", "v": "V", "z1": ""}
+    keys = {"Sensor": ("y", "Sensor_Seq", None),
             "Command": ("v", "Command_Seq", "Command_Voltage"),
             "TelemError": ("z1", "TelemError_Seq", "TelemError_Z1")}
     near = {name: 0 for name in series}
@@ -151,11 +174,16 @@ def log_series(log: Path, dbc: Path | None = None) -> dict[str, np.ndarray]:
         if isinstance(frame, str) or frame.name not in keys:
             continue
         name, seq_key, value_key = keys[frame.name]
+        if value_key is None:
+            value, units[name] = _sensor_value(frame.signals, count_rad)
+        else:
+            value = frame.signals[value_key]
         k = P.unwrap_seq(int(frame.signals[seq_key]), near[name])
         near[name] = k
         series[name][0].append(k)
-        series[name][1].append(frame.signals[value_key])
-    return {name: (np.array(k), np.array(v)) for name, (k, v) in series.items()}
+        series[name][1].append(value)
+    return {name: Series(np.array(k), np.array(v), units[name])
+            for name, (k, v) in series.items()}
 
 
 def _with_gaps(k: np.ndarray, values: np.ndarray):
@@ -168,19 +196,21 @@ def _with_gaps(k: np.ndarray, values: np.ndarray):
             np.insert(values.astype(float), breaks, np.nan))
 
 
-def plot_log(log: Path, out: Path, dbc: Path | None = None, fs_hz: float = 1000.0) -> Path:
+def plot_log(log: Path, out: Path, dbc: Path | None = None, fs_hz: float = 1000.0,
+             count_rad: float = 0.0) -> Path:
     from ppaftc_discrete.plotting import save_figure  # selects the non-interactive backend
 
     import matplotlib.pyplot as plt
-    series = log_series(log, dbc)
+    series = log_series(log, dbc, count_rad)
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-    labels = {"y": "y [rad] (Sensor)", "v": "v [V] (Command)", "z1": "z1 = mu e (TelemError)"}
+    labels = {"y": f"y [{series['y'].unit}] (Sensor)", "v": "v [V] (Command)",
+              "z1": "z1 = mu e (TelemError)"}
     for ax, name in zip(axes, ("y", "v", "z1")):
-        k, values = _with_gaps(*series[name])
+        k, values = _with_gaps(*series[name][:2])
         ax.plot(k / fs_hz, values, lw=0.8)
         ax.set_ylabel(labels[name])
         ax.grid(alpha=0.3)
-    k, v = series["v"]
+    k, v, _ = series["v"]
     late = v[k / fs_hz >= 0.1] if k.size else v
     if late.size:
         peak = float(np.max(np.abs(late))) or 1.0

@@ -52,6 +52,8 @@ SEQ_MODULO = 1 << 16
 
 # Sensor_Flags
 SENSOR_SAFE_STATE, SENSOR_LAST_SAMPLE, SENSOR_STOPPED = 1, 2, 4
+# Sensor_Kind: the frame carries the angle (Q7.24 rad) or the encoder's count
+SENSOR_ANGLE, SENSOR_COUNT = 0, 1
 # Command_Flags
 COMMAND_SATURATED, COMMAND_SENSOR_LOST, COMMAND_RESTARTED, COMMAND_INVALID = 1, 2, 4, 8
 # EmuStatus_State / CtrlStatus_State
@@ -133,11 +135,9 @@ def encode(proto: Protocol, name: str, values: dict[str, float]) -> can.Message:
     """A frame from signal values in real units (saturated to each signal's range);
     the CRC of an E2E frame is computed here and need not be given."""
     message = proto.message(name)
-    data = {}
-    for signal in message.signals:
-        value = values.get(signal.name, 0)
-        data[signal.name] = _fit(signal, value)
-    payload = bytearray(message.encode(data))
+    data = {signal.name: _fit(signal, values.get(signal.name, 0)) for signal in message.signals}
+    # a multiplexed message (Sensor) encodes only the signals its selector picks
+    payload = bytearray(message.encode(message.gather_signals(data)))
     if message.frame_id in E2E_IDS:
         payload[0] = e2e_crc(message.frame_id, payload[1:])
     return can.Message(arbitration_id=message.frame_id, is_extended_id=False, data=payload)
@@ -174,10 +174,10 @@ def decode_payload(proto: Protocol, frame_id: int, data: bytes, timestamp: float
     if message.frame_id in E2E_IDS and data[0] != e2e_crc(message.frame_id, data[1:]):
         return "crc"
     signals = message.decode(data, decode_choices=False, scaling=True)
-    for signal in message.signals:
-        value = signals[signal.name]
+    for name, value in signals.items():     # (those its multiplexer selects)
+        signal = message.get_signal_by_name(name)
         if not signal.minimum <= value <= signal.maximum:
-            return "counter" if signal.name.endswith("_Counter") else "range"
+            return "counter" if name.endswith("_Counter") else "range"
     return Frame(message.name, message.frame_id, signals, timestamp)
 
 
@@ -223,6 +223,33 @@ def decode_logged(proto: Protocol, msg: can.Message) -> Frame | str:
     if is_secured(msg, data):
         return decode_payload(proto, msg.arbitration_id, data[:PDU_BYTES], msg.timestamp)
     return decode(proto, msg)
+
+
+def sensor_signals(y: float, count_rad: float) -> dict[str, float]:
+    """The Sensor frame's reading of y: the angle (rounded to Q7.24 by the link),
+    or, with an encoder (``count_rad`` > 0, one count in rad), the counter's
+    whole count, which crosses the bus exactly.  y is then a whole number of
+    counts times ``count_rad`` (``drive.measured_angle``); a non-finite y is
+    saturated as any value is."""
+    if count_rad <= 0.0:
+        return {"Sensor_Kind": SENSOR_ANGLE, "Sensor_Position": y}
+    count = y / count_rad
+    return {"Sensor_Kind": SENSOR_COUNT,
+            "Sensor_Count": round(count) if math.isfinite(count) else count}
+
+
+def sensor_reading(frame: Frame, count_rad: float) -> float | None:
+    """y of a Sensor frame for a receiver whose sensor has counts of ``count_rad``
+    rad (0: an angle sensor); None if the frame carries the other kind."""
+    if int(frame.signals["Sensor_Kind"]) == SENSOR_COUNT:
+        return frame.signals["Sensor_Count"] * count_rad if count_rad > 0.0 else None
+    return frame.signals["Sensor_Position"] if count_rad <= 0.0 else None
+
+
+def sensor_quantiser(proto: Protocol, count_rad: float) -> Quantiser | None:
+    """What the bus does to y (``simulate``'s ``sensor_quantiser`` for the same
+    run): Q7.24 for an angle, nothing for a count (it is sent exactly)."""
+    return proto.position if count_rad <= 0.0 else None
 
 
 def as_link(link: "Link | Protocol") -> Link:

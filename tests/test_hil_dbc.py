@@ -27,7 +27,10 @@ def test_declared_range_is_representable(message, signal):
 def test_any_value_a_node_sends_is_accepted(message, signal, value):
     if signal.name.endswith("_CRC"):
         return                      # computed by the encoder
-    msg = P.encode(PROTO, message, {signal.name: value})
+    values = {signal.name: value}
+    if signal.multiplexer_ids:          # (Sensor_Count) sent with its selector
+        values[signal.multiplexer_signal] = signal.multiplexer_ids[0]
+    msg = P.encode(PROTO, message, values)
     frame = P.decode(PROTO, msg)
     assert isinstance(frame, P.Frame), frame
     assert signal.minimum <= frame.signals[signal.name] <= signal.maximum

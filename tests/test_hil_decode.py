@@ -130,3 +130,23 @@ def test_a_log_without_absolute_time_cannot_be_checked(tmp_path, key_file, capsy
     code = main(["hil", "decode", str(log), "--key-file", str(key_file)])
     err = capsys.readouterr().err
     assert code == 2 and "relative timestamps" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_log_of_encoder_counts_is_read_in_counts_or_in_rad(tmp_path):
+    """The series of a log whose sensor frames carry counts: counts, or rad with one
+    count given (hil plot --encoder-cpr)."""
+    from hil.logtools import log_series
+    q = 2 * 3.141592653589793 / 4096
+    link = P.Link(PROTO)
+    frames = []
+    for k, count in enumerate((-3, 0, 5, 70000)):
+        msg = link.encode("Sensor", {"Sensor_Seq": k, "Sensor_Counter": k,
+                                     **P.sensor_signals(count * q, q)})
+        msg.timestamp = 1.0 + 1e-3 * k
+        frames.append(msg)
+    log = tmp_path / "counts.asc"
+    _write_log(log, frames)
+    counts, angles = log_series(log)["y"], log_series(log, count_rad=q)["y"]
+    assert counts.unit == "counts" and counts.values.tolist() == [-3, 0, 5, 70000]
+    assert angles.unit == "rad" and angles.values.tolist() == [c * q for c in (-3, 0, 5, 70000)]
+    assert counts.k.tolist() == [0, 1, 2, 3]

@@ -224,6 +224,35 @@ def test_controller_reports_lost_stale_and_repeated_sensor_frames(buses):
     assert (c.lost, c.stale, c.repeats, c.steps) == (2, 1, 1, 4)
 
 
+def test_controller_refuses_a_sensor_frame_of_the_other_kind(buses):
+    """A node with an encoder steps on count frames only: an angle frame (a node
+    configured for an exact sensor) is refused as out of range, never read as counts."""
+    emu_bus, ctrl_bus = buses
+    spec = load_case(1).runs[0].with_drive({"encoder_cpr": 4096})
+    ctrl, q = spec.drive_controller(FS), spec.drive.count_rad
+    out = {}
+    node = threading.Thread(target=lambda: out.update(c=run_controller(
+        ControllerNodeConfig(), ctrl, spec.reference, FLOAT, ctrl_bus, PROTO)))
+    node.start()
+    emu_bus.send(P.encode(PROTO, "EmuConfig", P.config_signals("EmuConfig", 0)))
+    answers = []
+    for seq, reading in enumerate((P.sensor_signals(0.4, 0.0), P.sensor_signals(0.4, q))):
+        emu_bus.send(P.encode(PROTO, "Sensor", {"Sensor_Seq": seq, "Sensor_Counter": seq,
+                                                **reading}))
+        deadline = time.monotonic() + 1.0      # the refused frame gets no answer
+        while time.monotonic() < deadline:
+            frame = P.decode(PROTO, emu_bus.recv(0.1) or can.Message(is_error_frame=True))
+            if isinstance(frame, P.Frame) and frame.name == "Command":
+                answers.append(int(frame.signals["Command_Seq"]))
+                break
+    for _ in range(2):
+        emu_bus.send(P.encode(PROTO, "EmuStatus", {"EmuStatus_State": P.EMU_DONE,
+                                                   "EmuStatus_Step": 1}))
+    node.join(5.0)
+    c = out["c"]
+    assert answers == [1] and c.steps == 1 and c.rejected["range"] == 1
+
+
 def test_fixed_point_controller_over_the_bus_matches_its_simulation(buses):
     """With the integer firmware model as the controller, lockstep is bit-exact too."""
     pytest.importorskip("firmware_model", reason="the fixed-point firmware model is not installed")

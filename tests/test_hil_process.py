@@ -95,7 +95,10 @@ def test_two_process_lockstep_reproduces_simulate_bit_exactly(hub, key, tmp_path
 def test_physical_drive_run_is_judged_on_the_funnel_the_controller_enforced(hub, tmp_path):
     """The demo's drive (24 V, 4096 counts, one-sample delay) in lockstep: the prescribed
     funnel is left at start-up while the bridge saturates, the enforced one never, and the
-    launcher's metrics are those of ``simulate`` with the same drive and quantisation."""
+    launcher's metrics are those of ``simulate`` with the same drive and quantisation.
+    The sensor frames carry the counter's count, exactly: floor(x1 / count) of the
+    emulator's angle at every step."""
+    from ppaftc_discrete.drive import measured_angle
     from ppaftc_discrete.metrics import run_metrics
     drive_flags = ["--voltage-limit", "24", "--encoder-cpr", "4096", "--delay-samples", "1"]
     r = hil("run", "--case", "1", "--duration", "1.5", "--json", "--out", str(tmp_path / "out"),
@@ -105,10 +108,19 @@ def test_physical_drive_run_is_judged_on_the_funnel_the_controller_enforced(hub,
     assert not report["inside_funnel"] and report["inside_promised_funnel"]
     for spec, run in zip(load_case(1).runs, report["runs"]):
         spec = spec.with_drive({"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1})
+        q = spec.drive.count_rad
         trace = simulate(spec.drive_controller(1000.0), spec.plant,
-                         spec.reference, spec.x0, 1.5, sensor_quantiser=PROTO.position,
+                         spec.reference, spec.x0, 1.5, sensor_quantiser=P.sensor_quantiser(PROTO, q),
                          command_quantiser=PROTO.voltage, drive=spec.drive)
         want = run_metrics(trace, spec.funnel.epsilon, 1.5, voltage_limited=True)
+        counts = {}
+        for _, name, signals in log_frames(run["bus"]["log"]["path"]):
+            if name == "Sensor":
+                assert signals["Sensor_Kind"] == P.SENSOR_COUNT and "Sensor_Position" not in signals
+                counts[signals["Sensor_Seq"]] = signals["Sensor_Count"]
+        assert len(counts) == len(trace.y)
+        assert [counts[k] * q for k in range(len(trace.y))] == \
+            [measured_angle(spec.drive, x1) for x1 in trace.y], spec.label
         for key in ("inside_effective_funnel", "max_effective_funnel_ratio",
                     "funnel_recovered_s", "peak_command", "max_funnel_ratio"):
             assert run[key] == want[key], (spec.label, key, run[key], want[key])

@@ -78,6 +78,33 @@ def test_round_trip_is_exact_on_the_grid():
     assert P.decode(PROTO, command(v=v)).signals["Command_Voltage"] == v
 
 
+COUNT_RAD = 2 * math.pi / 4096
+
+
+@given(st.integers(-(1 << 20), 1 << 20), st.booleans())
+def test_an_encoder_count_crosses_the_bus_exactly(count, safe):
+    """With an encoder the frame carries the count (Sensor_Kind 1), not its angle on the
+    Q7.24 grid: the receiver gets count * q exactly, and the flags are the same bits."""
+    y = count * COUNT_RAD                        # what drive.measured_angle returns
+    flags = P.SENSOR_SAFE_STATE if safe else 0
+    msg = P.encode(PROTO, "Sensor", {"Sensor_Seq": 9, "Sensor_Flags": flags,
+                                     **P.sensor_signals(y, COUNT_RAD)})
+    frame = P.decode(PROTO, msg)
+    assert frame.signals["Sensor_Kind"] == P.SENSOR_COUNT
+    assert frame.signals["Sensor_Count"] == count and frame.signals["Sensor_Flags"] == flags
+    assert P.sensor_reading(frame, COUNT_RAD) == y
+    assert P.sensor_quantiser(PROTO, COUNT_RAD) is None
+
+
+def test_a_sensor_of_the_other_kind_is_not_read():
+    angle = P.decode(PROTO, P.encode(PROTO, "Sensor", P.sensor_signals(0.25, 0.0)))
+    count = P.decode(PROTO, P.encode(PROTO, "Sensor", P.sensor_signals(0.25, COUNT_RAD)))
+    assert P.sensor_reading(angle, 0.0) == 0.25 and P.sensor_reading(count, 0.0) is None
+    assert P.sensor_reading(angle, COUNT_RAD) is None
+    assert P.sensor_reading(count, COUNT_RAD) == round(0.25 / COUNT_RAD) * COUNT_RAD
+    assert P.sensor_quantiser(PROTO, 0.0) is PROTO.position
+
+
 # --- hypothesis: valid frames are accepted with their values, malformed ones never -----
 def on_grid(q):
     """Any value a frame can carry: a raw integer of the signal's range, scaled."""
