@@ -213,6 +213,9 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
         add("widen_decay", cfg.widening_decay, "decay rate of the widening, 1/s")
         add_fixed("widen_return", cfg.widening_return_rate, "y",
                   "constant return rate of the widening, rad/s")
+    if cfg.braking_fraction is not None:
+        add("braking_accel", cfg.braking_accel,
+            "braking curve: a_b = braking_fraction b_nom output_limit, rad/s^2")
     if cfg.error_integral_gain > 0.0:
         add_fixed("integral_zone", cfg.error_integral_zone * fc.epsilon, "y",
                   "integral action: |e| below which c moves, rad")
@@ -268,6 +271,8 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
              ("encoder_interpolation", cfg.encoder_interpolation and cfg.encoder_count_rad > 0.0,
               "step 1 uses x1_hat projected onto the counter's interval"),
              ("error_integral", cfg.error_integral_gain > 0.0, "integral action of step 1"),
+             ("drive_braking", cfg.braking_fraction is not None,
+              "braking curve of step 1 while the drive limits the loop"),
              ("delay_samples", cfg.delay_samples, "samples between a command and the motor"))
     return FixedCoefficients(coefs=tuple(coefs), tanh=tanh_table(), funnel_form=fc.form,
                              funnel_p=int(fc.p),

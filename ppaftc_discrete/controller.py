@@ -147,6 +147,12 @@ class ControllerConfig:
     error_integral_gain: float = 0.0
     error_integral_zone: float = 0.5
     error_integral_limit: float = 1.0
+    # braking curve of step 1 (docs/drive.md section 3.7): while the enforced funnel is
+    # widened, and after a saturated sample, |alpha1 - y_d'| <= sqrt(2 a_b |e|) with
+    # a_b = braking_fraction * input_gain_nominal * output_limit, the acceleration the
+    # nominal actuator has at the limit: step 1 asks for no speed of the error that the
+    # drive could not take back in time.  None: off (the paper's law).
+    braking_fraction: float | None = None
     # derived: element (2,1) of the observer's Lyapunov matrix P, the only one (24)
     # uses, with its sign flipped when theta_law == "corrected"
     p21: float = field(init=False, repr=False, compare=False)
@@ -155,6 +161,13 @@ class ControllerConfig:
         validate_controller_config(self)
         p21 = float(self.lyapunov_P[1, 0])
         object.__setattr__(self, "p21", abs(p21) if self.theta_law == "corrected" else p21)
+
+    @property
+    def braking_accel(self) -> float | None:
+        """a_b of the braking curve, rad/s^2 (None: no braking curve)."""
+        if self.braking_fraction is None:
+            return None
+        return self.braking_fraction * self.input_gain_nominal * self.output_limit
 
     @property
     def period_s(self) -> float:
@@ -222,6 +235,13 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
     if not (cfg.error_integral_limit > 0 and math.isfinite(cfg.error_integral_limit)):
         raise ParameterError(f"controller.error_integral_limit must be positive, "
                              f"got {cfg.error_integral_limit}")
+    if cfg.braking_fraction is not None:
+        if not (cfg.braking_fraction > 0 and math.isfinite(cfg.braking_fraction)):
+            raise ParameterError(f"controller.braking_fraction must be positive or None, "
+                                 f"got {cfg.braking_fraction}")
+        if cfg.output_limit is None or cfg.law != "discrete":
+            raise ParameterError("controller.braking_fraction needs controller.output_limit "
+                                 "and the discrete law")
     if cfg.error_integral_gain > 0 and cfg.law != "discrete":
         raise ParameterError("controller.error_integral_gain needs the discrete law")
     # (a cap near 0 would make the widening's 1 / (z_cap mu) overflow)
@@ -318,11 +338,12 @@ def _barrier(cfg: ControllerConfig, e, mu: float, ops: Ops = SCALAR):
 
 
 def _alpha1(cfg: ControllerConfig, e, mu: float, rate: float, D1, width, dyd: float,
-            ops: Ops = SCALAR):
+            ops: Ops = SCALAR, braking=False):
     """Virtual control (31) with phi1 = 0.
 
     Returns (alpha1, d alpha1/d x1, s = z1 chi mu, tanh(s / width)).  The error
     is clamped so that |z1| <= 1 - barrier_guard before the barrier chi is formed.
+    Where ``braking`` (a bool or a mask), alpha1 - y_d' is held on the braking curve.
     """
     e, z1, chi = _barrier(cfg, e, mu, ops)
     s = mu * mu * e * chi
@@ -331,6 +352,16 @@ def _alpha1(cfg: ControllerConfig, e, mu: float, rate: float, D1, width, dyd: fl
     ds_de = mu * mu * (1.0 + z1 * z1) * chi * chi
     dalpha_de = (-cfg.c1 * (1.0 - 3.0 * z1 * z1) - rate
                  - D1 * _sech2(s / width, ops) * ds_de / width)
+    if cfg.braking_fraction is not None:
+        # |alpha1 - y_d'| <= v_b = sqrt(2 a_b |e|), the speed from which the error can
+        # still be stopped at a_b; alpha1 - y_d' has the sign of -e, so on the curve
+        # d alpha1 / d e = -a_b / v_b (e = 0 gives alpha1 = y_d', never clipped)
+        a_b = cfg.braking_accel
+        v_b = ops.sqrt(2.0 * a_b * ops.abs(e))
+        feedback = alpha - dyd
+        clipped = (ops.abs(feedback) > v_b) & braking
+        alpha = ops.where(clipped, dyd + ops.clip(feedback, -v_b, v_b), alpha)
+        dalpha_de = ops.where(clipped, -a_b / ops.maximum(v_b, 1e-300), dalpha_de)
     return alpha, dalpha_de, s, th
 
 
@@ -462,8 +493,12 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
     # enforced funnel mu_eff (= mu while omega = 0).
     # mu'/mu is infinite at t = 0; the literal law reads it at the first sample time.
     omega_prev, was_saturated = widening
+    # With the braking curve the law may hold the error back while widened, so the
+    # widened funnel keeps up with the error then too, not only after saturated samples.
+    widen = was_saturated | (omega_prev > 0.0) if cfg.braking_fraction is not None \
+        else was_saturated
     if discrete:
-        omega, closing = funnel_widening(cfg, h, mu_p, ops.abs(e), omega_prev, was_saturated, ops)
+        omega, closing = funnel_widening(cfg, h, mu_p, ops.abs(e), omega_prev, widen, ops)
     else:
         omega, closing = 0.0, 0.0
     mu, rate = effective_funnel(mu_p, funnel_log_rate(cfg.funnel, max(t, h)), omega, closing)
@@ -473,8 +508,11 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
     elif bounded and rate > cfg.startup_rate_max:
         rate, rate_capped = cfg.startup_rate_max, True
     width = _outer_width(cfg, h, D1_hat, mu, ops) if discrete else cfg.m
+    # the braking curve acts while the drive limits the loop: a widened funnel or a
+    # saturated last sample (and so on both alpha1 of Delta1's difference)
+    braking = (omega > 0.0) | was_saturated if cfg.braking_fraction is not None else False
     alpha1, dalpha_dx1, s, th = _alpha1(cfg, _deadband(e, cfg.error_deadband, ops), mu, rate,
-                                        D1_hat, width, dyd, ops)
+                                        D1_hat, width, dyd, ops, braking)
     D1_rate = cfg.gamma12 * s * th - cfg.sigma12 * cfg.gamma12 * D1_hat
 
     if discrete:
@@ -491,7 +529,7 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
             rate_p = ops.minimum(rate_p, cfg.startup_rate_max)
             width_p = _outer_width(cfg, h, prev_D1, mu_pp, ops)
             alpha_prev = _alpha1(cfg, _deadband(y_step1 - prev_yd, cfg.error_deadband, ops),
-                                 mu_pp, rate_p, prev_D1, width_p, prev_dyd, ops)[0]
+                                 mu_pp, rate_p, prev_D1, width_p, prev_dyd, ops, braking)[0]
             delta1 = (alpha1 - alpha_prev) / h
     else:
         delta1 = _literal_delta1(cfg, e, mu, dmu, ddmu, D1_hat, D1_rate, dyd, ddyd, rate_capped)

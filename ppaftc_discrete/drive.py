@@ -28,6 +28,10 @@ ENCODER_FLICKER_VOLTS = 15.0       # the same without a voltage limit
 # integral action of step 1 with an encoder (1/s^2): the low-frequency gain that the
 # bounded proportional gains lack (docs/drive.md section 3.6; 2000 and more limit-cycle)
 ENCODER_INTEGRAL_GAIN = 1000.0
+# braking curve under a voltage limit (docs/drive.md section 3.7): a_b is this fraction of
+# the nominal actuator's acceleration at the limit (on case 1 a quarter loses the effective
+# funnel, a half just keeps it, 0.7 to 2 keep it; the overload returns fastest near 1)
+BRAKING_FRACTION = 1.0
 
 
 @dataclass(frozen=True)
@@ -161,6 +165,7 @@ def controller_fields(drive: DriveConfig) -> dict:
     fields: dict = {}
     if drive.voltage_limit is not None:
         fields["output_limit"] = float(drive.voltage_limit)
+        fields["braking_fraction"] = BRAKING_FRACTION
     if drive.pwm_bits is not None:
         fields["pwm_lsb"] = drive.voltage_lsb
     if drive.encoder_cpr:

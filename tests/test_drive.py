@@ -1,6 +1,7 @@
 """The drive model, its wiring into the loop and the CLI, and the law's drive-aware parts."""
 import json
 import math
+import tomllib
 
 import numpy as np
 import pytest
@@ -182,3 +183,43 @@ def test_the_integral_action_removes_the_tracking_error_the_encoder_gains_leave(
         steady[gain] = (np.abs(e).max(), np.sqrt(np.mean(e ** 2)))
     without, with_integral = steady.values()
     assert with_integral[0] < 0.85 * without[0] and with_integral[1] < 0.6 * without[1], steady
+
+
+OVERLOAD = """
+name = "overload"
+duration_s = 6.0
+[defaults]
+x0 = [0.5, 0.1]
+drive = { voltage_limit = 24.0, encoder_cpr = 4096, delay_samples = 1 }
+[defaults.fault]
+bias_steps = [[4.0, 60.0], [4.3, -60.0]]
+[[run]]
+label = "a bias no 24 V command can hold, from 4.0 to 4.3 s"
+"""
+
+
+@pytest.mark.parametrize("arith, braking, back_within_s", [
+    ("float", True, 1.0), ("float", None, None), ("fixed", True, 1.0)])
+def test_after_an_overload_the_error_is_back_inside_within_one_second(arith, braking,
+                                                                      back_within_s):
+    """docs/drive.md 8: once the drive can hold the plant again (4.3 s) the error is back
+    inside the prescribed funnel within 1 s with the braking curve (3.7), in float and in
+    the C kernel; without it the law overshoots and takes longer.  All stay inside the
+    funnel they enforce."""
+    from ppaftc_discrete.arithmetic import get_arithmetic
+    from ppaftc_discrete.runner import run_scenario
+    if arith == "fixed":
+        ckernel = pytest.importorskip("firmware_model.ckernel",
+                                      reason="the fixed-point kernel is not installed")
+        if ckernel.host_compiler() is None:
+            pytest.skip("no C compiler for the fixed-point kernel")
+    extra = {} if braking else {"braking_fraction": None}
+    (run,) = run_scenario(parse_scenario(tomllib.loads(OVERLOAD), "overload.toml"), 1000.0,
+                          controller_extra=extra, arithmetic=get_arithmetic(arith))
+    m = run.metrics
+    assert m["inside_effective_funnel"] and m["max_funnel_ratio"] > 5.0   # truly overloaded
+    back_after_s = m["funnel_recovered_s"] - 4.3
+    if back_within_s is not None:
+        assert back_after_s <= back_within_s, back_after_s
+    else:
+        assert back_after_s > 1.0, back_after_s

@@ -38,14 +38,20 @@ def check(ctrl, drive, tr):
     assert np.all(np.abs(tr.v) <= drive.voltage_limit)
     eff = np.abs(tr.mu_eff * tr.error)
     assert eff.max() < 1.0, eff.max()
-    # once unsaturated for the stated return time, the enforced funnel is the prescribed one
-    sat = np.flatnonzero(tr.saturated)
-    if sat.size:
-        after = slice(sat[-1] + 1, None)
-        positive = tr.mu[after] > 0
-        omega = np.max(1.0 / tr.mu_eff[after][positive] - 1.0 / tr.mu[after][positive],
-                       initial=0.0)
-        back = tr.t[sat[-1]] + 2 * ctrl.period_s + return_time_s(ctrl, omega)
+    # once the drive no longer limits the loop for the stated return time, the enforced
+    # funnel is the prescribed one.  It limits it on a saturated sample, and, with the
+    # braking curve, on a sample where the widening had to grow to hold the error
+    # (docs/drive.md 3.7): omega above its own decay from the sample before.
+    positive = tr.mu > 0
+    omega = np.zeros_like(tr.mu)
+    omega[positive] = 1.0 / tr.mu_eff[positive] - 1.0 / tr.mu[positive]
+    h, lam, r = ctrl.period_s, ctrl.widening_decay, ctrl.widening_return_rate
+    decayed = np.maximum(omega[:-1] - h * (lam * omega[:-1] + r), 0.0)
+    grew = np.concatenate([[False], omega[1:] > decayed + 1e-9 * (1.0 + decayed)])
+    limited = np.flatnonzero((tr.saturated > 0) | grew)
+    if limited.size:
+        after = slice(limited[-1] + 1, None)
+        back = tr.t[limited[-1]] + 2 * h + return_time_s(ctrl, np.max(omega[after], initial=0.0))
         late = tr.t >= back
         assert np.array_equal(tr.mu_eff[late], tr.mu[late])
 
