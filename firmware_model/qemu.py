@@ -22,7 +22,8 @@ from pathlib import Path
 
 # target -> QEMU board
 TARGETS = {"cortex-m4": "mps2-an386", "cortex-m3": "mps2-an385"}
-TARGET_FILES = ("startup.c", "harness.c", "harness.h", "semihost.h", "mps2.ld", "golden_to_bin.py")
+TARGET_FILES = ("startup.c", "harness.c", "harness.h", "semihost.h", "console.c", "console.h",
+                "icount.c", "icount.h", "pil.c", "mps2.ld", "golden_to_bin.py")
 RUN_SCRIPT = "run_qemu.sh"
 KERNEL_OBJECTS = "ppaftc_*.o"       # what run_qemu.sh compiles from the exported ppaftc_*.c
 

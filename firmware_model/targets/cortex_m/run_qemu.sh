@@ -5,6 +5,10 @@
 #
 #   ./run_qemu.sh          build, then run every golden step
 #   ./run_qemu.sh build    build only (prints the image path)
+#   ./run_qemu.sh pil IN OUT   build and run the processor-in-the-loop image (pil.c):
+#                          requests from the FIFO IN, replies to the FIFO OUT
+#                          (docs/hil.md, "Processor in the loop")
+#   ./run_qemu.sh pil-build    build the processor-in-the-loop image only
 #
 # Environment: CPU      cortex-m4 (QEMU board mps2-an386) or cortex-m3 (mps2-an385);
 #                       default @CPU@
@@ -14,7 +18,7 @@
 #              PYTHON   default python3 (converts the CSV with golden_to_bin.py)
 #              ICOUNT_SHIFT  default 10: 1024 ns of virtual time per instruction,
 #                       so the 25 MHz SysTick resolves single instructions;
-#                       "none" runs without -icount and counts nothing
+#                       "none" runs without -icount and counts nothing (not for pil)
 #              GOLDEN   golden vectors to run, default golden_vectors.csv
 #              QEMU_EXTRA    more QEMU options (e.g. "-d in_asm,exec,nochain -D trace.log")
 # Exit status: the harness's (0 every word matched, 1 mismatches, 2 missing, empty
@@ -30,23 +34,30 @@ case $cpu in
     cortex-m3) machine=mps2-an385 ;;
     *) echo "run_qemu.sh: CPU must be cortex-m4 or cortex-m3, not '$cpu'" >&2; exit 2 ;;
 esac
-case ${1:-run} in
-    build|run) ;;
-    *) echo "run_qemu.sh: usage: run_qemu.sh [build|run]" >&2; exit 2 ;;
+mode=${1:-run}
+case $mode in
+    build|run) app=harness; [ $# -le 1 ] || mode=usage ;;
+    pil|pil-build) app=pil; { [ $mode = pil ] && [ $# -eq 3 ]; } || [ $# -eq 1 ] || mode=usage ;;
+    *) mode=usage ;;
 esac
+if [ $mode = usage ]; then
+    echo "run_qemu.sh: usage: run_qemu.sh [build|run] | run_qemu.sh pil-build | run_qemu.sh pil IN OUT" >&2
+    exit 2
+fi
 
 golden=${GOLDEN:-golden_vectors.csv}
-if [ "${1:-run}" = run ] && [ ! -f "$golden" ]; then
+if [ $mode = run ] && [ ! -f "$golden" ]; then
     echo "run_qemu.sh: no $golden here (export with --case or --scenario)" >&2
     exit 2
 fi
 
 out=build-$cpu$opt
+elf=$out/$app.elf
 mkdir -p "$out"
 # Rebuilt when a source is newer than the image (the build directory names CPU and OPT).
 stale=yes
-if [ -f "$out/harness.elf" ] && [ -z "$(find . -maxdepth 1 \( -name '*.c' -o -name '*.h' \
-        -o -name '*.ld' -o -name run_qemu.sh \) -newer "$out/harness.elf")" ]; then
+if [ -f "$elf" ] && [ -z "$(find . -maxdepth 1 \( -name '*.c' -o -name '*.h' \
+        -o -name '*.ld' -o -name run_qemu.sh \) -newer "$elf")" ]; then
     stale=no
 fi
 if [ $stale = yes ]; then
@@ -54,29 +65,35 @@ if [ $stale = yes ]; then
     # floating-point operation would show up as an __aeabi_f*/__aeabi_d* helper.
     cflags="-mcpu=$cpu -mthumb -mfloat-abi=soft $opt -std=c99 -Wall -Wextra -Werror -ffreestanding"
     objects=""
-    for src in startup.c harness.c ppaftc_*.c; do     # ppaftc_*.c: the exported kernel
+    for src in startup.c console.c icount.c $app.c ppaftc_*.c; do  # ppaftc_*.c: the exported kernel
         "${cross}gcc" $cflags -c -o "$out/${src%.c}.o" "$src"
         objects="$objects $out/${src%.c}.o"
     done
     "${cross}gcc" -mcpu="$cpu" -mthumb -mfloat-abi=soft -nostartfiles --specs=nano.specs \
-        -T mps2.ld -Wl,-Map="$out/harness.map" -o "$out/harness.elf" $objects
+        -T mps2.ld -Wl,-Map="$out/$app.map" -o "$elf" $objects
 fi
-if [ "${1:-run}" = build ]; then
-    echo "$out/harness.elf"
-    exit 0
-fi
-
-bin=${golden%.csv}.bin
-if [ ! "$bin" -nt "$golden" ]; then
-    "${PYTHON:-python3}" golden_to_bin.py "$golden" "$bin"
-fi
-if [ "$shift_ns" = none ]; then
-    count_args="" icount=""
-else
-    count_args=",arg=$shift_ns" icount="-icount shift=$shift_ns"
-fi
-# The harness's text goes to stdout (semihosting console on a stdio chardev).
+case $mode in
+    build|pil-build) echo "$elf"; exit 0 ;;
+    pil)
+        case $shift_ns in
+            none|*[!0-9]*) echo "run_qemu.sh: pil counts instructions: ICOUNT_SHIFT must be a number" >&2
+                           exit 2 ;;
+        esac
+        # requests and replies through the FIFOs, which QEMU opens for it on the host
+        image_args="arg=pil,arg=$2,arg=$3,arg=$shift_ns" icount="-icount shift=$shift_ns" ;;
+    run)
+        bin=${golden%.csv}.bin
+        if [ ! "$bin" -nt "$golden" ]; then
+            "${PYTHON:-python3}" golden_to_bin.py "$golden" "$bin"
+        fi
+        if [ "$shift_ns" = none ]; then
+            image_args="arg=harness,arg=$bin" icount=""
+        else
+            image_args="arg=harness,arg=$bin,arg=$shift_ns" icount="-icount shift=$shift_ns"
+        fi ;;
+esac
+# The image's text goes to stdout (semihosting console on a stdio chardev).
 exec "${QEMU:-qemu-system-arm}" -M "$machine" -cpu "$cpu" -nographic -monitor none -serial none \
     -chardev stdio,id=semihost \
-    -semihosting-config "enable=on,target=native,chardev=semihost,arg=harness,arg=$bin$count_args" \
-    $icount ${QEMU_EXTRA:-} -kernel "$out/harness.elf"
+    -semihosting-config "enable=on,target=native,chardev=semihost,$image_args" \
+    $icount ${QEMU_EXTRA:-} -kernel "$elf"

@@ -12,12 +12,13 @@ enum {
     SYS_OPEN = 0x01,
     SYS_CLOSE = 0x02,
     SYS_WRITE0 = 0x04,
+    SYS_WRITE = 0x05,
     SYS_READ = 0x06,
     SYS_GET_CMDLINE = 0x15,
     SYS_EXIT_EXTENDED = 0x20
 };
 
-enum { SEMIHOST_OPEN_RB = 1 };                       /* fopen mode "rb" */
+enum { SEMIHOST_OPEN_RB = 1, SEMIHOST_OPEN_WB = 5 };  /* fopen modes "rb", "wb" */
 #define ADP_STOPPED_APPLICATION_EXIT 0x20026u
 
 static inline int32_t semihost_call(int32_t op, const void *arg)
@@ -34,10 +35,15 @@ static inline void semihost_write0(const char *text)
 }
 
 /* A handle, or -1.  The name must be NUL-terminated; len excludes the NUL. */
+static inline int32_t semihost_open(const char *name, uint32_t len, uint32_t mode)
+{
+    const uint32_t block[3] = {(uint32_t)(uintptr_t)name, mode, len};
+    return semihost_call(SYS_OPEN, block);
+}
+
 static inline int32_t semihost_open_rb(const char *name, uint32_t len)
 {
-    const uint32_t block[3] = {(uint32_t)(uintptr_t)name, SEMIHOST_OPEN_RB, len};
-    return semihost_call(SYS_OPEN, block);
+    return semihost_open(name, len, SEMIHOST_OPEN_RB);
 }
 
 /* Bytes actually read (SYS_READ itself returns the bytes NOT read). */
@@ -45,6 +51,13 @@ static inline uint32_t semihost_read(int32_t handle, void *buf, uint32_t len)
 {
     const uint32_t block[3] = {(uint32_t)handle, (uint32_t)(uintptr_t)buf, len};
     return len - (uint32_t)semihost_call(SYS_READ, block);
+}
+
+/* Bytes actually written (SYS_WRITE itself returns the bytes NOT written). */
+static inline uint32_t semihost_write(int32_t handle, const void *buf, uint32_t len)
+{
+    const uint32_t block[3] = {(uint32_t)handle, (uint32_t)(uintptr_t)buf, len};
+    return len - (uint32_t)semihost_call(SYS_WRITE, block);
 }
 
 static inline void semihost_close(int32_t handle)
