@@ -196,7 +196,11 @@ def fixed_step(_cfg, st: FixedState, y: float, ref) -> tuple[float, FixedState]:
 
 
 def fixed_telemetry(st: FixedState) -> Telemetry:
-    c = st.c
+    return state_telemetry(st.c)
+
+
+def state_telemetry(c: CState) -> Telemetry:
+    """The telemetry view of a kernel state, in real units."""
     return Telemetry(c.x1_hat / 2.0 ** F["y"], c.x2_hat / 2.0 ** F["x2"],
                      c.theta1_hat / 2.0 ** F["theta"], c.theta2_hat / 2.0 ** F["theta"],
                      c.D1_hat / 2.0 ** F["theta"], c.xi_hat / 2.0 ** F["xi"],

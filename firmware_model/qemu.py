@@ -108,7 +108,8 @@ class HarnessResult:
         return self.instructions_total / self.steps
 
 
-def _script_env(target: str, opt: str, extra: dict[str, str] | None = None) -> dict[str, str]:
+def script_env(target: str, opt: str, extra: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment run_qemu.sh takes its settings from."""
     env = dict(os.environ, CPU=target, OPT=opt, PYTHON=sys.executable)
     env.update(extra or {})
     return env
@@ -136,17 +137,22 @@ def linked_helpers(elf: Path) -> tuple[str, ...]:
     return tuple(sorted(n for n in names if FORBIDDEN_HELPER.match(n)))
 
 
-def build(run_dir: Path, target: str, opt: str = "-O2") -> Image:
-    """Build the harness image of an exported directory with its run_qemu.sh."""
-    res = subprocess.run(["sh", str(run_dir / RUN_SCRIPT), "build"], env=_script_env(target, opt),
-                         capture_output=True, text=True)
+# image -> the run_qemu.sh command that builds it
+IMAGES = {"harness": "build", "pil": "pil-build"}
+
+
+def build(run_dir: Path, target: str, opt: str = "-O2", image: str = "harness") -> Image:
+    """Build an image of an exported directory with its run_qemu.sh: the golden-vector
+    harness, or "pil", the processor-in-the-loop image (firmware_model.pil)."""
+    res = subprocess.run(["sh", str(run_dir / RUN_SCRIPT), IMAGES[image]],
+                         env=script_env(target, opt), capture_output=True, text=True)
     if res.returncode != 0:
-        raise RuntimeError(f"building the {target} harness failed:\n{res.stderr}")
+        raise RuntimeError(f"building the {target} {image} image failed:\n{res.stderr}")
     out = build_dir(run_dir, target, opt)
     sizes: Counter[str] = Counter()
     for obj in sorted(out.glob(KERNEL_OBJECTS)):
         sizes.update(section_sizes(obj))
-    elf = out / "harness.elf"
+    elf = out / f"{image}.elf"
     return Image(elf, sizes[".text"], sizes[".rodata"], linked_helpers(elf))
 
 
@@ -175,7 +181,7 @@ def run(run_dir: Path, target: str, opt: str = "-O2", golden: Path | None = None
     if golden is not None:
         extra["GOLDEN"] = str(golden)
     res = subprocess.run(["sh", str(run_dir / RUN_SCRIPT), "run"], stdin=subprocess.DEVNULL,
-                         env=_script_env(target, opt, extra), capture_output=True, text=True,
+                         env=script_env(target, opt, extra), capture_output=True, text=True,
                          timeout=timeout_s)
     if res.returncode != 0 and not res.stdout.strip():
         # the harness always prints: a failure before it ran (build, conversion, QEMU)

@@ -9,9 +9,8 @@ from pathlib import Path
 
 import can
 
-from ppaftc_discrete.arithmetic import ARITHMETICS
 from ppaftc_discrete.cliargs import (EXIT_CODES, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUNTIME,
-                                     add_command, add_drive_arguments,
+                                     add_arith_argument, add_command, add_drive_arguments,
                                      add_duration_argument,
                                      add_fs_argument, add_json_argument,
                                      add_no_progress_argument, add_out_dir_argument,
@@ -82,8 +81,7 @@ def add_mode_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_controller_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--law", choices=LAWS, default="discrete", help="controller law")
-    p.add_argument("--arith", choices=ARITHMETICS, default="float",
-                   help="controller arithmetic: float (default) or fixed")
+    add_arith_argument(p, "the controller's arithmetic")
 
 
 def add_node_command(sub, name: str, handler, help: str, description: str):
@@ -228,7 +226,7 @@ def serve_controller(cfg, stats: Path | None) -> int:
     if stats:
         stats.write_text(json.dumps(dataclasses.asdict(counts)
                                     | {"step_us": counts.step_us, "socket_drops": drops}))
-    return EXIT_OK
+    return EXIT_OK if counts.failure is None else EXIT_RUNTIME
 
 
 def cmd_emulator(args) -> int:

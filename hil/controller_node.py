@@ -19,6 +19,12 @@ emulator's heartbeat is refused ("sequence"), and the run ends only after two
 Done/Stopped heartbeats: no single frame moves the step or ends the run.
 After a restart the node starts from ``init`` again at the emulator's current
 step (it learns the step from the sequence number and the EmuStatus frame).
+The node makes its initial state before its first heartbeat, so that an
+arithmetic that compiles a kernel or starts an emulated processor (processor
+in the loop) does so before the run, and fails before it starts.  A
+``RuntimeFailure`` of the arithmetic during the run (e.g. its emulated
+processor died) ends the node with the failure in its counts; the emulator's
+watchdog then drives zero.
 """
 from __future__ import annotations
 
@@ -28,6 +34,7 @@ from dataclasses import dataclass, field
 
 from ppaftc_discrete.arithmetic import Arithmetic
 from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.errors import RuntimeFailure
 from ppaftc_discrete.reference import ReferenceConfig, reference
 
 from . import protocol as P
@@ -67,6 +74,9 @@ class ControllerCounts:
     # [k, omega] of every step whose enforced funnel was widened (omega > 0, rad): the
     # launcher judges a voltage-limited run against this funnel (sparse: transients only)
     funnel_widening: list = field(default_factory=list)
+    # what the arithmetic measured on its target (Arithmetic.figures; empty: nothing)
+    target: dict = field(default_factory=dict)
+    failure: str | None = None       # the RuntimeFailure that ended the node, if one did
 
     @property
     def step_us(self) -> float:
@@ -85,6 +95,7 @@ class _ControllerNode:
         self.rx = CounterState()
         self.tx_counter = 0
         self.state = None                # controller state; None until the first sensor frame
+        self.initial_state = None        # made before the first heartbeat (run)
         self.last_k: int | None = None
         self.emulator_step = 0           # from EmuStatus: unwraps the 16-bit sequence number
         self.last_command = None         # (k, v, flags) answered last
@@ -149,7 +160,7 @@ class _ControllerNode:
             return
         flags = 0
         if self.state is None:
-            self.state = self.arith.init(self.ctrl)
+            self.state, self.initial_state = self.initial_state, None
             flags |= P.COMMAND_RESTARTED
             if k > 0:
                 self.log(f"starting at step {k} (t = {k * self.ctrl.period_s:.3f} s)")
@@ -201,6 +212,7 @@ class _ControllerNode:
 
     def run(self) -> ControllerCounts:
         """Serve until the emulator says Done/Stopped, or until interrupted."""
+        self.initial_state = self.arith.init(self.ctrl)
         next_status = 0.0
         last_frame = time.monotonic()
         try:
@@ -236,6 +248,11 @@ class _ControllerNode:
             self.log("interrupted")
         except bus_errors() as exc:
             self.log(f"the bus failed ({type(exc).__name__}: {exc}); ending")
+        except RuntimeFailure as exc:
+            self.counts.failure = str(exc)
+            self.log(f"{exc}; ending without a command (the emulator's watchdog drives zero)")
+        if self.arith.figures is not None and self.state is not None:
+            self.counts.target = self.arith.figures(self.state)
         try:
             self.send_status()
         except Exception:          # the bus may already be gone on Ctrl-C

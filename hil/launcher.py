@@ -13,7 +13,11 @@ when the run ends.
 
 Ctrl-C, SIGTERM and SIGHUP all stop the children, close the log and write the
 results of what ran, marked ``"interrupted": true``; the exit code is then 128
-+ the signal.  A child that ends abnormally is a runtime failure (exit 3).
++ the signal.  A child that ends abnormally is a runtime failure (exit 3).  A
+controller that fails by itself (not killed by --kill-controller-at) before the
+first period stops the session at once; one that fails during the run (e.g. its
+emulated processor died) leaves the emulator to its watchdog, and the results
+of the run are written, with the failure, before the launcher exits with 3.
 """
 from __future__ import annotations
 
@@ -34,7 +38,7 @@ from ppaftc_discrete.cliargs import EXIT_OK, EXIT_USAGE, EXIT_VIOLATION, progres
 from ppaftc_discrete.arithmetic import get_arithmetic
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.metrics import run_metrics
-from ppaftc_discrete.runner import RunResult, effective_funnel_line, scenario_report
+from ppaftc_discrete.runner import RunResult, effective_funnel_line, scenario_report, target_line
 from ppaftc_discrete.loop import check_run_size, default_substeps, sample_count
 
 from . import protocol as P
@@ -208,6 +212,8 @@ def bus_statistics(emu, controller_stats: list[dict], recorder: _Recorder) -> di
         "wall_s": round(emu.wall_s, 3),
         "periods_per_s": round(len(emu.t) / emu.wall_s, 1) if emu.wall_s > 0 else None,
         "events": emu.events,
+        # RuntimeFailures that ended a controller (e.g. its emulated processor died)
+        "controller_failures": [s["failure"] for s in controller_stats if s.get("failure")],
         "log": recorder.log_report(),
     }
 
@@ -240,6 +246,7 @@ def _aggregate_bus(per_run: list[dict]) -> dict:
 class SessionOutcome:
     signum: int | None = None            # the signal that interrupted it, if any
     emulator_code: int | None = None
+    controller_code: int | None = None   # of a controller that failed by itself
     recorder: _Recorder | None = None
     notes: list = field(default_factory=list)
 
@@ -285,6 +292,11 @@ class _Session:
                                                self.files.trace))
             killed_at = None
             while emulator.poll() is None:
+                if out.controller_code is None and killed_at is None and \
+                        controller.poll() not in (None, EXIT_OK):
+                    out.controller_code = controller.returncode
+                    if recorder.steps == 0:       # it never served: nothing to wait for
+                        emulator.send_signal(signal.SIGINT)
                 time.sleep(0.05)
                 k = recorder.steps
                 if self.progress:
@@ -301,7 +313,8 @@ class _Session:
                     controller = self.start_controller(self.files.controller_stats[1])
                     print(f"hil run: controller restarted at step {recorder.steps}", file=sys.stderr)
             try:
-                controller.wait(3.0)
+                if controller.wait(3.0) != EXIT_OK and killed_at is None:
+                    out.controller_code = controller.returncode
             except subprocess.TimeoutExpired:
                 stop_process(controller)
         except KeyboardInterrupt as exc:
@@ -323,6 +336,11 @@ class _Session:
             writer.stop()
         out.emulator_code = emulator.returncode if emulator is not None else None
         return out
+
+
+def _controller_failure(code: int) -> str:
+    how = f"was killed by {signal.Signals(-code).name}" if code < 0 else f"failed (exit code {code})"
+    return f"the controller {how}; see its message above"
 
 
 def _emulator_failure(code: int | None) -> str:
@@ -377,6 +395,7 @@ def _launch(args) -> int:
     update, close = progress_bar(show, f"hil {scenario.name} ({args.mode})")
     results, bus_stats = [], []
     signum, failure = None, None
+    controller_failure = None        # during a run whose results are still reported
     try:
         if bus.default_hub:
             hub, port = start_hub(rt_priority=args.rt_priority)
@@ -395,7 +414,13 @@ def _launch(args) -> int:
                 outcome = session.run()
                 signum = outcome.signum
                 code = outcome.emulator_code
-                if signum is None and code != EXIT_OK:
+                if signum is None and outcome.controller_code is not None:
+                    controller_failure = (EXIT_USAGE if outcome.controller_code == EXIT_USAGE
+                                          else EXIT_RUNTIME,
+                                          _controller_failure(outcome.controller_code))
+                    if code != EXIT_OK:       # stopped before the first period
+                        failure, controller_failure = controller_failure, None
+                if failure is None and signum is None and code != EXIT_OK:
                     failure = (EXIT_USAGE if code == EXIT_USAGE else EXIT_RUNTIME,
                                _emulator_failure(code))
                 if failure is not None or not session.files.trace.exists():
@@ -407,14 +432,16 @@ def _launch(args) -> int:
                 stats = [json.loads(p.read_text()) for p in session.files.controller_stats
                          if p.exists()]
                 step_us = stats[0]["step_us"] if stats else float("nan")
+                # the first controller's figures: it served from the first period on
                 trace = emulator_trace(emu, spec, step_us, outcome.recorder.telemetry,
-                                       stats[0].get("funnel_widening", ()) if stats else ())
+                                       stats[0].get("funnel_widening", ()) if stats else (),
+                                       stats[0].get("target") if stats else None)
                 ran_s = (len(emu.t) - 1) / cfg.fs_hz if emu.interrupted else session.duration
                 metrics = run_metrics(trace, spec.funnel.epsilon, ran_s,
                                       voltage_limited=spec.drive.voltage_limit is not None)
                 results.append(RunResult(spec, trace, metrics))
                 bus_stats.append(bus_statistics(emu, stats, outcome.recorder))
-                if signum is not None:
+                if signum is not None or controller_failure is not None:
                     break
     finally:
         close()
@@ -439,6 +466,9 @@ def _launch(args) -> int:
         print(json.dumps(report, indent=2))
     else:
         _print_summary(report, results_path, plot_path)
+    if controller_failure is not None:
+        print(f"ppaftc hil run: error: {controller_failure[1]}", file=sys.stderr)
+        return controller_failure[0]
     # the funnel promised: the prescribed one, or the effective one under a voltage limit
     return EXIT_OK if report["inside_promised_funnel"] else EXIT_VIOLATION
 
@@ -482,9 +512,11 @@ def _print_summary(report: dict, results_path: Path, plot_path: Path) -> None:
         inside = "yes" if r["inside_funnel"] else "NO"
         print(f"{r['label']}: inside funnel {inside}, max mu|e| {r['max_funnel_ratio']:.4f}, "
               f"{b['periods']} periods at {b['periods_per_s']} periods/s")
-        line = effective_funnel_line(r)
-        if line is not None:
-            print(f"  {line}")
+        for line in (effective_funnel_line(r), target_line(r)):
+            if line is not None:
+                print(f"  {line}")
+        for failure in b["controller_failures"]:
+            print(f"  controller failure: {failure}")
         reasons = {k: v for k, v in b["rejected"]["emulator"].items() if v}
         for k, v in b["rejected"]["controller"].items():
             if v:

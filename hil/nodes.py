@@ -50,13 +50,14 @@ def empty_telemetry(n: int) -> dict[str, np.ndarray]:
 
 def emulator_trace(result: EmulatorResult, spec: RunSpec, step_us: float,
                    telemetry: dict[str, np.ndarray] | None = None,
-                   funnel_widening=()) -> Trace:
+                   funnel_widening=(), target: dict | None = None) -> Trace:
     """The emulator's record as a simulation Trace, with the controller's
     internals from its telemetry frames (at the periods it sent them, NaN
     between; x1_hat and x2_hat are not on the bus), so the metrics and plots of
     ``ppaftc simulate`` apply as they are.  ``funnel_widening`` holds the
     controller's (k, omega) pairs of widened steps: with a physical drive the
-    trace carries the funnel it enforced, 1/mu_eff = 1/mu + omega."""
+    trace carries the funnel it enforced, 1/mu_eff = 1/mu + omega.  ``target``: what
+    the controller's arithmetic measured on its target (processor in the loop)."""
     n = len(result.t)
     yd = np.array([reference(spec.reference, t)[0] for t in result.t])
     mu = np.array([funnel(spec.funnel, t)[0] for t in result.t])
@@ -72,7 +73,8 @@ def emulator_trace(result: EmulatorResult, spec: RunSpec, step_us: float,
                  xi_hat=tel["xi_hat"], Xi_hat=tel["Xi_hat"],
                  theta_hat=np.column_stack([tel["theta1_hat"], tel["theta2_hat"]]),
                  saturated=saturated, diverged_at_s=result.diverged_at_s, step_us=step_us,
-                 mu_eff=None if spec.drive.is_ideal else mu / (1.0 + mu * omega))
+                 mu_eff=None if spec.drive.is_ideal else mu / (1.0 + mu * omega),
+                 target=target or None)
 
 
 def node_link(cfg: RunConfig):

@@ -6,7 +6,9 @@ whatever the internals), a ``telemetry`` view of its state in real units, and
 a batch pair that steps N loops sharing one configuration at once (arrays of
 shape (N,) in and out: the robustness sweep).  ``"float"`` is the float64 law
 here, scalar or over numpy arrays; ``"fixed"`` is the compiled integer kernel
-of ``firmware_model`` and is imported only when asked for.
+of ``firmware_model`` and is imported only when asked for, as are ``"qemu-m4"``
+and ``"qemu-m3"``, the same kernel stepping on an emulated core (processor in
+the loop).
 """
 from __future__ import annotations
 
@@ -47,6 +49,11 @@ class Arithmetic:
     # batch_widening(state) -> omega (rad) of the input-constrained funnel each of the n
     # loops enforced at its last step (telemetry's funnel_widening); None: always 0
     batch_widening: Callable[[Any], Any] | None = None
+    # unavailable() -> why it cannot run on this machine (e.g. missing tools), None if it can
+    unavailable: Callable[[], str | None] | None = None
+    # figures(state) -> what it measured on its target up to this state, for the results
+    # (processor in the loop: instructions per step inside the emulated core); None: nothing
+    figures: Callable[[Any], dict] | None = None
 
 
 def float_telemetry(st: ControllerState) -> Telemetry:
@@ -78,6 +85,10 @@ def get_arithmetic(name: str) -> Arithmetic:
     if not found:
         raise ParameterError(f"arithmetic must be one of {ARITHMETICS}, got {name!r}")
     try:
-        return found[0].load()
+        arithmetic = found[0].load()
     except ImportError as exc:
         raise ParameterError(f"the {name} arithmetic is not available: {exc}") from None
+    why = arithmetic.unavailable() if arithmetic.unavailable is not None else None
+    if why is not None:
+        raise ParameterError(f"the {name} arithmetic is not available: {why}")
+    return arithmetic

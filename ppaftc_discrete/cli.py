@@ -11,15 +11,14 @@ from importlib.metadata import entry_points
 import sys
 from pathlib import Path
 
-from .arithmetic import ARITHMETICS
-from .cliargs import (EXIT_CODES, add_drive_arguments, drive_overrides, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, EXIT_VIOLATION,
-                      Parser, UsageError, add_command, add_duration_argument, add_fs_argument,
+from .cliargs import (EXIT_CODES, add_drive_arguments, drive_overrides, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, EXIT_VIOLATION,
+                      Parser, UsageError, add_arith_argument, add_command, add_duration_argument, add_fs_argument,
                       add_json_argument, add_no_progress_argument, add_out_dir_argument,
                       add_plot_argument, add_scenario_arguments, checked_duration, float_pair,
                       load_selected_scenario, make_output_dir, one_line,
                       print_report, progress_bar, show_progress)
 from .controller import LAWS
-from .errors import InputFileError, ParameterError
+from .errors import InputFileError, ParameterError, RuntimeFailure
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -49,7 +48,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _print_summary(report: dict) -> None:
-    from .runner import effective_funnel_line
+    from .runner import effective_funnel_line, target_line
     def fmt(x, spec):
         width = int(spec.split(".")[0])
         return "-".rjust(width) if x is None else format(x, spec)
@@ -62,9 +61,9 @@ def _print_summary(report: dict) -> None:
         print(f"{r['label'][:38]:<38} {status:>6} {fmt(r['max_funnel_ratio'], '10.4f')} "
               f"{fmt(r['settling_time_s'], '9.3f')} {fmt(r['steady_max_abs_error'], '10.2e')} "
               f"{fmt(r['peak_command'], '10.3g')} {fmt(r['rms_command'], '8.3g')}")
-        line = effective_funnel_line(r)
-        if line is not None:
-            print(f"  {line}")
+        for line in (effective_funnel_line(r), target_line(r)):
+            if line is not None:
+                print(f"  {line}")
         if r["diverged_at_s"] is not None:
             print(f"  diverged at t = {r['diverged_at_s']:.4f} s: the state left every "
                   "physical range and the run was stopped there")
@@ -132,9 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--law", choices=LAWS, default="discrete",
                    help="'discrete': the sample-aware law (default); 'literal': the paper's "
                         "equations, forward Euler (diverges when sampled)")
-    p.add_argument("--arith", choices=ARITHMETICS, default="float",
-                   help="'float': the float64 reference (default); 'fixed': the integer "
-                        "firmware model")
+    add_arith_argument(p)
     add_duration_argument(p)
     add_drive_arguments(p)
     add_json_argument(p)
@@ -184,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ParameterError, InputFileError, UsageError) as exc:
         print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
+    except RuntimeFailure as exc:
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_RUNTIME
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -257,6 +257,20 @@ def add_fs_argument(p, help: str = "controller sample rate in Hz (default 1000)"
     p.add_argument("--fs", type=sample_rate, default=DEFAULT_FS_HZ, metavar="HZ", help=help)
 
 
+def add_arith_argument(p, what: str = "arithmetic of the controller step") -> None:
+    """--arith NAME of simulate and the HIL controller: the float law, the fixed-point
+    kernel, or that kernel on an emulated core (processor in the loop)."""
+    from .arithmetic import ARITHMETICS
+    p.add_argument("--arith", choices=ARITHMETICS, default="float", metavar="ARITH",
+                   help=f"{what}, one of {', '.join(ARITHMETICS)}: 'float' the float64 "
+                        "reference (default); 'fixed' the integer firmware kernel (host C "
+                        "compiler); 'qemu-m4' / 'qemu-m3' processor in the loop: that kernel, "
+                        "built for this run's constants and drive, stepping on an emulated "
+                        "Cortex-M4 / M3 (qemu-system-arm -icount, arm-none-eabi-gcc), "
+                        "bit-exact with 'fixed', its instructions per step in the results "
+                        "(docs/hil.md)")
+
+
 def add_duration_argument(p, help: str = "simulated time in seconds (default: the scenario's)",
                           default: float | None = None, flag: str = "--duration") -> None:
     p.add_argument(flag, type=positive_float, default=default, metavar="S", help=help)

@@ -1,7 +1,9 @@
-"""Exceptions that mean "the user gave us something we cannot use".
+"""Exceptions that mean "the user gave us something we cannot use", and one
+that means "something outside this program failed while it ran".
 
-The CLI turns these into a one-line message and exit code 2; everything else
-is a bug and is allowed to surface as a traceback.
+The CLI turns the first kind into a one-line message and exit code 2,
+``RuntimeFailure`` into one line and exit code 3; everything else is a bug and
+is allowed to surface as a traceback.
 """
 
 
@@ -20,3 +22,8 @@ class ScenarioError(InputFileError):
 
 class UsageError(Exception):
     """A bad command-line value that argparse itself cannot catch."""
+
+
+class RuntimeFailure(Exception):
+    """A process the run depends on failed while it ran: an emulated processor that
+    died or stopped answering (processor in the loop), a HIL node."""

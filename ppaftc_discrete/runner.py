@@ -63,5 +63,18 @@ def scenario_report(scenario: Scenario, results: list[RunResult], fs_hz: float, 
     report = {"case": case, "scenario": scenario.name, "fs_hz": fs_hz, "law": law, "arith": arith}
     report.update(aggregate([r.metrics for r in results]))
     report["runs"] = [{"label": r.spec.label, "x0": list(r.spec.x0),
-                       "drive": dataclasses.asdict(r.spec.drive), **r.metrics} for r in results]
+                       "drive": dataclasses.asdict(r.spec.drive), **r.metrics,
+                       **({"target": r.trace.target} if r.trace.target else {})}
+                      for r in results]
     return report
+
+
+def target_line(run: dict) -> str | None:
+    """The summary line of what a run's arithmetic measured on its target, if anything."""
+    t = run.get("target")
+    if not t:
+        return None
+    ins = t["instructions_per_step"]
+    return (f"on {t['target']} (QEMU {t['qemu_machine']}, -icount shift={t['icount_shift']}, "
+            f"{t['optimisation']}): {ins['mean']} instructions per step (min {ins['min']}, "
+            f"max {ins['max']}) over {t['steps']} steps")

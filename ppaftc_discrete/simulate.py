@@ -56,6 +56,9 @@ class Trace(Signals):
     # the funnel the controller enforced (input-constrained: wider while saturated);
     # None = the prescribed one
     mu_eff: np.ndarray | None = None
+    # what the arithmetic measured on its target (Arithmetic.figures: processor in the
+    # loop, instructions per step inside the emulated core); None: nothing
+    target: dict | None = None
 
     @property
     def enforced_mu(self) -> np.ndarray:
@@ -154,4 +157,5 @@ def simulate(ctrl: ControllerConfig, plant: PlantConfig, ref: ReferenceConfig,
                  saturated=col["saturated"] > 0.5, diverged_at_s=diverged_at,
                  step_us=1e6 * ctrl_time / (k + 1),
                  mu_eff=None if drive is None
-                 else effective_funnel(col["mu"], 0.0, col["omega"], 0.0)[0])
+                 else effective_funnel(col["mu"], 0.0, col["omega"], 0.0)[0],
+                 target=arithmetic.figures(st) if arithmetic.figures is not None else None)
