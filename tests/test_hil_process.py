@@ -17,6 +17,7 @@ import pytest
 from hil import protocol as P
 from hil.bus import hub_available, hub_channel, start_hub, stop_process
 from hil.nodes import load_emulator_result
+from ppaftc_discrete.arithmetic import FLOAT
 from ppaftc_discrete.scenario import load_case
 from ppaftc_discrete.simulate import simulate
 
@@ -70,26 +71,38 @@ def log_frames(path):
             for m in msgs]
 
 
+def lockstep_record(bus, key, tmp_path, run: int, duration_s: float, controller_args=()):
+    """The emulator's record of a lockstep run of case 1 with nodes started by hand
+    (the controller with ``controller_args``, e.g. --arith)."""
+    trace_file = tmp_path / f"emu{run}.npz"
+    ctrl = subprocess.Popen([*CLI, "controller", "--case", "1", "--run", str(run), *bus, *key,
+                             *controller_args])
+    try:        # 20 s of plant time: minutes on a loaded 2-core machine
+        emu = hil("emulator", "--case", "1", "--run", str(run), *bus, *key,
+                  "--duration", str(duration_s), "--trace", str(trace_file), timeout=900)
+        assert emu.returncode == 0, emu.stderr
+        assert ctrl.wait(10) == 0
+    finally:
+        stop_process(ctrl)      # never left on the module's hub for the next tests
+    return load_emulator_result(trace_file)
+
+
+def assert_reproduces_simulate(result, run: int, duration_s: float, arithmetic=FLOAT) -> None:
+    """The same y and v at every step as ``simulate`` with the bus's quantisation."""
+    spec = load_case(1).runs[run - 1]
+    trace = simulate(spec.controller(1000.0), spec.plant, spec.reference, spec.x0, duration_s,
+                     arithmetic=arithmetic, sensor_quantiser=PROTO.position,
+                     command_quantiser=PROTO.voltage)
+    assert len(result.y) == len(trace.y) == round(duration_s * 1000) + 1
+    assert np.array_equal(result.y, trace.y), f"run {run}: y differs"
+    assert np.array_equal(result.v, trace.v), f"run {run}: v differs"
+    assert result.counts.watchdog_trips == 0
+
+
 def test_two_process_lockstep_reproduces_simulate_bit_exactly(hub, key, tmp_path):
     """Case 1, both runs, the whole 20 s: the same y and v at every step."""
     for run in (1, 2):
-        spec = load_case(1).runs[run - 1]
-        trace_file = tmp_path / f"emu{run}.npz"
-        ctrl = subprocess.Popen([*CLI, "controller", "--case", "1", "--run", str(run), *hub, *key])
-        try:        # 20 s of plant time: minutes on a loaded 2-core machine
-            emu = hil("emulator", "--case", "1", "--run", str(run), *hub, *key,
-                      "--trace", str(trace_file), timeout=900)
-            assert emu.returncode == 0, emu.stderr
-            assert ctrl.wait(10) == 0
-        finally:
-            stop_process(ctrl)      # never left on the module's hub for the next tests
-        result = load_emulator_result(trace_file)
-        trace = simulate(spec.controller(1000.0), spec.plant, spec.reference, spec.x0, 20.0,
-                         sensor_quantiser=PROTO.position, command_quantiser=PROTO.voltage)
-        assert len(result.y) == len(trace.y) == 20001
-        assert np.array_equal(result.y, trace.y), f"run {run}: y differs"
-        assert np.array_equal(result.v, trace.v), f"run {run}: v differs"
-        assert result.counts.watchdog_trips == 0
+        assert_reproduces_simulate(lockstep_record(hub, key, tmp_path, run, 20.0), run, 20.0)
 
 
 def test_physical_drive_run_is_judged_on_the_funnel_the_controller_enforced(hub, tmp_path):
@@ -281,8 +294,4 @@ def test_udp_multicast_in_a_private_namespace_is_bit_exact(tmp_path, key):
     r = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, r.stderr
-    spec = load_case(1).runs[0]
-    result = load_emulator_result(trace)
-    ref = simulate(spec.controller(1000.0), spec.plant, spec.reference, spec.x0, 2.0,
-                   sensor_quantiser=PROTO.position, command_quantiser=PROTO.voltage)
-    assert np.array_equal(result.y, ref.y) and np.array_equal(result.v, ref.v)
+    assert_reproduces_simulate(load_emulator_result(trace), 1, 2.0)
