@@ -36,28 +36,38 @@ NAMESPACE_SETUP = ("ip link set lo up; ip link set lo multicast on; "
                    "ip route add 224.0.0.0/4 dev lo")
 
 
-def run_pair(bus_args: list[str], mode: str, duration_s: float, auth: bool = True) -> dict:
-    """One emulator + controller session; the emulator's figures.  ``bus_args``
-    may carry ``--rt-priority N`` too; ``auth``: authenticated frames (a fresh key)."""
+def session(bus_args: list[str], mode: str, duration_s: float, auth: bool = True, run: int = 1,
+            node_args: tuple[str, ...] = (), controller_args: tuple[str, ...] = ()):
+    """One emulator + controller session of case 1: (the emulator's record, the
+    controller's counters).  ``bus_args`` may carry ``--rt-priority N`` too; ``auth``:
+    authenticated frames (a fresh key); ``node_args`` go to both nodes (e.g. the drive
+    flags, which both must agree on), ``controller_args`` to the controller (--arith)."""
     with tempfile.TemporaryDirectory() as tmp:
-        trace = Path(tmp) / "emu.npz"
+        trace, stats = Path(tmp) / "emu.npz", Path(tmp) / "ctrl.json"
         if auth:
             key = Path(tmp) / "session.key"
             write_key_file(key, SessionKey.fresh())
             bus_args = [*bus_args, "--key-file", str(key)]
         else:
             bus_args = [*bus_args, "--no-auth"]
-        ctrl = subprocess.Popen([*CLI, "controller", "--case", "1", "--run", "1", *bus_args])
-        emu = subprocess.run([*CLI, "emulator", "--case", "1", "--run", "1", *bus_args,
-                              "--mode", mode, "--duration", str(duration_s),
-                              "--trace", str(trace)], capture_output=True, text=True)
+        case = ["--case", "1", "--run", str(run), *bus_args, *node_args]
+        ctrl = subprocess.Popen([*CLI, "controller", *case, *controller_args,
+                                 "--stats", str(stats)])
+        emu = subprocess.run([*CLI, "emulator", *case, "--mode", mode,
+                              "--duration", str(duration_s), "--trace", str(trace)],
+                             capture_output=True, text=True)
         try:
             ctrl.wait(10)
         except subprocess.TimeoutExpired:
             stop_process(ctrl)
         if emu.returncode != 0:
             raise RuntimeError(emu.stderr.strip())
-        r = load_emulator_result(trace)
+        return load_emulator_result(trace), json.loads(stats.read_text())
+
+
+def run_pair(bus_args: list[str], mode: str, duration_s: float, auth: bool = True) -> dict:
+    """One session (case 1 run 1); the emulator's figures."""
+    r, _ = session(bus_args, mode, duration_s, auth)
     lat = r.latency_s[np.isfinite(r.latency_s)] * 1e6
     return {"periods": len(r.t), "wall_s": round(r.wall_s, 3),
             "periods_per_s": round(len(r.t) / r.wall_s, 1),
