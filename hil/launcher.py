@@ -296,7 +296,7 @@ class _Session:
                         controller.poll() not in (None, EXIT_OK):
                     out.controller_code = controller.returncode
                     if recorder.steps == 0:       # it never served: nothing to wait for
-                        emulator.send_signal(signal.SIGINT)
+                        stop_process(emulator)    # SIGTERM: silent even while it starts up
                 time.sleep(0.05)
                 k = recorder.steps
                 if self.progress:

@@ -169,6 +169,22 @@ def test_qemu_failing_to_start_is_one_line_and_exit_3(tmp_path):
     assert "did not open its request FIFO" in r.stderr and "exited with status 1" in r.stderr
 
 
+@needs_tools
+@needs_hub
+@pytest.mark.hil
+def test_qemu_failing_to_start_ends_hil_run_before_the_first_period(hub, tmp_path):
+    r = subprocess.run([*CLI, "run", "--case", "1", "--duration", "1", "--arith", "qemu-m4",
+                        "--out", str(tmp_path), *hub], capture_output=True, text=True,
+                       env=dict(os.environ, QEMU="false"), timeout=300)
+    assert r.returncode == 3, r.stderr
+    assert "Traceback" not in r.stderr
+    assert "ppaftc hil node: error: processor in the loop, cortex-m4 (QEMU mps2-an386): the " \
+           "image did not open its request FIFO" in r.stderr
+    assert r.stderr.rstrip().endswith("ppaftc hil run: error: the controller failed (exit "
+                                      "code 3); see its message above")
+    assert not (tmp_path / "hil-case1.json").exists()
+
+
 @pytest.mark.parametrize("command", [["simulate"], ["hil", "run", "--no-auth"]])
 def test_missing_tools_name_the_debian_packages(command, tmp_path):
     """Without the ARM tools on PATH: one line naming the packages, exit 2, nothing started."""
