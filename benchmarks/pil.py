@@ -3,8 +3,8 @@
 Case 1, both runs, in lockstep over the python-can-remote hub on 127.0.0.1
 with authenticated frames, the controller node stepping the exported kernel in
 QEMU (``--arith qemu-m4``, or ``--arith qemu-m3``; ``--arith fixed``, the same
-kernel on the host, for comparison), without and with the drive flags (24 V, 4096 counts, one-sample delay).  For every run it prints
-whether y and v match ``simulate --arith fixed`` at every period (bit-exact),
+kernel on the host, for comparison), without and with the drive flags (24 V,
+4096 counts, one-sample delay).  For every run it prints whether y and v match ``simulate --arith fixed`` at every period (bit-exact),
 the lockstep rate, and the instructions per step counted inside the emulated
 core.  A benchmark, not a test: the rate depends on the machine and its load.
 """

@@ -82,16 +82,25 @@ def build_shared(cfg: ControllerConfig, workdir: Path) -> Path:
     return lib
 
 
+def source_digest(directory: Path, *extra: str) -> str:
+    """20 hex digits of a hash of every file of ``directory`` (names and bytes) and of
+    ``extra`` (the compiler and its flags): the cache key of what is built from them."""
+    digest = hashlib.sha256()
+    for path in sorted(directory.iterdir()):
+        digest.update(path.name.encode() + path.read_bytes())
+    for text in extra:
+        digest.update(text.encode())
+    return digest.hexdigest()[:20]
+
+
 def cached_library(cfg: ControllerConfig) -> Path:
     """The compiled library for ``cfg``, from the cache or compiled into it (atomically)."""
     with tempfile.TemporaryDirectory(prefix="ppaftc-kernel-") as tmp:
         work = Path(tmp)
         write_controller_files(work, cfg)
-        digest = hashlib.sha256(" ".join((host_compiler() or "", *HOST_FLAGS)).encode())
-        for path in sorted(work.iterdir()):
-            digest.update(path.name.encode() + path.read_bytes())
-        digest.update(kernel_source(HOST_SOURCE_NAME).encode())
-        target = cache_dir() / f"libppaftc-{digest.hexdigest()[:20]}.so"
+        digest = source_digest(work, " ".join((host_compiler() or "", *HOST_FLAGS)),
+                               kernel_source(HOST_SOURCE_NAME))
+        target = cache_dir() / f"libppaftc-{digest}.so"
         if not target.exists():
             built = build_shared(cfg, work)
             target.parent.mkdir(parents=True, exist_ok=True)

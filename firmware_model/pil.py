@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import ctypes
 import errno
-import hashlib
 import os
 import select
 import shutil
@@ -45,7 +44,8 @@ from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.errors import ParameterError, RuntimeFailure
 
 from . import qemu
-from .ckernel import CState, V_SCALE, cache_dir, quantise_inputs, state_telemetry
+from .ckernel import (CState, V_SCALE, cache_dir, quantise_inputs, source_digest,
+                      state_telemetry)
 from .coefficients import config_id, derive_coefficients
 from .layout import INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS
 
@@ -67,7 +67,7 @@ POLL_S = 0.1               # how often a wait looks at whether QEMU is still run
 OUTPUT_TAIL = 300          # characters of QEMU's output quoted in an error
 
 
-def boards(target: str) -> str:
+def describe_target(target: str) -> str:
     return f"{target} (QEMU {qemu.TARGETS[target]})"
 
 
@@ -83,25 +83,24 @@ def pil_image_dir(cfg: ControllerConfig, target: str) -> Path:
     from the cache or built into it (renamed into place when complete)."""
     root = cache_dir()
     root.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="ppaftc-pil-src-") as tmp:
-        _write_sources(Path(tmp), cfg, target)
-        digest = hashlib.sha256(f"{shutil.which('arm-none-eabi-gcc')} {OPT}".encode())
-        for path in sorted(Path(tmp).iterdir()):
-            digest.update(path.name.encode() + path.read_bytes())
-    final = root / f"pil-{target}-{digest.hexdigest()[:20]}"
-    if (qemu.build_dir(final, target, OPT) / "pil.elf").exists():
-        return final
     staging = Path(tempfile.mkdtemp(prefix="pil-building-", dir=root))
     try:
         _write_sources(staging, cfg, target)
-        qemu.build(staging, target, OPT, image="pil")
-        try:
-            staging.rename(final)
-        except OSError:             # another process built it meanwhile
-            pass
+        digest = source_digest(staging, str(shutil.which("arm-none-eabi-gcc")), OPT)
+        final = root / f"pil-{target}-{digest}"
+        if not (qemu.build_dir(final, target, OPT) / "pil.elf").exists():
+            try:
+                qemu.build(staging, target, OPT, image="pil")
+            except RuntimeError as exc:     # the toolchain failed on generated sources
+                raise RuntimeFailure(f"processor in the loop, {describe_target(target)}: "
+                                     f"{exc}") from None
+            try:
+                staging.rename(final)
+            except OSError:             # another process built it meanwhile
+                pass
+        return final
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    return final
 
 
 # ---- the running target -----------------------------------------------------------
@@ -116,19 +115,22 @@ def _describe_end(proc: subprocess.Popen) -> str:
 
 
 class PilTarget:
-    """One qemu-system-arm running the image, and the two FIFOs to it."""
+    """One qemu-system-arm running the image, the two FIFOs to it, and what it printed
+    (``output``, a file descriptor: the files' names are removed once QEMU has opened
+    them, so that nothing is left behind even if this process is killed)."""
 
     def __init__(self, target: str, proc: subprocess.Popen, requests: int, replies: int,
-                 workdir: Path):
+                 output: int, workdir: Path):
         self.target, self.proc = target, proc
-        self.requests, self.replies, self.workdir = requests, replies, workdir
+        self.requests, self.replies, self.output_fd = requests, replies, output
         self.replies_read = 0       # the serial number of the newest state
-        self._close = weakref.finalize(self, _close_target, proc, requests, replies, workdir)
+        self._close = weakref.finalize(self, _close_target, proc, (requests, replies, output),
+                                       workdir)
 
     def output(self) -> str:
         """The tail of what QEMU and the image printed."""
         try:
-            text = (self.workdir / "qemu.out").read_text(errors="replace").strip()
+            text = os.pread(self.output_fd, 1 << 16, 0).decode(errors="replace").strip()
         except OSError:
             return ""
         return text[-OUTPUT_TAIL:]
@@ -139,8 +141,8 @@ class PilTarget:
             self.proc.wait()
         said = self.output()
         self.close()
-        return RuntimeFailure(f"processor in the loop, {boards(self.target)}: {what}; QEMU "
-                              f"(pid {self.proc.pid}) {_describe_end(self.proc)}"
+        return RuntimeFailure(f"processor in the loop, {describe_target(self.target)}: {what}; "
+                              f"QEMU (pid {self.proc.pid}) {_describe_end(self.proc)}"
                               + (f"; it said: {said}" if said else ""))
 
     def read_exact(self, n: int, timeout_s: float) -> bytes:
@@ -179,9 +181,10 @@ class PilTarget:
         self._close()
 
 
-def _close_target(proc: subprocess.Popen, requests: int, replies: int, workdir: Path) -> None:
-    """The end of the requests ends the image; QEMU is killed if it does not end."""
-    for fd in (requests, replies):
+def _close_target(proc: subprocess.Popen, fds: tuple[int, ...], workdir: Path) -> None:
+    """The end of the requests (the first fd) ends the image; QEMU is killed if it does
+    not end."""
+    for fd in fds:
         try:
             os.close(fd)
         except OSError:
@@ -211,23 +214,24 @@ def start_target(cfg: ControllerConfig, target: str) -> PilTarget:
     """The image for ``cfg`` running in QEMU, its hello checked."""
     why = qemu.missing_tools()
     if why is not None:
-        raise ParameterError(f"processor in the loop on {boards(target)}: {why}")
+        raise ParameterError(f"processor in the loop on {describe_target(target)}: {why}")
     run_dir = pil_image_dir(cfg, target)
     workdir = Path(tempfile.mkdtemp(prefix="ppaftc-pil-"))   # mode 0700: the FIFOs are ours
     requests_path, replies_path = workdir / "requests", workdir / "replies"
     os.mkfifo(requests_path, 0o600)
     os.mkfifo(replies_path, 0o600)
-    with open(workdir / "qemu.out", "wb") as out:
-        # a session of its own: Ctrl-C to the node is the node's to handle, and it
-        # ends the image by closing the requests
-        proc = subprocess.Popen(
-            ["sh", str(run_dir / qemu.RUN_SCRIPT), "pil", str(requests_path), str(replies_path)],
-            env=qemu.script_env(target, OPT, {"ICOUNT_SHIFT": str(ICOUNT_SHIFT)}),
-            stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-            start_new_session=True)
+    output = os.open(workdir / "qemu.out", os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+    # a session of its own: Ctrl-C to the node is the node's to handle, and it ends
+    # the image by closing the requests
+    proc = subprocess.Popen(
+        ["sh", str(run_dir / qemu.RUN_SCRIPT), "pil", str(requests_path), str(replies_path)],
+        env=qemu.script_env(target, OPT, {"ICOUNT_SHIFT": str(ICOUNT_SHIFT)}),
+        stdin=subprocess.DEVNULL, stdout=output, stderr=subprocess.STDOUT,
+        start_new_session=True)
     replies = os.open(replies_path, os.O_RDONLY | os.O_NONBLOCK)
     requests = _open_requests(requests_path, proc, time.monotonic() + START_TIMEOUT_S)
-    pil = PilTarget(target, proc, requests if requests is not None else -1, replies, workdir)
+    pil = PilTarget(target, proc, requests if requests is not None else -1, replies, output,
+                    workdir)
     if requests is None:
         raise pil.failure("the image did not open its request FIFO"
                           + ("" if proc.poll() is not None else f" within {START_TIMEOUT_S:g} s"))
@@ -243,6 +247,7 @@ def start_target(cfg: ControllerConfig, target: str) -> PilTarget:
     if nops != CALIBRATION_NOPS:
         raise pil.failure(f"the instruction count self-check counted {nops} for "
                           f"{CALIBRATION_NOPS} NOPs")
+    shutil.rmtree(workdir)          # both ends are open: the names are not needed
     return pil
 
 

@@ -14,6 +14,7 @@ import can
 import numpy as np
 import pytest
 
+from firmware_model import qemu
 from hil import protocol as P
 from hil.bus import hub_available, hub_channel, start_hub, stop_process
 from hil.nodes import load_emulator_result
@@ -169,20 +170,26 @@ def test_killed_controller_makes_the_emulator_drive_zero(hub, tmp_path, one_run)
     assert done, "the log ends with the emulator's Done status"
 
 
-def test_restarted_controller_resynchronises(hub, tmp_path, one_run):
+@pytest.mark.parametrize("arith", ["float", pytest.param("qemu-m4", marks=pytest.mark.skipif(
+    qemu.missing_tools() is not None, reason=f"processor in the loop: {qemu.missing_tools()}"))])
+def test_restarted_controller_resynchronises(hub, tmp_path, one_run, arith):
+    """qemu-m4: the killed node's emulated processor ends with it, the new node starts
+    a fresh one from ppaftc_init."""
     log = tmp_path / "restart.asc"
     # restarted after the 1 s lockstep watchdog has tripped, with 4.5 s of plant
     # time (paced at fs in the safe state) left for the new process to start
     r = hil("run", "--scenario", one_run, "--duration", "5", "--kill-controller-at", "0.5",
             "--restart-controller-after", "1.5", "--log", str(log), "--json",
-            "--out", str(tmp_path), *hub)
+            "--arith", arith, "--out", str(tmp_path), *hub)
+    assert r.returncode in (0, 1), r.stderr
     report = json.loads(r.stdout)
     events = report["runs"][0]["bus"]["events"]
     assert any("WATCHDOG" in e for e in events)
     assert any("leaving the safe state" in e for e in events)
     commands = [s for _, name, s in log_frames(log) if name == "Command"]
     restarted = [c for c in commands if int(c["Command_Flags"]) & P.COMMAND_RESTARTED]
-    assert len(restarted) == 2                      # the first and the restarted controller
+    # the first and the restarted controller (a retried sensor frame gets the same answer again)
+    assert len({int(c["Command_Seq"]) for c in restarted}) == 2
     assert int(commands[-1]["Command_Seq"]) == 5000  # it answered to the end
 
 

@@ -110,8 +110,9 @@ def test_hil_run_on_the_emulated_core_with_the_drive_reports_its_instructions(hu
     for i, run in enumerate(report["runs"]):
         assert run["target"]["steps"] == 1001 and run["bus"]["watchdog_trips"] == 0
         assert run["target"]["instructions_per_step"]["mean"] > 0
-        want = run_metrics(case1_trace(FIXED, i + 1, 1.0, DRIVE), load_case(1).runs[i].funnel.epsilon,
-                           1.0, voltage_limited=True)
+        epsilon = load_case(1).runs[i].funnel.epsilon
+        want = run_metrics(case1_trace(FIXED, i + 1, 1.0, DRIVE), epsilon, 1.0,
+                           voltage_limited=True)
         for name in ("max_effective_funnel_ratio", "peak_command", "max_funnel_ratio"):
             assert run[name] == want[name], (i, name)
 
