@@ -1,4 +1,5 @@
-/* harness.h - entry point and exit statuses of the golden-vector harness. */
+/* harness.h - entry point and exit statuses of the bare-metal images: the golden-vector
+ * harness (harness.c) and the processor-in-the-loop image (pil.c). */
 #ifndef HARNESS_H
 #define HARNESS_H
 
