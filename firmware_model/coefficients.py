@@ -216,6 +216,8 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     if cfg.braking_fraction is not None:
         add("braking_accel", cfg.braking_accel,
             "braking curve: a_b = braking_fraction b_nom output_limit, rad/s^2")
+        add_fixed("braking_release", cfg.braking_release, "y",
+                  "braking curve: its fade 1 + release / omega, rad")
     if cfg.error_integral_gain > 0.0:
         add_fixed("integral_zone", cfg.error_integral_zone * fc.epsilon, "y",
                   "integral action: |e| below which c moves, rad")

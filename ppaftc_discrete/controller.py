@@ -148,11 +148,14 @@ class ControllerConfig:
     error_integral_zone: float = 0.5
     error_integral_limit: float = 1.0
     # braking curve of step 1 (docs/drive.md section 3.7): while the enforced funnel is
-    # widened, and after a saturated sample, |alpha1 - y_d'| <= sqrt(2 a_b |e|) with
-    # a_b = braking_fraction * input_gain_nominal * output_limit, the acceleration the
-    # nominal actuator has at the limit: step 1 asks for no speed of the error that the
-    # drive could not take back in time.  None: off (the paper's law).
+    # widened (omega > 0), |alpha1 - y_d'| <= sqrt(2 a_b |e|) (1 + braking_release/omega)
+    # with a_b = braking_fraction * input_gain_nominal * output_limit, the acceleration
+    # the nominal actuator has at the limit: step 1 asks for no speed of the error that
+    # the drive could not take back in time.  The factor fades the curve out as the
+    # funnel returns (rad), so that alpha1 does not jump when omega reaches 0.
+    # None: off (the paper's law).
     braking_fraction: float | None = None
+    braking_release: float = 0.005
     # derived: element (2,1) of the observer's Lyapunov matrix P, the only one (24)
     # uses, with its sign flipped when theta_law == "corrected"
     p21: float = field(init=False, repr=False, compare=False)
@@ -239,6 +242,9 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
         if not (cfg.braking_fraction > 0 and math.isfinite(cfg.braking_fraction)):
             raise ParameterError(f"controller.braking_fraction must be positive or None, "
                                  f"got {cfg.braking_fraction}")
+        if not (cfg.braking_release > 0 and math.isfinite(cfg.braking_release)):
+            raise ParameterError(f"controller.braking_release must be positive, "
+                                 f"got {cfg.braking_release}")
         if cfg.output_limit is None or cfg.law != "discrete":
             raise ParameterError("controller.braking_fraction needs controller.output_limit "
                                  "and the discrete law")
@@ -338,12 +344,13 @@ def _barrier(cfg: ControllerConfig, e, mu: float, ops: Ops = SCALAR):
 
 
 def _alpha1(cfg: ControllerConfig, e, mu: float, rate: float, D1, width, dyd: float,
-            ops: Ops = SCALAR, braking=False):
+            ops: Ops = SCALAR, omega=0.0):
     """Virtual control (31) with phi1 = 0.
 
     Returns (alpha1, d alpha1/d x1, s = z1 chi mu, tanh(s / width)).  The error
     is clamped so that |z1| <= 1 - barrier_guard before the barrier chi is formed.
-    Where ``braking`` (a bool or a mask), alpha1 - y_d' is held on the braking curve.
+    With the braking curve, alpha1 - y_d' is held on it where the funnel is widened
+    (``omega`` > 0, a float or an array).
     """
     e, z1, chi = _barrier(cfg, e, mu, ops)
     s = mu * mu * e * chi
@@ -353,15 +360,21 @@ def _alpha1(cfg: ControllerConfig, e, mu: float, rate: float, D1, width, dyd: fl
     dalpha_de = (-cfg.c1 * (1.0 - 3.0 * z1 * z1) - rate
                  - D1 * _sech2(s / width, ops) * ds_de / width)
     if cfg.braking_fraction is not None:
-        # |alpha1 - y_d'| <= v_b = sqrt(2 a_b |e|), the speed from which the error can
-        # still be stopped at a_b; alpha1 - y_d' has the sign of -e, so on the curve
-        # d alpha1 / d e = -a_b / v_b (e = 0 gives alpha1 = y_d', never clipped)
+        # |alpha1 - y_d'| <= v_b = sqrt(2 a_b |e|) fade: the speed from which the error
+        # can still be stopped at a_b, faded out as omega -> 0 (v_b -> infinity).
+        # alpha1 - y_d' has the sign of -e (e = 0 gives alpha1 = y_d', never clipped).
         a_b = cfg.braking_accel
-        v_b = ops.sqrt(2.0 * a_b * ops.abs(e))
+        widened = omega > 0.0
+        fade = 1.0 + cfg.braking_release / ops.where(widened, omega, 1.0)
+        root = ops.sqrt(2.0 * a_b * ops.abs(e))
+        v_b = root * fade
         feedback = alpha - dyd
-        clipped = (ops.abs(feedback) > v_b) & braking
+        clipped = widened & (ops.abs(feedback) > v_b)
         alpha = ops.where(clipped, dyd + ops.clip(feedback, -v_b, v_b), alpha)
-        dalpha_de = ops.where(clipped, -a_b / ops.maximum(v_b, 1e-300), dalpha_de)
+        # on the curve d alpha1 / d e = -a_b fade / root, infinite at e = 0: never
+        # steeper than the law's own slope, which the inner loop is built for
+        slope = -a_b * fade / ops.maximum(root, 1e-300)
+        dalpha_de = ops.where(clipped, ops.maximum(slope, dalpha_de), dalpha_de)
     return alpha, dalpha_de, s, th
 
 
@@ -508,11 +521,10 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
     elif bounded and rate > cfg.startup_rate_max:
         rate, rate_capped = cfg.startup_rate_max, True
     width = _outer_width(cfg, h, D1_hat, mu, ops) if discrete else cfg.m
-    # the braking curve acts while the drive limits the loop: a widened funnel or a
-    # saturated last sample (and so on both alpha1 of Delta1's difference)
-    braking = (omega > 0.0) | was_saturated if cfg.braking_fraction is not None else False
+    # the braking curve acts while the funnel is widened, on both alpha1 of Delta1's
+    # difference (this sample's omega)
     alpha1, dalpha_dx1, s, th = _alpha1(cfg, _deadband(e, cfg.error_deadband, ops), mu, rate,
-                                        D1_hat, width, dyd, ops, braking)
+                                        D1_hat, width, dyd, ops, omega)
     D1_rate = cfg.gamma12 * s * th - cfg.sigma12 * cfg.gamma12 * D1_hat
 
     if discrete:
@@ -529,7 +541,7 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
             rate_p = ops.minimum(rate_p, cfg.startup_rate_max)
             width_p = _outer_width(cfg, h, prev_D1, mu_pp, ops)
             alpha_prev = _alpha1(cfg, _deadband(y_step1 - prev_yd, cfg.error_deadband, ops),
-                                 mu_pp, rate_p, prev_D1, width_p, prev_dyd, ops, braking)[0]
+                                 mu_pp, rate_p, prev_D1, width_p, prev_dyd, ops, omega)[0]
             delta1 = (alpha1 - alpha_prev) / h
     else:
         delta1 = _literal_delta1(cfg, e, mu, dmu, ddmu, D1_hat, D1_rate, dyd, ddyd, rate_capped)

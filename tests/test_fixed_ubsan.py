@@ -136,7 +136,10 @@ def random_config(rng: random.Random) -> ControllerConfig:
                       widening_decay=log_uniform(rng, 0.01, 100.0),
                       widening_return_rate=log_uniform(rng, 1e-4, 1.0),
                       error_integral_gain=log_uniform(rng, 0.1, 1e4) if rng.random() < 0.4
-                      else 0.0)
+                      else 0.0,
+                      braking_fraction=log_uniform(rng, 0.01, 100.0) if rng.random() < 0.7
+                      else None,
+                      braking_release=log_uniform(rng, 1e-4, 1.0))
     return cfg
 
 
@@ -186,7 +189,7 @@ def test_the_sanitizer_reports_undefined_behaviour(cc, tmp_path):
                                  ControllerConfig(gamma2=1e6),
                                  ControllerConfig(output_limit=24.0, pwm_lsb=24.0 / 4096,
                                                   encoder_count_rad=6.283185307179586 / 4096,
-                                                  delay_samples=1)],
+                                                  delay_samples=1, braking_fraction=1.0)],
                          ids=["default", "tiny-input-gain", "big-gamma2", "physical-drive"])
 @compilers
 def test_no_undefined_behaviour_on_hostile_inputs(cc, tmp_path, cfg):

@@ -373,37 +373,42 @@ static uint32_t isqrt64(uint64_t x)
     return (uint32_t)root;
 }
 
-/* The braking curve (docs/drive.md 3.7): |alpha1 - y_d'| <= v_b = sqrt(2 a_b |e|), with
- * alpha1 and y_d' in Q22, e Q24 and 2 a_b |e| in Q44, compared exactly as squares.
- * Returns v_b (Q22, > 0) where it clips *alpha, else 0. */
-static int32_t brake_q(int32_t e, int32_t dyd22, int32_t *alpha, int32_t *sat)
+/* The braking curve (docs/drive.md 3.7): |alpha1 - y_d'| <= v_b = root (1 + release / omega),
+ * root = sqrt(2 a_b |e|), while the funnel is widened (omega > 0, Q24); alpha1 and y_d' Q22,
+ * e Q24, 2 a_b |e| Q44.  Where it clips *alpha it returns 1 and the curve's slope
+ * -a_b (v_b / root) / root in *slope (Q16; -INT32_MAX, i.e. steeper than any law, at
+ * root = 0). */
+static int brake_q(int32_t e, int32_t dyd22, int32_t omega, int32_t *alpha, int32_t *slope,
+                   int32_t *sat)
 {
     uint32_t ae = e < 0 ? 0u - (uint32_t)e : (uint32_t)e;
     /* a_b < 2^30 (its own format) times |e| <= 2^31 stays below 2^61 */
     int64_t vb2 = rshift_round((int64_t)((uint64_t)(uint32_t)PPAFTC_BRAKING_ACCEL * ae),
                                PPAFTC_BRAKING_ACCEL_F + PPAFTC_FRAC_Y - 2 * PPAFTC_FRAC_ALPHA - 1);
+    uint32_t root = isqrt64((uint64_t)vb2);                 /* vb2 <= 2^62: root <= 2^31 */
     int64_t fb = (int64_t)*alpha - dyd22;                   /* |fb| < 2^32 */
     uint64_t afb = fb < 0 ? (uint64_t)(-fb) : (uint64_t)fb;
-    uint32_t vb;
-    if (afb > ((uint64_t)1 << 31)) {
-        afb = (uint64_t)1 << 31;                            /* afb^2 <= 2^62: no overflow */
-    }
-    if (afb * afb <= (uint64_t)vb2 || vb2 == 0) {
+    int32_t vb;
+    root = root > (uint32_t)INT32_MAX ? (uint32_t)INT32_MAX : root;
+    /* the fade: release / omega >= 0, an uncounted clamp where the curve is out of reach */
+    vb = sat32((int64_t)root + qdiv((int64_t)root * PPAFTC_BRAKING_RELEASE, omega, 0, NULL), NULL);
+    if (afb <= (uint64_t)vb) {
         return 0;       /* on or inside the curve (e = 0 leaves alpha1 = y_d' alone) */
     }
-    vb = isqrt64((uint64_t)vb2);                            /* vb2 <= 2^62: vb <= 2^31 */
-    vb = vb > (uint32_t)INT32_MAX ? (uint32_t)INT32_MAX : vb;
     *alpha = sat32((int64_t)dyd22 + (fb < 0 ? -(int64_t)vb : (int64_t)vb), sat);
-    return vb > 0u ? (int32_t)vb : 1;
+    *slope = -qdiv((int64_t)PPAFTC_BRAKING_ACCEL * vb, (int64_t)root * root,
+                   PPAFTC_FRAC_ALPHA + PPAFTC_FRAC_S - PPAFTC_BRAKING_ACCEL_F, NULL);
+    (void)sat;
+    return 1;
 }
 #endif
 
 /* Virtual control (31): alpha1 Q22; with derivative != 0 also d alpha1/d x1 Q16,
- * s Q16 and tanh(s / width) Q30.  inv_width = 1 / width, Q29.  With braking != 0 (and
- * the braking curve compiled in) alpha1 - y_d' is held on the braking curve. */
+ * s Q16 and tanh(s / width) Q30.  inv_width = 1 / width, Q29.  With the braking curve
+ * compiled in, alpha1 - y_d' is held on it where the funnel is widened (omega > 0, Q24). */
 static int32_t alpha1_q(int32_t e_in, int32_t mu, int32_t rate, int32_t D1, int32_t inv_width,
                         int32_t dyd, int32_t *sat, int derivative,
-                        int32_t *dalpha, int32_t *s_out, int32_t *th_out, int braking)
+                        int32_t *dalpha, int32_t *s_out, int32_t *th_out, int32_t omega)
 {
     int32_t e = e_in;
     int64_t z = (int64_t)mu * e;
@@ -411,7 +416,8 @@ static int32_t alpha1_q(int32_t e_in, int32_t mu, int32_t rate, int32_t D1, int3
     int32_t chi, mz, s, th, t1, t2, t3, alpha, mc, lin, dyd22;
     int32_t sech2;
 #if PPAFTC_DRIVE_BRAKING
-    int32_t v_b;
+    int braked;
+    int32_t slope = 0;
 #endif
     if (z > PPAFTC_Z_LIM || z < -PPAFTC_Z_LIM) {      /* barrier guard */
         z = z > 0 ? PPAFTC_Z_LIM : -PPAFTC_Z_LIM;
@@ -431,9 +437,9 @@ static int32_t alpha1_q(int32_t e_in, int32_t mu, int32_t rate, int32_t D1, int3
     dyd22 = requant(dyd, PPAFTC_FRAC_Y - PPAFTC_FRAC_ALPHA, sat);
     alpha = sat32((int64_t)dyd22 - t1 - t2 - t3, sat);
 #if PPAFTC_DRIVE_BRAKING
-    v_b = braking ? brake_q(e, dyd22, &alpha, sat) : 0;
+    braked = omega > 0 ? brake_q(e, dyd22, omega, &alpha, &slope, sat) : 0;
 #else
-    (void)braking;
+    (void)omega;
 #endif
     if (!derivative) {
         return alpha;
@@ -450,9 +456,8 @@ static int32_t alpha1_q(int32_t e_in, int32_t mu, int32_t rate, int32_t D1, int3
               PPAFTC_C1_F + PPAFTC_FRAC_Z1 - PPAFTC_FRAC_S, sat);
     *dalpha = sat32(-(int64_t)lin - requant(rate, PPAFTC_FRAC_MU - PPAFTC_FRAC_S, sat) - g, sat);
 #if PPAFTC_DRIVE_BRAKING
-    if (v_b > 0) {      /* on the curve d alpha1 / d e = -a_b / v_b, Q16 */
-        *dalpha = -qdiv(PPAFTC_BRAKING_ACCEL, v_b,
-                        PPAFTC_FRAC_ALPHA + PPAFTC_FRAC_S - PPAFTC_BRAKING_ACCEL_F, sat);
+    if (braked && slope > *dalpha) {    /* the curve's slope, never steeper than the law's */
+        *dalpha = slope;
     }
 #endif
     *s_out = s;
@@ -507,7 +512,6 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     int32_t phi_b, theta_phi, z2, tz2, dal2, beta, a, v, v_unlimited, v_motor, zb, saturated = 0;
     int32_t xi_rate, Xi_rate, innov, gain, leak1, leak2, th1_rate, th2_rate, x1_rate, x2_rate;
     int32_t omega = 0, prev_rate = s->prev_rate;
-    int braking = 0;
     int32_t lim = PPAFTC_ADAPT_RATE_MAX;
     int64_t xi_rate64;
     /* A quadrature counter reading y says the angle lies in [y, y + count): the law
@@ -556,11 +560,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     e_law = e;
 #endif
     inv_width = qdiv(ONE_Q30, width_q(D1, mu, &sat), PPAFTC_FRAC_INVW + PPAFTC_FRAC_MU - 30, &sat);
-#if PPAFTC_DRIVE_BRAKING
-    /* while the drive limits the loop: a widened funnel or a saturated last sample */
-    braking = omega > 0 || s->saturated;
-#endif
-    alpha = alpha1_q(e_law, mu, rate, D1, inv_width, dyd, &sat, 1, &dalpha, &sv, &th, braking);
+    alpha = alpha1_q(e_law, mu, rate, D1, inv_width, dyd, &sat, 1, &dalpha, &sv, &th, omega);
     D1_rate = sat32((int64_t)mul(PPAFTC_GAMMA12, mul(sv, th, PPAFTC_FRAC_S + PPAFTC_FRAC_Z1 - PPAFTC_FRAC_MU, &sat),
                                  PPAFTC_GAMMA12_F, &sat)
                     - mul(PPAFTC_GAMMA12_SIGMA12, D1, PPAFTC_GAMMA12_SIGMA12_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat),
@@ -574,7 +574,7 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
         e_p = deadband(e_p, PPAFTC_ERROR_DEADBAND);
 #endif
         alpha_p = alpha1_q(e_p, s->prev_mu, prev_rate, s->prev_D1_hat, s->prev_inv_width,
-                           s->prev_dyd, &sat, 0, 0, 0, 0, braking);
+                           s->prev_dyd, &sat, 0, 0, 0, 0, omega);
         delta1 = mul_wide((int64_t)alpha - alpha_p, PPAFTC_FS, PPAFTC_FRAC_ALPHA + PPAFTC_FS_F - PPAFTC_FRAC_S, &sat);
     }
 
