@@ -398,7 +398,6 @@ static int brake_q(int32_t e, int32_t dyd22, int32_t omega, int32_t *alpha, int3
     *alpha = sat32((int64_t)dyd22 + (fb < 0 ? -(int64_t)vb : (int64_t)vb), sat);
     *slope = -qdiv((int64_t)PPAFTC_BRAKING_ACCEL * vb, (int64_t)root * root,
                    PPAFTC_FRAC_ALPHA + PPAFTC_FRAC_S - PPAFTC_BRAKING_ACCEL_F, NULL);
-    (void)sat;
     return 1;
 }
 #endif
