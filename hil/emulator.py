@@ -7,7 +7,10 @@ plant over one period with v_k held: the same ``loop.PlantProcess`` as
 
 * lockstep: the next period starts as soon as v_k arrives; a sensor frame
   that got no answer within ``retry_s`` is sent again (same k), so a lost
-  frame costs time, not accuracy.
+  frame costs time, not accuracy.  Each further retry of the same period
+  waits twice as long (up to ``retry_max_s``): every copy costs the
+  controller a frame to read, and retries at a fixed interval shorter than
+  its time per frame would pile up faster than it reads them.
 * real time: period k ends at t0 + (k+1)/fs on the wall clock; a command that
   is not in by then is a deadline miss and the previous command is held.
 
@@ -51,7 +54,8 @@ class EmulatorConfig:
     # while it waits, so waiting longer costs wall time only; the watchdog waits
     # at least this long (0.2 s tripped on a loaded 2-core machine with no fault).
     lockstep_watchdog_min_s: float = 1.0
-    retry_s: float = 0.005
+    retry_s: float = 0.005           # lockstep: the first retry of a sensor frame
+    retry_max_s: float = 0.1         # the longest wait between two retries (back-off)
     start_timeout_s: float = 30.0
     status_period_s: float = 0.1     # plant time between two EmuStatus frames
     config_hash: int = 0             # of the run configuration; the controller's must match
@@ -61,6 +65,8 @@ class EmulatorConfig:
             raise ParameterError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.watchdog_periods < 1:
             raise ParameterError("the watchdog needs at least 1 period")
+        if not 0 < self.retry_s <= self.retry_max_s:
+            raise ParameterError("the retry intervals need 0 < retry_s <= retry_max_s")
 
     @property
     def watchdog_s(self) -> float:
@@ -211,7 +217,8 @@ class _Emulator:
         slow (a busy machine, a flood of frames to sift) holds the plant, as
         lockstep means; one that has gone silent trips it."""
         start = time.perf_counter()
-        retry_at = start + self.cfg.retry_s
+        wait = self.cfg.retry_s
+        retry_at = start + wait
         late = 0                          # frames read after the watchdog time
         while True:
             now = time.perf_counter()
@@ -219,7 +226,9 @@ class _Emulator:
             if now >= retry_at and now < trip_at:
                 resend()
                 self.counts.retries += 1
-                retry_at = now + self.cfg.retry_s
+                # back-off: a slow controller gets fewer copies to read, not more
+                wait = min(2 * wait, self.cfg.retry_max_s)
+                retry_at = now + wait
             msg = self.bus.recv(max(0.0, min(retry_at, trip_at) - now))
             answer = self.accept(msg)
             if answer is not None:

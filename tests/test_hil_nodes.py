@@ -86,6 +86,45 @@ def test_lockstep_with_lost_and_duplicated_frames_stays_exact(buses):
     assert result.counts.watchdog_trips == 0
 
 
+class SlowReader:
+    """A controller's bus on which every frame read costs ``cost_s``: a node
+    that takes longer per frame than the emulator's retry interval (as in an
+    emulated guest on a loaded host)."""
+
+    def __init__(self, bus, cost_s: float):
+        self.bus, self.cost_s = bus, cost_s
+
+    def send(self, msg, timeout=None):
+        self.bus.send(msg, timeout)
+
+    def recv(self, timeout=None):
+        msg = self.bus.recv(timeout)
+        if msg is not None:
+            time.sleep(self.cost_s)
+        return msg
+
+
+def test_lockstep_retries_back_off_for_a_controller_slower_than_the_retry_interval(buses):
+    """A controller that reads a frame in 1.5 retry intervals.  At a fixed
+    retry interval every period would leave it more copies of the sensor frame
+    to read than the period before (the run slows down geometrically, as the
+    session in the emulated guest did after its first sensor frame); with the
+    back-off each period gets a few retries, and the run is exact."""
+    spec = load_case(1).runs[0]
+    duration = 0.01
+    cfg = EmulatorConfig(fs_hz=FS, duration_s=duration, retry_s=0.002)
+    result, counts = run_pair(*buses, spec, cfg, ctrl_wrap=lambda b: SlowReader(b, 0.003))
+    trace = reference_trace(spec, duration)
+    assert len(result.y) == len(trace.y) == 11
+    assert np.array_equal(result.y, trace.y) and np.array_equal(result.v, trace.v)
+    assert result.counts.watchdog_trips == 0 and counts.lost == 0
+    assert result.counts.retries > 0            # the slow reader does make it retry
+    # a period of ~2 frame reads (6 ms) gets 1-2 retries (at 2 and 6 ms); a
+    # fixed 2 ms interval gave each period 1.5 times the copies of the one before
+    assert result.counts.retries <= 3 * len(result.y)
+    assert counts.skipped + counts.repeats == result.counts.retries
+
+
 class InjectBadFrames:
     """Sends, after every 50th frame of its owner, one malformed frame (cycling kinds)."""
 
