@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from ..errors import InputFileError, ParameterError
 from ..validation import decode_utf8, read_regular_file
@@ -104,6 +103,9 @@ def load_csv_reference(path: Path, boundary: str = "not-a-knot") -> CsvReference
 @functools.lru_cache(maxsize=16)
 def _pieces(cfg: CsvReference) -> tuple[tuple[float, ...], tuple[tuple[float, ...], ...]]:
     """Knots and per-interval cubic coefficients (highest power first), once per config."""
+    # imported here: scipy.interpolate is a third of every HIL node's imports,
+    # and only sampled references use it
+    from scipy.interpolate import CubicSpline
     spline = CubicSpline(np.array(cfg.times), np.array(cfg.values), bc_type=cfg.boundary)
     return tuple(spline.x.tolist()), tuple(tuple(c) for c in spline.c.T.tolist())
 
