@@ -81,10 +81,10 @@ kvm=(--disable-kvm)
 rw=$(mktemp -d "${TMPDIR:-/tmp}/ppaftc-vcan.XXXXXX")
 trap 'rm -rf "$rw"' EXIT
 echo 2 > "$rw/rc"                      # what remains if the guest never reports
-# matplotlib's font cache, so that the guest does not build it again (slowly)
+# matplotlib's font cache, built here so that the guest does not build it,
+# slowly (a copy of the host's cache was not enough: a fresh machine has none)
 mkdir -p "$rw/mpl"
-cp -r "$(.venv/bin/python -c 'import matplotlib; print(matplotlib.get_cachedir())')/." "$rw/mpl/" \
-    2>/dev/null || true
+MPLCONFIGDIR="$rw/mpl" .venv/bin/python -c 'import matplotlib.font_manager'
 printf -v args ' %q' "$@"
 start=$SECONDS
 # vng --exec runs through sh; QEMU truncates a file its stdout is redirected
