@@ -47,6 +47,21 @@ if [ "${PPAFTC_VCAN_INSIDE:-}" = 1 ]; then
     rc_file=$PPAFTC_VCAN_INSIDE_RC
     export MPLCONFIGDIR=${PPAFTC_VCAN_INSIDE_MPL:-/tmp/mpl} HOME=/tmp
     make_vcan || { echo "test-vcan: cannot create vcan0 in the guest" >&2; echo 2 > "$rc_file"; exit 2; }
+    # virtme-ng mounts the host's root over 9p without a cache: every stat and
+    # open of an import goes to the host, emulated.  The same root, exported
+    # a second time (ppaftcroot), mounted with cache=loose and bound over the
+    # work tree and the venv's Python, makes each process start 2-3 times
+    # faster.  Nothing changes on the host while the tests run.
+    if mkdir -p /tmp/ppaftc-root && mount -t 9p -o \
+            trans=virtio,version=9p2000.L,msize=524288,cache=loose,ro,access=any \
+            ppaftcroot /tmp/ppaftc-root 2>/dev/null; then
+        for dir in "$PWD" "$PPAFTC_VCAN_INSIDE_PYTHON"; do
+            mount --bind "/tmp/ppaftc-root$dir" "$dir"
+        done
+        cd "$PWD"
+    else
+        echo "test-vcan: no cached 9p mount in the guest; going on without" >&2
+    fi
     echo "test-vcan: vcan0 is up in the guest, $(cut -d' ' -f1 /proc/uptime) s after its kernel started" >&2
     set +e
     .venv/bin/python "${PYTEST[@]}" "$@"
@@ -89,10 +104,13 @@ printf -v args ' %q' "$@"
 start=$SECONDS
 # vng --exec runs through sh; QEMU truncates a file its stdout is redirected
 # into, so the output is piped.
+python_prefix=$(.venv/bin/python -c 'import sys; print(sys.base_prefix)')
 PATH="$PWD/.venv-vng/bin:$PATH" vng --run "$kernel" "${kvm[@]}" --cpus 2 --memory 2G \
     --rwdir="$rw" --cwd "$PWD" \
+    --qemu-opts="-fsdev local,id=ppaftcfs,path=/,security_model=none,readonly=on,multidevs=remap \
+                 -device virtio-9p-pci,fsdev=ppaftcfs,mount_tag=ppaftcroot" \
     --exec "PPAFTC_VCAN_INSIDE=1 PPAFTC_VCAN_INSIDE_RC=$rw/rc PPAFTC_VCAN_INSIDE_MPL=$rw/mpl \
-            bash scripts/test-vcan.sh$args" \
+            PPAFTC_VCAN_INSIDE_PYTHON=$python_prefix bash scripts/test-vcan.sh$args" \
     2>&1 | cat
 rc=$(cat "$rw/rc")
 echo "test-vcan: the guest ran for $((SECONDS - start)) s (exit code $rc)" >&2
