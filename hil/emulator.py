@@ -57,7 +57,7 @@ class EmulatorConfig:
     retry_s: float = 0.005           # lockstep: the first retry of a sensor frame
     retry_max_s: float = 0.1         # the longest wait between two retries (back-off)
     start_timeout_s: float = 30.0
-    status_period_s: float = 0.1     # plant time between two EmuStatus frames
+    status_period_s: float = 0.1     # plant time (and wall time while waiting) between two EmuStatus frames
     config_hash: int = 0             # of the run configuration; the controller's must match
 
     def __post_init__(self) -> None:
@@ -215,21 +215,31 @@ class _Emulator:
         The watchdog runs from the start of the wait or from the controller's
         latest heartbeat, whichever is later: a controller that is alive but
         slow (a busy machine, a flood of frames to sift) holds the plant, as
-        lockstep means; one that has gone silent trips it."""
+        lockstep means; one that has gone silent trips it.
+
+        While it waits, the emulator's heartbeat goes out every
+        ``status_period_s`` of wall time: a controller answers no sensor frame
+        before it has seen the configuration hash, and one that missed it (it
+        started listening late, and the frame at period 0 was lost) would
+        otherwise wait for the next at period 100, and hold the plant for ever."""
         start = time.perf_counter()
         wait = self.cfg.retry_s
         retry_at = start + wait
+        status_at = start + self.cfg.status_period_s
         late = 0                          # frames read after the watchdog time
         while True:
             now = time.perf_counter()
             trip_at = max(start, self.controller_alive_at) + self.cfg.watchdog_s
+            if now >= status_at and now < trip_at:      # before a retry: the hash first
+                self.send_status(P.EMU_RUNNING)
+                status_at = now + self.cfg.status_period_s
             if now >= retry_at and now < trip_at:
                 resend()
                 self.counts.retries += 1
                 # back-off: a slow controller gets fewer copies to read, not more
                 wait = min(2 * wait, self.cfg.retry_max_s)
                 retry_at = now + wait
-            msg = self.bus.recv(max(0.0, min(retry_at, trip_at) - now))
+            msg = self.bus.recv(max(0.0, min(retry_at, status_at, trip_at) - now))
             answer = self.accept(msg)
             if answer is not None:
                 return answer

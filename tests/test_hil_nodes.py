@@ -125,6 +125,52 @@ def test_lockstep_retries_back_off_for_a_controller_slower_than_the_retry_interv
     assert counts.skipped + counts.repeats == result.counts.retries
 
 
+class LoseConfigUntilSensor:
+    """The emulator's bus, losing every EmuConfig frame up to and with the one
+    sent just before the first sensor frame (a controller that started
+    listening late, then the drop fault).  The first sensor frame sent more
+    than ``max_copies`` times raises a bus error: the emulator then ends the
+    run instead of waiting for ever."""
+
+    def __init__(self, bus, max_copies: int):
+        self.bus, self.max_copies = bus, max_copies
+        self.first_sensor_sent, self.configs_lost = 0, 0
+
+    def send(self, msg, timeout=None):
+        if msg.arbitration_id == P.EMU_CONFIG_ID and self.first_sensor_sent == 0:
+            self.configs_lost += 1
+            return
+        if (msg.arbitration_id == P.SENSOR_ID
+                and P.decode(PROTO, msg).signals["Sensor_Seq"] == 0):
+            self.first_sensor_sent += 1
+            if self.first_sensor_sent > self.max_copies:
+                raise can.CanError("the first sensor frame was never answered")
+        self.bus.send(msg, timeout)
+
+    def recv(self, timeout=None):
+        return self.bus.recv(timeout)
+
+
+def test_a_controller_that_missed_the_configuration_hash_gets_it_while_the_emulator_waits(buses):
+    """The controller answers no sensor frame before it has seen the
+    emulator's configuration hash.  When every EmuConfig frame up to the first
+    sensor frame is lost, the emulator sends it again while it waits in
+    lockstep (its heartbeat, every 100 ms of wall time); before, the next one
+    was due only at period 100, which the run never reached: the controller's
+    heartbeats held off the watchdog, and the run waited for ever (seen in the
+    emulated guest: a `hil run` with --drop 5 stalled after its first sensor frame)."""
+    spec = load_case(1).runs[0]
+    emu_bus = LoseConfigUntilSensor(buses[0], max_copies=50)
+    result, counts = run_pair(buses[0], buses[1], spec,
+                              EmulatorConfig(fs_hz=FS, duration_s=0.05),
+                              emu_wrap=lambda b: emu_bus)
+    assert emu_bus.configs_lost >= 1 and counts.before_config >= 1
+    assert not result.interrupted, result.events
+    trace = reference_trace(spec, 0.05)
+    assert np.array_equal(result.y, trace.y) and np.array_equal(result.v, trace.v)
+    assert result.counts.watchdog_trips == 0
+
+
 class InjectBadFrames:
     """Sends, after every 50th frame of its owner, one malformed frame (cycling kinds)."""
 
