@@ -40,11 +40,16 @@ from ppaftc_discrete.cli import main as ppaftc_main
 from ppaftc_discrete.scenario import case_path, load_case
 from ppaftc_discrete.simulate import simulate
 from test_hil_bus import clean_config  # noqa: F401  (fixture)
-from test_hil_process import CLI, ONE_RUN, PROTO, log_frames
+from test_hil_process import CLI, ONE_RUN, PROTO
 
 pytestmark = pytest.mark.vcan
 VCAN = BusSpec("socketcan", "vcan0")
-DURATION_S = 1.0
+# Plant time of each lockstep run (501 periods: bit-exactness over all of
+# them, the replay and the injection at period 200) and of the session (the
+# kill at 0.5 s, then the watchdog and the safe state).  Short: in the
+# emulated guest a lockstep period takes tens of milliseconds.
+LOCKSTEP_S = 0.5
+SESSION_S = 1.0
 FS_HZ = 1000.0
 START_TIMEOUT_S = 600.0        # a node's start-up takes tens of seconds in an emulated guest
 # In lockstep the watchdog is wall time; an emulated guest on a loaded host
@@ -304,7 +309,7 @@ def lockstep(tmp_path_factory):
         runs[run] = {"auth": auth}
         cfg = RunConfig(scenario_text=text, scenario_source=str(case_path(1)), run=run,
                         fs_hz=FS_HZ, watchdog_periods=LOCKSTEP_WATCHDOG_PERIODS, bus=VCAN,
-                        duration_s=DURATION_S, auth=auth, key_file=str(key) if auth else None,
+                        duration_s=LOCKSTEP_S, auth=auth, key_file=str(key) if auth else None,
                         start_timeout_s=START_TIMEOUT_S, idle_timeout_s=START_TIMEOUT_S)
         config, stats = tmp / f"run{run}.json", tmp / f"ctrl{run}.json"
         write_run_config(config, cfg)
@@ -342,22 +347,23 @@ def lockstep(tmp_path_factory):
 @pytest.mark.parametrize("run", (1, 2))
 def test_lockstep_case_1_over_vcan0_is_bit_exact(lockstep, run):
     """Run 1 with authenticated FD frames, run 2 with classic E2E frames: the
-    same y and v as `ppaftc simulate` at every step, with the replayed and the
-    injected frames refused on the way."""
+    same y and v as `ppaftc simulate` at every step of the first 0.5 s (both
+    runs 501 periods, LOCKSTEP_S), with the replayed and the injected frames
+    refused on the way."""
     r = lockstep[run]
     spec = load_case(1).runs[run - 1]
     result = r["result"]
     assert r["ctrl_rc"] == 0
-    trace = simulate(spec.controller(FS_HZ), spec.plant, spec.reference, spec.x0, DURATION_S,
+    trace = simulate(spec.controller(FS_HZ), spec.plant, spec.reference, spec.x0, LOCKSTEP_S,
                      sensor_quantiser=PROTO.position, command_quantiser=PROTO.voltage)
-    assert len(result.y) == len(trace.y) == 1001
+    assert len(result.y) == len(trace.y) == 501
     assert np.array_equal(result.y, trace.y), f"run {run}: y differs"
     assert np.array_equal(result.v, trace.v), f"run {run}: v differs"
     c, ctrl = result.counts, r["ctrl"]
     assert r["socket_drops"] == 0 and ctrl["socket_drops"] == 0 and r["backlog_drops"] == 0
     assert c.watchdog_trips == 0 and c.counter_lost == 0 and ctrl["counter_lost"] == 0, (
         c, ctrl, largest_gap_s(r["dump"]))
-    assert ctrl["steps"] == 1001 and ctrl["lost"] == 0
+    assert ctrl["steps"] == 501 and ctrl["lost"] == 0
     # Every retry of the emulator is either passed over by the controller (the
     # first copy was still queued) or answered again from its cache; such a
     # second answer reaches the emulator after it moved on: a stale command.
@@ -431,7 +437,7 @@ def session(tmp_path_factory):
     injected = []
     with Candump(dump):
         launcher = subprocess.Popen(
-            [*CLI, "run", "--scenario", str(tmp / "one.toml"), "--duration", str(DURATION_S),
+            [*CLI, "run", "--scenario", str(tmp / "one.toml"), "--duration", str(SESSION_S),
              "--kill-controller-at", "0.5", "--drop", "5", "--duplicate", "5", "--json",
              "--out", str(tmp), "--watchdog", str(LOCKSTEP_WATCHDOG_PERIODS),
              "--start-timeout", str(START_TIMEOUT_S)],
@@ -449,10 +455,17 @@ def session(tmp_path_factory):
                 injected.append(frame)
         finally:
             close_bus(watch)
-            report, _ = launcher.communicate(timeout=START_TIMEOUT_S)
+            try:
+                report, _ = launcher.communicate(timeout=START_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                launcher.terminate()           # it stops its nodes, keeps what ran
+                launcher.communicate(timeout=60)
+                raise AssertionError(f"hil run did not end within {START_TIMEOUT_S:g} s")
             note("session: hil run ended")
+    # decoded once here (slow under emulation), for the tests that read the payloads
     return {"rc": launcher.returncode, "report": json.loads(report), "dump": dump,
-            "frames": dump_frames(dump), "injected": injected}
+            "frames": dump_frames(dump), "decoded": list(decoded_frames(dump)),
+            "injected": injected}
 
 
 def duplicates(frames, since: int | None = None) -> Counter:
@@ -500,7 +513,7 @@ def test_forged_fd_frames_injected_with_cansend_are_rejected_and_counted(session
         copies.values())
     # The controller (killed, so no counters of its own) reports the forged
     # sensor frame in every heartbeat it sends a while after it.
-    frames = log_frames(session["dump"])
+    frames = [(m.timestamp, f.name, f.signals) for m, f in session["decoded"]]
     forged_at = next(t for (t, _, _), frame in zip(frames, session["frames"])
                      if frame == session["injected"][0])
     later = [(name, s) for t, name, s in frames if t > forged_at + HEARTBEAT_AFTER_S]
@@ -516,7 +529,7 @@ def test_candump_log_of_the_fd_session_decodes_completely(session, capsys):
     """Every frame candump saw is an FD frame that decodes with the project's
     DBC (the payload; the MAC needs the session key, gone with the run), and
     candump saw exactly the frames the launcher's recorder did."""
-    frames = list(decoded_frames(session["dump"]))
+    frames = session["decoded"]
     assert all(m.is_fd and len(m.data) == 16 for m, _ in frames)
     assert all(not isinstance(f, str) for _, f in frames)
     assert len(frames) == session["report"]["runs"][0]["bus"]["frames"]
