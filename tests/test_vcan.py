@@ -462,10 +462,11 @@ def session(tmp_path_factory):
                 launcher.communicate(timeout=60)
                 raise AssertionError(f"hil run did not end within {START_TIMEOUT_S:g} s")
             note("session: hil run ended")
-    # decoded once here (slow under emulation), for the tests that read the payloads
+    # read and decoded once here (slow under emulation), for the tests to share
+    decoded = list(decoded_frames(dump))
     return {"rc": launcher.returncode, "report": json.loads(report), "dump": dump,
-            "frames": dump_frames(dump), "decoded": list(decoded_frames(dump)),
-            "injected": injected}
+            "frames": [(m.arbitration_id, bytes(m.data)) for m, _ in decoded],
+            "decoded": decoded, "injected": injected}
 
 
 def duplicates(frames, since: int | None = None) -> Counter:
