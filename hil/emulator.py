@@ -57,7 +57,8 @@ class EmulatorConfig:
     retry_s: float = 0.005           # lockstep: the first retry of a sensor frame
     retry_max_s: float = 0.1         # the longest wait between two retries (back-off)
     start_timeout_s: float = 30.0
-    status_period_s: float = 0.1     # plant time (and wall time while waiting) between two EmuStatus frames
+    # between two EmuStatus frames: plant time, and wall time while waiting
+    status_period_s: float = 0.1
     config_hash: int = 0             # of the run configuration; the controller's must match
 
     def __post_init__(self) -> None:
