@@ -346,6 +346,8 @@ def register(subparsers) -> None:
                    help="stop writing the CAN log at this size, with a warning; frames past "
                         "it are counted (default 64 MiB)")
     add_no_progress_argument(p)
+    p.add_argument("--no-plot", action="store_true",
+                   help="write no plot, only the log and the results (e.g. in CI)")
     p.add_argument("--start-timeout", type=positive_float, default=30.0, metavar="S",
                    help="how long the emulator waits for the controller's heartbeat (default 30)")
     add_common_arguments(p)

@@ -431,10 +431,11 @@ def _launch(args) -> int:
         print(f"hil run: interrupted ({signal.Signals(signum).name}); the CAN log is kept "
               f"({logs}); results of what ran in {results_path}", file=sys.stderr)
         return 128 + signum          # 130 Ctrl-C, 129 SIGHUP, 143 SIGTERM
-    plot_path = args.out / f"hil-{scenario.name}.png"
-    from ppaftc_discrete.plotting import plot_runs
-    plot_runs(results, plot_path, f"HIL {scenario.name}: {scenario.title} ({args.mode}, "
-                                  f"{args.fs:g} Hz, {bus.interface})")
+    plot_path = None if args.no_plot else args.out / f"hil-{scenario.name}.png"
+    if plot_path is not None:
+        from ppaftc_discrete.plotting import plot_runs
+        plot_runs(results, plot_path, f"HIL {scenario.name}: {scenario.title} ({args.mode}, "
+                                      f"{args.fs:g} Hz, {bus.interface})")
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -473,7 +474,7 @@ def _json_safe(value):
     return value
 
 
-def _print_summary(report: dict, results_path: Path, plot_path: Path) -> None:
+def _print_summary(report: dict, results_path: Path, plot_path: Path | None) -> None:
     auth = "authenticated" if report["authenticated"] else "NOT authenticated (--no-auth)"
     print(f"HIL {report['scenario']}  mode={report['mode']}  bus={report['transport']}  "
           f"fs={report['fs_hz']:g} Hz  frames {auth}")
@@ -501,4 +502,4 @@ def _print_summary(report: dict, results_path: Path, plot_path: Path) -> None:
               f"log {b['log']['path']}{capped}")
         for e in b["events"]:
             print(f"  event: {e}")
-    print(f"results {results_path}, plot {plot_path}")
+    print(f"results {results_path}" + (f", plot {plot_path}" if plot_path else ""))

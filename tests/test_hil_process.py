@@ -135,8 +135,9 @@ def test_launcher_with_5_percent_frame_loss_reports_it(hub, tmp_path):
 def test_killed_controller_makes_the_emulator_drive_zero(hub, tmp_path, one_run):
     log = tmp_path / "kill.asc"
     r = hil("run", "--scenario", one_run, "--duration", "2", "--kill-controller-at", "0.5",
-            "--log", str(log), "--json", "--out", str(tmp_path), *hub)
+            "--log", str(log), "--json", "--out", str(tmp_path), "--no-plot", *hub)
     report = json.loads(r.stdout)
+    assert (tmp_path / "hil-one.json").exists() and not list(tmp_path.glob("*.png"))
     bus = report["runs"][0]["bus"]
     assert bus["watchdog_trips"] == 1 and bus["safe_state_periods"] > 0
     frames = log_frames(log)

@@ -429,7 +429,8 @@ def session(tmp_path_factory):
     """One `hil run` with no bus flags (authenticated FD frames, the default),
     recorded by candump -L: 5 % of the frames dropped and 5 % sent twice, the
     controller killed at 0.5 s, a forged sensor and a forged command frame
-    injected with cansend while it runs."""
+    injected with cansend while it runs; --no-plot (the plot took about 30 s
+    of the session in the emulated guest)."""
     tmp = tmp_path_factory.mktemp("session")
     (tmp / "one.toml").write_text(ONE_RUN)
     dump = tmp / "candump.log"
@@ -440,7 +441,7 @@ def session(tmp_path_factory):
             [*CLI, "run", "--scenario", str(tmp / "one.toml"), "--duration", str(SESSION_S),
              "--kill-controller-at", "0.5", "--drop", "5", "--duplicate", "5", "--json",
              "--out", str(tmp), "--watchdog", str(LOCKSTEP_WATCHDOG_PERIODS),
-             "--start-timeout", str(START_TIMEOUT_S)],
+             "--start-timeout", str(START_TIMEOUT_S), "--no-plot"],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True, env=no_can_config(tmp))
         note("session: hil run started")
         try:
