@@ -429,8 +429,8 @@ def session(tmp_path_factory):
     """One `hil run` with no bus flags (authenticated FD frames, the default),
     recorded by candump -L: 5 % of the frames dropped and 5 % sent twice, the
     controller killed at 0.5 s, a forged sensor and a forged command frame
-    injected with cansend while it runs; --no-plot (the plot took about 30 s
-    of the session in the emulated guest)."""
+    injected with cansend while it runs; --no-plot (the launcher's results
+    and plot took the last 30 s of the session in the emulated guest)."""
     tmp = tmp_path_factory.mktemp("session")
     (tmp / "one.toml").write_text(ONE_RUN)
     dump = tmp / "candump.log"
