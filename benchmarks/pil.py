@@ -20,7 +20,7 @@ import numpy as np
 from firmware_model import qemu
 from firmware_model.ckernel import FIXED
 from hil.bus import hub_available, hub_channel, start_hub, stop_process
-from hil.protocol import load_protocol
+from hil.protocol import load_protocol, sensor_quantiser
 from ppaftc_discrete.scenario import load_case
 from ppaftc_discrete.simulate import simulate
 
@@ -36,7 +36,8 @@ def fixed_reference(run: int, duration_s: float, drive: dict | None):
     proto = load_protocol()
     spec = load_case(1).runs[run - 1].with_drive(drive or {})
     return simulate(spec.drive_controller(1000.0), spec.plant, spec.reference, spec.x0,
-                    duration_s, arithmetic=FIXED, sensor_quantiser=proto.position,
+                    duration_s, arithmetic=FIXED,
+                    sensor_quantiser=sensor_quantiser(proto, spec.drive.count_rad),
                     command_quantiser=proto.voltage,
                     drive=None if spec.drive.is_ideal else spec.drive)
 

@@ -274,7 +274,7 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
               "step 1 uses x1_hat projected onto the counter's interval"),
              ("error_integral", cfg.error_integral_gain > 0.0, "integral action of step 1"),
              ("drive_braking", cfg.braking_fraction is not None,
-              "braking curve of step 1 while the drive limits the loop"),
+              "braking curve of step 1 while the funnel is widened"),
              ("delay_samples", cfg.delay_samples, "samples between a command and the motor"))
     return FixedCoefficients(coefs=tuple(coefs), tanh=tanh_table(), funnel_form=fc.form,
                              funnel_p=int(fc.p),

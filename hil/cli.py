@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 from pathlib import Path
@@ -22,6 +21,7 @@ from ppaftc_discrete.cliargs import (EXIT_CODES, EXIT_INTERRUPTED, EXIT_OK, EXIT
                                      positive_int,
                                      whole_number_in)
 from ppaftc_discrete.controller import LAWS
+from ppaftc_discrete.drive import DriveConfig
 
 from .bus import close_bus, socket_drops
 from .emulator import MODES
@@ -289,7 +289,7 @@ def cmd_decode(args) -> int:
 def cmd_plot(args) -> int:
     from .logtools import plot_log
     out = args.out or args.log.with_suffix(".png")
-    count_rad = 2.0 * math.pi / args.encoder_cpr if args.encoder_cpr else 0.0
+    count_rad = DriveConfig(encoder_cpr=args.encoder_cpr or 0).count_rad
     print(plot_log(args.log, out, args.dbc, fs_hz=args.fs, count_rad=count_rad))
     return EXIT_OK
 

@@ -149,14 +149,14 @@ class Series(NamedTuple):
     unit: str
 
 
-def _sensor_value(signals: dict, count_rad: float) -> tuple[float, str]:
+def _sensor_value(frame: P.Frame, count_rad: float) -> tuple[float, str]:
     """y of a Sensor frame: its angle, or its encoder count (in rad if one count of
     ``count_rad`` rad is given, else in counts)."""
-    if int(signals["Sensor_Kind"]) != P.SENSOR_COUNT:
-        return signals["Sensor_Position"], "rad"
+    if int(frame.signals["Sensor_Kind"]) != P.SENSOR_COUNT:
+        return P.sensor_reading(frame, 0.0), "rad"
     if count_rad > 0.0:
-        return signals["Sensor_Count"] * count_rad, "rad"
-    return signals["Sensor_Count"], "counts"
+        return P.sensor_reading(frame, count_rad), "rad"
+    return frame.signals["Sensor_Count"], "counts"
 
 
 def log_series(log: Path, dbc: Path | None = None, count_rad: float = 0.0) -> dict[str, Series]:
@@ -175,7 +175,7 @@ def log_series(log: Path, dbc: Path | None = None, count_rad: float = 0.0) -> di
             continue
         name, seq_key, value_key = keys[frame.name]
         if value_key is None:
-            value, units[name] = _sensor_value(frame.signals, count_rad)
+            value, units[name] = _sensor_value(frame, count_rad)
         else:
             value = frame.signals[value_key]
         k = P.unwrap_seq(int(frame.signals[seq_key]), near[name])

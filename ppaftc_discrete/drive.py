@@ -29,8 +29,8 @@ ENCODER_FLICKER_VOLTS = 15.0       # the same without a voltage limit
 # bounded proportional gains lack (docs/drive.md section 3.6; 2000 and more limit-cycle)
 ENCODER_INTEGRAL_GAIN = 1000.0
 # braking curve under a voltage limit (docs/drive.md section 3.7): a_b is this fraction of
-# the nominal actuator's acceleration at the limit (on case 1 a quarter loses the effective
-# funnel, a half just keeps it, 0.7 to 2 keep it; the overload returns fastest near 1)
+# the nominal actuator's acceleration at the limit (on case 1, 0.25 to 2 keep the effective
+# funnel; the overload of section 8 returns fastest near 1: 0.70 s, 0.85 s at 0.25, 1.06 s at 2)
 BRAKING_FRACTION = 1.0
 
 

@@ -16,6 +16,7 @@ import pytest
 from firmware_model import qemu
 from firmware_model.ckernel import FIXED
 from firmware_model.pil import QEMU_M3, QEMU_M4
+from hil import protocol as P
 from hil.bus import hub_available
 from ppaftc_discrete.cli import main
 from ppaftc_discrete.scenario import load_case
@@ -35,7 +36,8 @@ PPAFTC = [sys.executable, "-m", "ppaftc_discrete.cli"]
 def case1_trace(arithmetic, run: int, duration_s: float, drive: dict | None = None):
     spec = load_case(1).runs[run - 1].with_drive(drive or {})
     return simulate(spec.drive_controller(1000.0), spec.plant, spec.reference, spec.x0,
-                    duration_s, arithmetic=arithmetic, sensor_quantiser=PROTO.position,
+                    duration_s, arithmetic=arithmetic,
+                    sensor_quantiser=P.sensor_quantiser(PROTO, spec.drive.count_rad),
                     command_quantiser=PROTO.voltage,
                     drive=None if spec.drive.is_ideal else spec.drive)
 
