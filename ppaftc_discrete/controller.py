@@ -449,7 +449,7 @@ def funnel_widening(cfg: ControllerConfig, h: float, mu: float, abs_e, omega_pre
     closing = cfg.widening_decay * omega_prev + cfg.widening_return_rate
     decayed = ops.maximum(omega_prev - h * closing, 0.0)
     zc = cfg.widening_z_cap
-    need = ops.maximum(mu * abs_e - zc, 0.0) / (zc * max(mu, 1e-12))
+    need = ops.maximum(mu * abs_e - zc, 0.0) / (zc * ops.time.maximum(mu, 1e-12))
     omega = ops.where(was_saturated, ops.maximum(decayed, need), decayed)
     return omega, ops.where((omega > 0.0) & (omega <= decayed), closing, 0.0)
 
@@ -492,7 +492,8 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
     bounded = mode != "literal"
     x1_hat, x2_hat, theta1_hat, theta2_hat, D1_hat, xi_hat, Xi_hat = est
     yd, dyd, ddyd = ref
-    mu_p, dmu, ddmu = funnel(cfg.funnel, t)
+    tops = ops.time     # t is shared by every loop
+    mu_p, dmu, ddmu = funnel(cfg.funnel, t, tops)
     # A quadrature counter reading y says the angle lies in [y, y + count): the law
     # uses its centre.  With encoder_interpolation, step 1 uses instead the
     # observer's x1_hat projected onto that interval (never more than one count
@@ -514,7 +515,7 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
         omega, closing = funnel_widening(cfg, h, mu_p, ops.abs(e), omega_prev, widen, ops)
     else:
         omega, closing = 0.0, 0.0
-    mu, rate = effective_funnel(mu_p, funnel_log_rate(cfg.funnel, max(t, h)), omega, closing)
+    mu, rate = effective_funnel(mu_p, funnel_log_rate(cfg.funnel, tops.maximum(t, h), tops), omega, closing)
     rate_capped = False
     if discrete:
         rate = ops.minimum(rate, cfg.startup_rate_max)
@@ -535,8 +536,8 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
             t_prev = t - h
             # the previous sample's alpha1 on the funnel it enforced (omega_prev)
             closing_p = cfg.widening_decay * omega_prev + cfg.widening_return_rate
-            mu_pp, rate_p = effective_funnel(funnel(cfg.funnel, t_prev)[0],
-                                             funnel_log_rate(cfg.funnel, t_prev), omega_prev,
+            mu_pp, rate_p = effective_funnel(funnel(cfg.funnel, t_prev, tops)[0],
+                                             funnel_log_rate(cfg.funnel, t_prev, tops), omega_prev,
                                              ops.where(omega_prev > 0.0, closing_p, 0.0))
             rate_p = ops.minimum(rate_p, cfg.startup_rate_max)
             width_p = _outer_width(cfg, h, prev_D1, mu_pp, ops)

@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 from .errors import ParameterError
+from .ops import SCALAR, Ops
 from .validation import require_finite, require_int
 
 FORMS = ("polynomial", "rational")
@@ -64,19 +65,20 @@ class FunnelConfig:
         return 1.0 / (self.epsilon * (1.0 - self.rho))
 
 
-def funnel(cfg: FunnelConfig, t: float) -> tuple[float, float, float]:
-    """Return (mu, mu', mu'') at time t >= 0."""
-    if t < 0.0:
-        t = 0.0
+def funnel(cfg: FunnelConfig, t, ops: Ops = SCALAR) -> tuple:
+    """Return (mu, mu', mu'') at time t (clamped to t >= 0).
+
+    Written without branches on t, over ``ops`` (SCALAR for a float t), so that
+    the float32 kernel generator can trace it (firmware_model/trace.py)."""
+    t = ops.maximum(t, 0.0)
     eps, ts = cfg.epsilon, cfg.settling_time_s
     if cfg.form == "polynomial":
-        if t >= ts:
-            return 1.0 / eps, 0.0, 0.0
         p = int(cfg.p)
-        r = (ts - t) / ts
-        mu = _one_minus_power(t / ts, p) / eps
+        x = ops.minimum(t / ts, 1.0)
+        r = 1.0 - x                     # (Ts - t) / Ts, 0 from Ts on
+        mu = _one_minus_power(x, r, p) / eps
         dmu = p * r ** (p - 1) / (eps * ts)
-        ddmu = -p * (p - 1) * r ** (p - 2) / (eps * ts * ts)
+        ddmu = ops.where(x < 1.0, -p * (p - 1) * r ** (p - 2) / (eps * ts * ts), 0.0)
         return mu, dmu, ddmu
     rho = cfg.rho
     den = (1.0 - rho) * t + rho * ts
@@ -86,25 +88,34 @@ def funnel(cfg: FunnelConfig, t: float) -> tuple[float, float, float]:
     return mu, dmu, ddmu
 
 
-def funnel_log_rate(cfg: FunnelConfig, t: float) -> float:
+# (keeps the unselected branch of funnel_log_rate finite at t <= 0)
+_T_TINY = 1e-300
+
+
+def funnel_log_rate(cfg: FunnelConfig, t, ops: Ops = SCALAR):
     """mu'/mu, the relative rate at which the funnel closes.
 
     It behaves like 1/t near t = 0 (mu(0) = 0), which is why the paper's
-    cancellation term (mu'/mu) e needs care once sampled.  Returns +inf at t = 0.
+    cancellation term (mu'/mu) e needs care once sampled.  Returns +inf at t <= 0.
     """
-    if t <= 0.0:
-        return math.inf
+    positive = t > 0.0
+    t = ops.maximum(t, _T_TINY)
     if cfg.form == "polynomial":
         ts = cfg.settling_time_s
-        if t >= ts:
-            return 0.0
         p = int(cfg.p)
-        r = (ts - t) / ts
-        return p * r ** (p - 1) / (ts * _one_minus_power(t / ts, p))
-    rho, ts = cfg.rho, cfg.settling_time_s
-    return rho * ts / (t * ((1.0 - rho) * t + rho * ts))
+        x = ops.minimum(t / ts, 1.0)
+        r = 1.0 - x
+        rate = p * r ** (p - 1) / (ts * _one_minus_power(x, r, p))   # 0 from Ts on
+    else:
+        rho, ts = cfg.rho, cfg.settling_time_s
+        rate = rho * ts / (t * ((1.0 - rho) * t + rho * ts))
+    return ops.where(positive, rate, math.inf)
 
 
-def _one_minus_power(x: float, p: int) -> float:
-    """1 - (1 - x)**p without cancellation for small x (keeps mu > 0 for t > 0)."""
-    return -math.expm1(p * math.log1p(-x))
+def _one_minus_power(x, r, p: int):
+    """1 - r**p for r = 1 - x, as x (1 + r + ... + r**(p-1)): no cancellation for
+    small x (keeps mu > 0 for t > 0) and no transcendental function."""
+    total = 1.0
+    for _ in range(p - 1):
+        total = total * r + 1.0
+    return x * total

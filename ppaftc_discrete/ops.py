@@ -38,6 +38,13 @@ class Ops:
     round: Callable[[Any], Any]
     isfinite: Callable[[Any], Any]
     floor: Callable[[Any], Any]
+    # the arithmetic of the terms that depend on time only, which every loop shares
+    # (the funnel of t): None means these ops themselves
+    time_ops: "Ops | None" = None
+
+    @property
+    def time(self) -> "Ops":
+        return self if self.time_ops is None else self.time_ops
 
 
 def _where(cond, a, b):
@@ -52,4 +59,4 @@ SCALAR = Ops("scalar", math.tanh, math.sqrt, math.cosh, abs, _where, max, _clip,
              math.sin, math.cos, operator.mod, min, round, math.isfinite, math.floor)
 ARRAY = Ops("array", np.tanh, np.sqrt, np.cosh, np.abs, np.where, np.maximum, np.clip,
             np.copysign, np.sin, np.cos, np.mod, np.minimum, np.round, np.isfinite,
-            np.floor)
+            np.floor, time_ops=SCALAR)

@@ -1,0 +1,483 @@
+"""A float32 C kernel for cores with a single-precision FPU, generated from the float law.
+
+The law is stated once, in ``ppaftc_discrete/controller.py``.  For one
+configuration, :func:`trace_step` runs ``controller_update`` over the tracing
+ops of ``trace.py`` twice (the first sample, whose Delta1 has no previous
+sample, and every later one) and :func:`kernel_source_text` writes the two
+graphs as straight C99 in ``float``: the configuration's constants folded in
+and rounded once to float32, every ``ops.where`` a conditional expression.
+``ppaftc export --arith float32`` ships it with the same init/step interface as
+the fixed kernel; ``--arith float32`` runs it in the closed loop (compiled for
+the host, through ctypes), so that a float32 port can be simulated before it
+is flashed.
+
+Float32 is not bit-exact across toolchains (libm's tanhf, coshf differ), so
+its golden vectors are the float64 law's steps, and a port passes when its
+command stays within :data:`TOLERANCE` of them (docs/porting.md).
+"""
+from __future__ import annotations
+
+import ctypes
+import csv
+import functools
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from ppaftc_discrete.arithmetic import Arithmetic, Telemetry
+from ppaftc_discrete.controller import (ControllerConfig, ControllerState, controller_init,
+                                        controller_update)
+from ppaftc_discrete.errors import ParameterError
+
+from .layout import INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS
+from .trace import BOOL, FLOAT, INT, Graph, Node, reachable
+
+KERNEL_HEADER_NAME = "ppaftc_kernel.h"
+KERNEL_SOURCE_NAME = "ppaftc_kernel.c"
+GOLDEN_NAME = "golden_vectors.csv"
+# No double may sneak in: every constant is a float literal, every function the f one.
+CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wdouble-promotion", "-Wfloat-conversion",
+          "-Werror", "-O2")
+HOST_FLAGS = (*CFLAGS, "-fPIC", "-shared")
+FLT_MIN = float(np.finfo(np.float32).tiny)
+FLT_MAX = float(np.finfo(np.float32).max)
+
+
+class Tolerance(NamedTuple):
+    """A float32 command matches the float64 reference when |v32 - v64| <= abs_v + rel * |v64|."""
+    abs_v: float
+    rel: float
+
+    def allows(self, v32, v64):
+        return np.abs(np.asarray(v32) - np.asarray(v64)) <= self.abs_v + self.rel * np.abs(v64)
+
+
+# Measured on every golden step of the paper's cases at 1 and 10 kHz, ideal and physical
+# drive (docs/porting.md, "The float32 kernel"), with a margin of about 4x.
+TOLERANCE = Tolerance(abs_v=2e-3, rel=1e-3)
+
+
+# --- the state struct: the float law's ControllerState, field by field ---------------
+
+class CField(NamedTuple):
+    name: str
+    ctype: str          # "float" or "int32_t"
+    doc: str
+
+
+_DOCS = {f.name: f.doc for f in STATE_FIELDS}
+
+
+def state_fields(cfg: ControllerConfig) -> tuple[CField, ...]:
+    """The C state of the float32 kernel: ControllerState's fields in order (the delay
+    line as v_line0.., oldest first), then the configuration ID."""
+    out = []
+    for f in fields(ControllerState):
+        if f.name == "v_line":
+            out += [CField(f"v_line{i}", "float", "command in flight" + (", oldest" if i == 0 else ""))
+                    for i in range(cfg.delay_samples)]
+        elif f.name in ("k", "saturated"):
+            out.append(CField(f.name, "int32_t", _DOCS[f.name]))
+        else:
+            out.append(CField(f.name, "float", _DOCS[f.name]))
+    return (*out, CField("config_id", "int32_t", _DOCS["config_id"]))
+
+
+INPUTS = tuple(CField(f.name, "float", f.doc + " (rad, rad/s, rad/s^2)") for f in INPUT_FIELDS)
+OUTPUTS = tuple(CField(f.name, "float", f.doc + " (V)") for f in OUTPUT_FIELDS)
+
+
+# --- tracing the law -----------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Block:
+    """One traced branch of the step: what it assigns (output and next state) and the
+    names of the law's intermediates (for readable C)."""
+    assigns: tuple[tuple[str, Node], ...]        # ("out->v", node), ("s->x1_hat", node), ...
+    names: dict[int, str]                        # node index -> intermediate's name
+
+
+def _traced_state(g: Graph, cfg: ControllerConfig, k) -> ControllerState:
+    values = {}
+    for f in fields(ControllerState):
+        if f.name == "k":
+            values["k"] = k
+        elif f.name == "v_line":
+            values["v_line"] = tuple(g.input(f"s->v_line{i}") for i in range(cfg.delay_samples))
+        else:
+            values[f.name] = g.input(f"s->{f.name}", BOOL if f.name == "saturated" else FLOAT)
+    return ControllerState(**values)
+
+
+def trace_step(cfg: ControllerConfig) -> tuple[Graph, Block, Block]:
+    """(graph, first sample's block, every later sample's block) of ``cfg``'s step."""
+    if cfg.law != "discrete":
+        raise ParameterError("the float32 kernel is generated from the discrete law; "
+                             f"controller.law is {cfg.law!r}")
+    g = Graph()
+    ops = g.ops()
+    y = g.input("in->y")
+    ref = (g.input("in->yd"), g.input("in->dyd"), g.input("in->ddyd"))
+    blocks = []
+    for k in (0, g.input("s->k", INT)):
+        out, nxt = controller_update(cfg, _traced_state(g, cfg, k), y, ref, ops)
+        assigns = [("out->v", g.node(out.v_applied))]
+        for f in fields(ControllerState):
+            if f.name == "k":
+                continue          # the emitter counts k, saturating at INT32_MAX
+            if f.name == "v_line":
+                assigns += [(f"s->v_line{i}", g.node(v)) for i, v in enumerate(nxt.v_line)]
+            else:
+                assigns.append((f"s->{f.name}", g.node(getattr(nxt, f.name))))
+        names: dict[int, str] = {}
+        for f in fields(out):
+            value = getattr(out, f.name)
+            if isinstance(value, Node) and value.op not in ("const", "input"):
+                names.setdefault(value.index, f.name)
+        blocks.append(Block(tuple(assigns), names))
+    return g, blocks[0], blocks[1]
+
+
+# --- C emission ----------------------------------------------------------------------
+
+def c_float(x: float) -> str:
+    """A float32 literal of x (rounded once from float64)."""
+    if math.isnan(x):
+        return "NAN"
+    if math.isinf(x) or abs(x) > FLT_MAX:
+        # (a finite float64 beyond float32, e.g. a guard constant, keeps its meaning as infinity)
+        return "INFINITY" if x > 0 else "-INFINITY"
+    if 0.0 < abs(x) < FLT_MIN:        # a guard against division by zero: keep it non-zero
+        return "FLT_MIN" if x > 0 else "-FLT_MIN"
+    text = f"{float(np.float32(x)):.9g}"
+    if not any(ch in text for ch in ".en"):
+        text += ".0"
+    return text + "f"
+
+
+_INFIX = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<=", "gt": ">",
+          "ge": ">=", "eq": "==", "ne": "!=", "and": "&&", "or": "||"}
+_CALL = {"tanh": "tanhf", "sqrt": "sqrtf", "cosh": "coshf", "abs": "fabsf",
+         "copysign": "copysignf", "round": "rintf", "floor": "floorf", "isfinite": "isfinite"}
+_CTYPE = {FLOAT: "float", BOOL: "int", INT: "int32_t"}
+
+
+def _expression(node: Node, ref) -> str:
+    """C of one node over its operands' names; ``ref(a, kind)`` names operand a as a value
+    of ``kind`` (casting an integer or a boolean where a float is computed)."""
+    a = node.args
+    kind = FLOAT if any(x.kind == FLOAT for x in a) else node.kind
+    if node.op in _INFIX:
+        operand = BOOL if node.op in ("and", "or") else kind
+        return f"{ref(a[0], operand)} {_INFIX[node.op]} {ref(a[1], operand)}"
+    if node.op == "neg":
+        return f"-{ref(a[0], kind)}"
+    if node.op == "not":
+        return f"!{ref(a[0], BOOL)}"
+    if node.op in _CALL:
+        if node.op == "abs" and node.kind != FLOAT:
+            raise ParameterError("abs of an integer in the float32 trace")
+        return f"{_CALL[node.op]}({', '.join(ref(x, FLOAT) for x in a)})"
+    if node.op == "where":
+        return f"{ref(a[0], BOOL)} ? {ref(a[1], node.kind)} : {ref(a[2], node.kind)}"
+    if node.op == "maximum":         # as Python's max(a, b): a unless b is larger
+        x, y = ref(a[0], kind), ref(a[1], kind)
+        return f"{y} > {x} ? {y} : {x}"
+    if node.op == "minimum":
+        x, y = ref(a[0], kind), ref(a[1], kind)
+        return f"{y} < {x} ? {y} : {x}"
+    if node.op == "clip":
+        x, lo, hi = (ref(v, kind) for v in a)
+        return f"{x} < {lo} ? {lo} : ({x} > {hi} ? {hi} : {x})"
+    raise ParameterError(f"the float32 emitter has no C for {node.op!r}")
+
+
+# intermediates whose name the step's parameters already take
+_RENAMED = {"s": "s_chi", "v": "v_law"}
+
+
+def _block_lines(block: Block, indent: str) -> list[str]:
+    order = reachable([node for _, node in block.assigns])
+    local: dict[int, str] = {}
+    used_names: set[str] = set()
+
+    def ref(node: Node, kind: str) -> str:
+        if node.is_const:
+            v = node.value
+            return c_float(float(v)) if kind == FLOAT else str(int(v))
+        text = local.get(node.index) or node.args[0]      # a temporary, or the input it reads
+        if kind == FLOAT and node.kind != FLOAT:
+            return f"(float){text}"
+        return text
+
+    lines = []
+    for node in order:
+        if node.op in ("const", "input"):
+            continue
+        name = _RENAMED.get(block.names.get(node.index), block.names.get(node.index))
+        if name is None or name in used_names:
+            name = f"t{node.index}"
+        used_names.add(name)
+        lines.append(f"{indent}const {_CTYPE[node.kind]} {name} = {_expression(node, ref)};")
+        local[node.index] = name
+    # every value is formed before the state is written (a new field may read an old one)
+    held = []
+    for target, node in block.assigns:
+        if node.op == "input" and node.args[0].startswith("s->"):
+            name = f"old_{node.args[0][3:]}"
+            if node.index not in local:
+                lines.append(f"{indent}const {_CTYPE[node.kind]} {name} = {node.args[0]};")
+                local[node.index] = name
+        held.append((target, node))
+    for target, node in held:
+        kind = INT if target == "s->saturated" else FLOAT
+        lines.append(f"{indent}{target} = {ref(node, kind) if kind == FLOAT else _as_int(ref(node, BOOL))};")
+    return lines
+
+
+def _as_int(text: str) -> str:
+    return text if text in ("0", "1") else f"(int32_t)({text} != 0)"
+
+
+def _summary(cfg: ControllerConfig) -> str:
+    fc = cfg.funnel
+    drive = "ideal actuator" if cfg.output_limit is None else (
+        f"voltage limit {cfg.output_limit:g} V, encoder count {cfg.encoder_count_rad:g} rad, "
+        f"delay {cfg.delay_samples}")
+    return (f"fs = {cfg.fs_hz:g} Hz, funnel = {fc.form} (epsilon {fc.epsilon:g}, Ts "
+            f"{fc.settling_time_s:g} s), c1 = {cfg.c1:g}, c2 = {cfg.c2:g}, {drive}")
+
+
+def _struct(tag: str, doc: str, members: tuple[CField, ...]) -> list[str]:
+    return [f"/* {doc} */", f"typedef struct {tag} {{",
+            *(f"    {m.ctype} {m.name};  /* {m.doc} */" for m in members), f"}} {tag}_t;", ""]
+
+
+def kernel_texts(cfg: ControllerConfig) -> dict[str, str]:
+    """{file name: text} of the float32 kernel of ``cfg``: header and source."""
+    _, first, running = trace_step(cfg)
+    init = controller_init(cfg)
+    init_lines = []
+    for f in state_fields(cfg):
+        if f.name == "config_id":
+            value = "PPAFTC_CONFIG_ID"
+        elif f.name.startswith("v_line"):
+            value = c_float(float(init.v_line[int(f.name[6:])]))
+        else:
+            value = getattr(init, f.name)
+            value = str(int(value)) if f.ctype == "int32_t" else c_float(float(value))
+        init_lines.append(f"    s->{f.name} = {value};")
+    body = [
+        "void ppaftc_init(ppaftc_state_t *s)", "{", *init_lines, "}", "",
+        "void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *out)",
+        "{",
+        "    if (s->k == 0) {   /* the first sample: Delta1 has no previous alpha1 */",
+        *_block_lines(first, " " * 8),
+        "    } else {",
+        *_block_lines(running, " " * 8),
+        "    }",
+        "    s->k = s->k < INT32_MAX ? s->k + 1 : s->k;",
+        "}", ""]
+    config_id = int(hashlib.sha256("\n".join(body).encode()).hexdigest()[:8], 16) & 0x7FFFFFFF
+    header = [
+        "/* ppaftc_kernel.h - float32 PPAFTC controller: types and entry points.",
+        " * Generated by `ppaftc export --arith float32`; do not edit.",
+        f" * Controller: {_summary(cfg)}.",
+        " * C99, float only (no double): for a core with a single-precision FPU.",
+        " */",
+        "#ifndef PPAFTC_KERNEL_H", "#define PPAFTC_KERNEL_H", "",
+        "#include <stdint.h>", "",
+        "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
+        "/* ID of the generated step: ppaftc_init writes it into the state, the golden",
+        " * vectors carry it. */",
+        f"#define PPAFTC_CONFIG_ID ((int32_t){config_id})",
+        f"#define PPAFTC_SAMPLE_RATE_HZ {c_float(cfg.fs_hz)}  /* call ppaftc_step at this rate */",
+        "",
+        *_struct("ppaftc_state", "Everything the controller remembers between samples.",
+                 state_fields(cfg)),
+        *_struct("ppaftc_input", "One sample's inputs.", INPUTS),
+        *_struct("ppaftc_output", "One sample's output.", OUTPUTS),
+        "void ppaftc_init(ppaftc_state_t *s);",
+        "void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *out);",
+        "", "#ifdef __cplusplus", "}", "#endif", "", "#endif /* PPAFTC_KERNEL_H */", ""]
+    source = [
+        "/* ppaftc_kernel.c - float32 PPAFTC controller step.",
+        " * Generated by `ppaftc export --arith float32` from the float law",
+        " * (ppaftc_discrete/controller.py, traced by firmware_model/trace.py); do not edit.",
+        f" * Controller: {_summary(cfg)}.",
+        " * Each temporary is one operation of the law, named after the law's intermediate",
+        " * where it is one; constants are the float64 values rounded once to float32.",
+        " */",
+        "#include <float.h>", "#include <math.h>", "#include <stdint.h>", "",
+        f'#include "{KERNEL_HEADER_NAME}"', "", *body]
+    return {KERNEL_HEADER_NAME: "\n".join(header), KERNEL_SOURCE_NAME: "\n".join(source)}
+
+
+def write_float32_files(out: Path, cfg: ControllerConfig) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, text in kernel_texts(cfg).items():
+        (out / name).write_text(text, encoding="utf-8")
+        written.append(out / name)
+    return written
+
+
+# --- the host build, driven through ctypes -------------------------------------------
+
+_CTYPES = {"float": ctypes.c_float, "int32_t": ctypes.c_int32}
+
+
+def _ctypes_struct(name: str, members: tuple[CField, ...]) -> type[ctypes.Structure]:
+    return type(name, (ctypes.Structure,), {"_fields_": [(m.name, _CTYPES[m.ctype]) for m in members]})
+
+
+CInput = _ctypes_struct("CInput32", INPUTS)
+COutput = _ctypes_struct("COutput32", OUTPUTS)
+
+
+def cached_library(cfg: ControllerConfig) -> Path:
+    """The host library of ``cfg``'s float32 kernel, from the cache or compiled into it."""
+    from .ckernel import cache_dir, host_compiler, source_digest
+    cc = host_compiler()
+    if cc is None:
+        raise ParameterError("the float32 arithmetic compiles its generated C kernel and needs "
+                             "a C compiler (gcc or cc) on PATH; none was found")
+    with tempfile.TemporaryDirectory(prefix="ppaftc-f32-") as tmp:
+        work = Path(tmp)
+        write_float32_files(work, cfg)
+        target = cache_dir() / f"libppaftc-f32-{source_digest(work, cc, *HOST_FLAGS)}.so"
+        if not target.exists():
+            lib = work / "libppaftc_f32.so"
+            done = subprocess.run([cc, *HOST_FLAGS, "-o", str(lib), str(work / KERNEL_SOURCE_NAME),
+                                   "-lm"], capture_output=True, text=True)
+            if done.returncode != 0:
+                raise RuntimeError(f"compiling the float32 kernel failed:\n{done.stderr}")
+            target.parent.mkdir(parents=True, exist_ok=True)
+            staged = target.with_suffix(f".{os.getpid()}.tmp")
+            shutil.copyfile(lib, staged)
+            os.replace(staged, target)
+        return target
+
+
+class Float32Kernel:
+    """One compiled float32 configuration: init and a pure step (returns a new state)."""
+
+    def __init__(self, cfg: ControllerConfig, lib_path: Path) -> None:
+        self.state_type = _ctypes_struct("CState32", state_fields(cfg))
+        self._lib = lib = ctypes.CDLL(str(lib_path))
+        lib.ppaftc_init.argtypes = [ctypes.POINTER(self.state_type)]
+        lib.ppaftc_step.argtypes = [ctypes.POINTER(self.state_type), ctypes.POINTER(CInput),
+                                    ctypes.POINTER(COutput)]
+
+    def init(self):
+        st = self.state_type()
+        self._lib.ppaftc_init(ctypes.byref(st))
+        return st
+
+    def step(self, st, inputs: tuple[float, float, float, float]):
+        nxt = self.state_type.from_buffer_copy(st)
+        out = COutput()
+        self._lib.ppaftc_step(ctypes.byref(nxt), ctypes.byref(CInput(*inputs)), ctypes.byref(out))
+        return out, nxt
+
+
+@functools.lru_cache(maxsize=32)
+def kernel_for(cfg: ControllerConfig) -> Float32Kernel:
+    return Float32Kernel(cfg, cached_library(cfg))
+
+
+@dataclass(frozen=True)
+class Float32State:
+    kernel: Float32Kernel
+    c: ctypes.Structure
+
+
+def f32_init(cfg: ControllerConfig) -> Float32State:
+    kernel = kernel_for(cfg)
+    return Float32State(kernel, kernel.init())
+
+
+def f32_step(_cfg, st: Float32State, y: float, ref) -> tuple[float, Float32State]:
+    out, nxt = st.kernel.step(st.c, (y, *ref))
+    return float(out.v), Float32State(st.kernel, nxt)
+
+
+def f32_telemetry(st: Float32State) -> Telemetry:
+    c = st.c
+    return Telemetry(c.x1_hat, c.x2_hat, c.theta1_hat, c.theta2_hat, c.D1_hat, c.xi_hat,
+                     c.Xi_hat, c.z1, c.z2, bool(c.saturated), c.omega)
+
+
+def f32_unavailable() -> str | None:
+    from .ckernel import host_compiler
+    return None if host_compiler() else "it needs a C compiler (gcc or cc) on PATH"
+
+
+FLOAT32 = Arithmetic("float32", f32_init, f32_step, f32_telemetry, unavailable=f32_unavailable)
+
+
+# --- golden vectors: the float64 law's steps -----------------------------------------
+
+GOLDEN_STATE = ("x1_hat", "x2_hat", "theta1_hat", "theta2_hat", "D1_hat", "xi_hat", "Xi_hat",
+                "omega")
+GOLDEN_COLUMNS = ("step", "y", "yd", "dyd", "ddyd", "v", *GOLDEN_STATE)
+
+
+def golden_rows(cfg: ControllerConfig, spec, duration_s: float, progress=None) -> list[tuple]:
+    """(step, y, yd, dyd, ddyd, v, estimates...) of every step of the float64 law in the
+    closed loop of ``spec`` with its drive: what a float32 port replays."""
+    from ppaftc_discrete.arithmetic import FLOAT as FLOAT64
+    from ppaftc_discrete.drive import physical_drive
+    from ppaftc_discrete.simulate import simulate
+    rows: list[tuple] = []
+
+    def step(cfg_, st: ControllerState, y: float, ref):
+        out, nxt = controller_update(cfg_, st, y, ref)
+        rows.append((st.k, y, *ref, out.v_applied, *(getattr(nxt, n) for n in GOLDEN_STATE)))
+        return out.v_applied, nxt
+
+    recorder = Arithmetic("float", FLOAT64.init, step, FLOAT64.telemetry)
+    simulate(cfg, spec.plant, spec.reference, spec.x0, duration_s,
+             sensor_noise_std=spec.sensor_noise_std, progress=progress, arithmetic=recorder,
+             drive=physical_drive(spec.drive))
+    return rows
+
+
+def write_golden(path: Path, rows) -> None:
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(GOLDEN_COLUMNS)
+        w.writerows([(int(r[0]), *(repr(float(x)) for x in r[1:])) for r in rows])
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    steps: int
+    outside: int                # steps whose command is outside the tolerance
+    max_abs_error: float        # max |v32 - v64| (V)
+    max_scaled_error: float     # max |v32 - v64| / (abs_v + rel |v64|): <= 1 passes
+    first_outside: int | None   # the first such step
+
+
+def replay(kernel: Float32Kernel, rows, tolerance: Tolerance = TOLERANCE) -> ReplayResult:
+    """Every row's inputs through the float32 step, from init; each command against the row's."""
+    st = kernel.init()
+    v32 = np.empty(len(rows))
+    for i, row in enumerate(rows):
+        out, st = kernel.step(st, tuple(row[1:5]))
+        v32[i] = out.v
+    v64 = np.array([row[5] for row in rows], dtype=float)
+    err = np.abs(v32 - v64)
+    ok = tolerance.allows(v32, v64)
+    outside = np.flatnonzero(~ok)
+    return ReplayResult(len(rows), int(outside.size), float(err.max(initial=0.0)),
+                        float((err / (tolerance.abs_v + tolerance.rel * np.abs(v64))).max(initial=0.0)),
+                        int(rows[outside[0]][0]) if outside.size else None)
