@@ -24,7 +24,13 @@ sub-directory per run; with --target, a bare-metal harness that replays them
 in QEMU.  The drive flags (or the scenario's [drive] table) build the
 kernel's drive law: the voltage limit, the encoder's half-count centring and
 gain bounds, and the delay line; the golden vectors then run with that drive.
-See docs/porting.md.
+
+With --arith float32: instead, a float32 C99 kernel (same ppaftc_init /
+ppaftc_step interface, float inputs in rad and a command in V) generated
+from the float law for a core with a single-precision FPU, and as golden
+vectors the float64 law's steps (golden_vectors.csv, and
+golden_vectors_f32.bin for the harness), which a port matches within a
+stated tolerance rather than bit for bit.  See docs/porting.md.
 """
 
 
@@ -44,49 +50,80 @@ def register(subparsers) -> None:
                    help="also write a bare-metal harness for this core and run_qemu.sh, which "
                         "builds it with arm-none-eabi-gcc and replays the golden vectors in "
                         "qemu-system-arm (mps2-an386 / mps2-an385)")
+    p.add_argument("--arith", choices=("fixed", "float32"), default="fixed",
+                   help="the kernel: fixed, the integer kernel (default), or float32, generated "
+                        "from the float law for a core with an FPU (with --target, cortex-m4 "
+                        "only: its harness runs on the M4's FPU)")
     add_drive_arguments(p)
 
 
-def write_run_files(run_dir: Path, cfg: ControllerConfig, target: str | None) -> list[Path]:
+def write_run_files(run_dir: Path, cfg: ControllerConfig, target: str | None,
+                    arith: str = "fixed") -> list[Path]:
     """The controller files and, with a target, its harness files."""
-    from .export import write_controller_files
-    written = write_controller_files(run_dir, cfg)
+    if arith == "float32":
+        from .float32 import write_float32_files
+        written = write_float32_files(run_dir, cfg)
+    else:
+        from .export import write_controller_files
+        written = write_controller_files(run_dir, cfg)
     if target is not None:
         from .qemu import write_target_files
-        written += write_target_files(run_dir, target)
+        written += write_target_files(run_dir, target, arith)
     return written
+
+
+def checked_config(cfg: ControllerConfig, arith: str) -> ControllerConfig:
+    if arith == "float32":
+        from .float32 import trace_step
+        trace_step(cfg)         # refuses what it cannot generate, in one line
+        return cfg
+    return checked_coefficients(cfg)
 
 
 def cmd_export(args: argparse.Namespace) -> int:
     from .export import GOLDEN_NAME, golden_rows, write_golden
+    if args.arith == "float32" and args.target not in (None, "cortex-m4"):
+        raise UsageError(f"--arith float32 runs on an FPU: --target cortex-m4, not {args.target}")
     overrides = drive_overrides(args)
     if args.case is None and args.scenario is None:
-        cfg = checked_coefficients(ControllerConfig(
-            fs_hz=args.fs, **controller_fields(DriveConfig(**overrides))))
+        cfg = checked_config(ControllerConfig(
+            fs_hz=args.fs, **controller_fields(DriveConfig(**overrides))), args.arith)
         make_output_dir(args.out)
-        for path in write_run_files(args.out, cfg, args.target):
+        for path in write_run_files(args.out, cfg, args.target, args.arith):
             print(path)
         return EXIT_OK
     scenario = load_selected_scenario(args)
     duration = checked_duration(args.golden_duration, scenario, args.fs, "--golden-duration")
     specs = [spec.with_drive(overrides) for spec in scenario.runs]
-    configs = [checked_coefficients(spec.drive_controller(args.fs)) for spec in specs]
+    configs = [checked_config(spec.drive_controller(args.fs), args.arith) for spec in specs]
     make_output_dir(args.out)
     show = show_progress(args)
     n = len(specs)
     for i, (spec, cfg) in enumerate(zip(specs, configs), start=1):
         run_dir = args.out / f"run{i}"
-        for path in write_run_files(run_dir, cfg, args.target):
+        for path in write_run_files(run_dir, cfg, args.target, args.arith):
             print(path)
         update, close = progress_bar(show, f"golden vectors {scenario.name} run {i}/{n}")
         try:
-            rows = golden_rows(cfg, spec, duration, progress=update)
+            if args.arith == "float32":
+                from . import float32
+                rows = float32.golden_rows(cfg, spec, duration, progress=update)
+            else:
+                rows = golden_rows(cfg, spec, duration, progress=update)
         finally:
             close()
-        write_golden(run_dir / GOLDEN_NAME, rows)
+        if args.arith == "float32":
+            float32.write_golden(run_dir / GOLDEN_NAME, rows)
+            tolerance_v = float32.write_golden_bin(run_dir / float32.GOLDEN_BIN_NAME, cfg, rows)
+            print(run_dir / float32.GOLDEN_BIN_NAME)
+            tolerance = f"tolerance_v {tolerance_v:.6g}\n"
+        else:
+            write_golden(run_dir / GOLDEN_NAME, rows)
+            tolerance = ""
         (run_dir / "run.txt").write_text(
             f"scenario {scenario.name}, run {i}: {spec.label}\nfs_hz {args.fs:g}\n"
-            f"steps {len(rows)}\nduration_s {duration:g}\n", encoding="utf-8")
+            f"steps {len(rows)}\nduration_s {duration:g}\narith {args.arith}\n{tolerance}",
+            encoding="utf-8")
         print(run_dir / GOLDEN_NAME)
     return EXIT_OK
 

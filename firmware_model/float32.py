@@ -38,7 +38,7 @@ from ppaftc_discrete.controller import (ControllerConfig, ControllerState, contr
 from ppaftc_discrete.errors import ParameterError
 
 from .layout import INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS
-from .trace import BOOL, FLOAT, INT, Graph, Node, reachable
+from .trace import BOOL, FLOAT, FLT_MIN, INT, Graph, Node, float32_value, reachable
 
 KERNEL_HEADER_NAME = "ppaftc_kernel.h"
 KERNEL_SOURCE_NAME = "ppaftc_kernel.c"
@@ -47,22 +47,22 @@ GOLDEN_NAME = "golden_vectors.csv"
 CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wdouble-promotion", "-Wfloat-conversion",
           "-Werror", "-O2")
 HOST_FLAGS = (*CFLAGS, "-fPIC", "-shared")
-FLT_MIN = float(np.finfo(np.float32).tiny)
-FLT_MAX = float(np.finfo(np.float32).max)
 
 
-class Tolerance(NamedTuple):
-    """A float32 command matches the float64 reference when |v32 - v64| <= abs_v + rel * |v64|."""
-    abs_v: float
-    rel: float
+# A float32 command matches the float64 reference when |v32 - v64| <= TOLERANCE * scale,
+# scale the voltage limit (or, for the paper's unlimited actuator, the run's peak |v64|).
+# Measured on every golden step of the seven cases at 1 kHz and of case 1 at 10 kHz,
+# ideal and physical drive: at most 3.3e-4 (docs/porting.md, "The float32 kernel").
+# The law's own sensitivity to y sets it: y rounded to float32 (6e-8 rad at 1 rad)
+# moves the command by as much as y rounded to the fixed kernel's Q7.24 does.
+TOLERANCE = 1e-3
 
-    def allows(self, v32, v64):
-        return np.abs(np.asarray(v32) - np.asarray(v64)) <= self.abs_v + self.rel * np.abs(v64)
 
-
-# Measured on every golden step of the paper's cases at 1 and 10 kHz, ideal and physical
-# drive (docs/porting.md, "The float32 kernel"), with a margin of about 4x.
-TOLERANCE = Tolerance(abs_v=2e-3, rel=1e-3)
+def command_scale(cfg: ControllerConfig, v64) -> float:
+    """What the tolerance is a share of: the voltage limit, else the largest |v64|."""
+    if cfg.output_limit is not None:
+        return float(cfg.output_limit)
+    return float(np.max(np.abs(v64), initial=0.0)) or 1.0
 
 
 # --- the state struct: the float law's ControllerState, field by field ---------------
@@ -127,7 +127,7 @@ def trace_step(cfg: ControllerConfig) -> tuple[Graph, Block, Block]:
     y = g.input("in->y")
     ref = (g.input("in->yd"), g.input("in->dyd"), g.input("in->ddyd"))
     blocks = []
-    for k in (0, g.input("s->k", INT)):
+    for k in (0, g.input("s->k", INT, lower=1.0)):   # (the else branch of k == 0)
         out, nxt = controller_update(cfg, _traced_state(g, cfg, k), y, ref, ops)
         assigns = [("out->v", g.node(out.v_applied))]
         for f in fields(ControllerState):
@@ -149,15 +149,15 @@ def trace_step(cfg: ControllerConfig) -> tuple[Graph, Block, Block]:
 # --- C emission ----------------------------------------------------------------------
 
 def c_float(x: float) -> str:
-    """A float32 literal of x (rounded once from float64)."""
-    if math.isnan(x):
+    """The float32 literal of x (trace.float32_value: rounded once from float64)."""
+    v = float32_value(float(x))
+    if math.isnan(v):
         return "NAN"
-    if math.isinf(x) or abs(x) > FLT_MAX:
-        # (a finite float64 beyond float32, e.g. a guard constant, keeps its meaning as infinity)
-        return "INFINITY" if x > 0 else "-INFINITY"
-    if 0.0 < abs(x) < FLT_MIN:        # a guard against division by zero: keep it non-zero
-        return "FLT_MIN" if x > 0 else "-FLT_MIN"
-    text = f"{float(np.float32(x)):.9g}"
+    if math.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    if abs(v) == FLT_MIN:
+        return "FLT_MIN" if v > 0 else "-FLT_MIN"
+    text = f"{v:.9g}"
     if not any(ch in text for ch in ".en"):
         text += ".0"
     return text + "f"
@@ -165,7 +165,7 @@ def c_float(x: float) -> str:
 
 _INFIX = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<=", "gt": ">",
           "ge": ">=", "eq": "==", "ne": "!=", "and": "&&", "or": "||"}
-_CALL = {"tanh": "tanhf", "sqrt": "sqrtf", "cosh": "coshf", "abs": "fabsf",
+_CALL = {"tanh": "ppaftc_tanhf", "sqrt": "sqrtf", "cosh": "coshf", "abs": "fabsf",
          "copysign": "copysignf", "round": "rintf", "floor": "floorf", "isfinite": "isfinite"}
 _CTYPE = {FLOAT: "float", BOOL: "int", INT: "int32_t"}
 
@@ -175,6 +175,9 @@ def _expression(node: Node, ref) -> str:
     of ``kind`` (casting an integer or a boolean where a float is computed)."""
     a = node.args
     kind = FLOAT if any(x.kind == FLOAT for x in a) else node.kind
+    if node.op == "div" and a[1].is_const and a[1].value != 0:
+        # by the reciprocal, rounded once: one VMUL (1 cycle) for one VDIV (14), within an ulp
+        return f"{ref(a[0], FLOAT)} * {c_float(1.0 / a[1].value)}"
     if node.op in _INFIX:
         operand = BOOL if node.op in ("and", "or") else kind
         return f"{ref(a[0], operand)} {_INFIX[node.op]} {ref(a[1], operand)}"
@@ -247,6 +250,36 @@ def _as_int(text: str) -> str:
     return text if text in ("0", "1") else f"(int32_t)({text} != 0)"
 
 
+# tanh as a rational function of x (the odd degree-13 / even degree-6 fit that Eigen's
+# fast float tanh uses): max error 3.3e-7 over the float32 line, against 6e-8 for one
+# ulp at 1, in about 20 instructions, where newlib's tanhf takes about 100.
+TANH_CLAMP = 7.90531110763549805      # tanh(x) rounds to +-1 in float32 beyond it
+TANH_NUMERATOR = (4.89352455891786e-03, 6.37261928875436e-04, 1.48572235717979e-05,
+                  5.12229709037114e-08, -8.60467152213735e-11, 2.00018790482477e-13,
+                  -2.76076847742355e-16)
+TANH_DENOMINATOR = (4.89352518554385e-03, 2.26843463243900e-03, 1.18534705686654e-04,
+                    1.19825839466702e-06)
+
+
+def _horner(coefficients, variable: str) -> str:
+    text = c_float(coefficients[-1])
+    for c in reversed(coefficients[:-1]):
+        text = f"({text} * {variable} + {c_float(c)})"
+    return text
+
+
+def _tanh_lines() -> list[str]:
+    return [
+        "/* tanh(x): a rational fit, max error 3.3e-7 (docs/porting.md, \"The float32 kernel\"). */",
+        "static float ppaftc_tanhf(float x)",
+        "{",
+        f"    const float c = x < -{c_float(TANH_CLAMP)} ? -{c_float(TANH_CLAMP)} "
+        f": (x > {c_float(TANH_CLAMP)} ? {c_float(TANH_CLAMP)} : x);",
+        "    const float c2 = c * c;",
+        f"    return c * {_horner(TANH_NUMERATOR, 'c2')} / {_horner(TANH_DENOMINATOR, 'c2')};",
+        "}", ""]
+
+
 def _summary(cfg: ControllerConfig) -> str:
     fc = cfg.funnel
     drive = "ideal actuator" if cfg.output_limit is None else (
@@ -317,7 +350,7 @@ def kernel_texts(cfg: ControllerConfig) -> dict[str, str]:
         " * where it is one; constants are the float64 values rounded once to float32.",
         " */",
         "#include <float.h>", "#include <math.h>", "#include <stdint.h>", "",
-        f'#include "{KERNEL_HEADER_NAME}"', "", *body]
+        f'#include "{KERNEL_HEADER_NAME}"', "", *_tanh_lines(), *body]
     return {KERNEL_HEADER_NAME: "\n".join(header), KERNEL_SOURCE_NAME: "\n".join(source)}
 
 
@@ -458,16 +491,35 @@ def write_golden(path: Path, rows) -> None:
         w.writerows([(int(r[0]), *(repr(float(x)) for x in r[1:])) for r in rows])
 
 
+GOLDEN_BIN_NAME = "golden_vectors_f32.bin"
+GOLDEN_BIN_MAGIC = 0x46475050       # "PPGF", as harness_f32.c reads it
+GOLDEN_BIN_VERSION = 1
+
+
+def write_golden_bin(path: Path, cfg: ControllerConfig, rows) -> float:
+    """The little-endian binary file harness_f32.c replays: a header (magic, version, rows,
+    first step, the tolerance in volts), then y, yd, dyd, ddyd, v of each row as float32.
+    Returns the tolerance (V)."""
+    v64 = np.array([r[5] for r in rows], dtype=float)
+    tolerance_v = TOLERANCE * command_scale(cfg, v64)
+    header = np.array([GOLDEN_BIN_MAGIC, GOLDEN_BIN_VERSION, len(rows),
+                       int(rows[0][0]) if rows else 0], dtype="<u4").tobytes()
+    body = np.array([r[1:6] for r in rows], dtype="<f4").reshape(-1, 5)
+    path.write_bytes(header + np.array([tolerance_v], dtype="<f4").tobytes() + body.tobytes())
+    return tolerance_v
+
+
 @dataclass(frozen=True)
 class ReplayResult:
     steps: int
     outside: int                # steps whose command is outside the tolerance
     max_abs_error: float        # max |v32 - v64| (V)
-    max_scaled_error: float     # max |v32 - v64| / (abs_v + rel |v64|): <= 1 passes
+    max_share: float            # max |v32 - v64| / scale: <= tolerance passes
     first_outside: int | None   # the first such step
 
 
-def replay(kernel: Float32Kernel, rows, tolerance: Tolerance = TOLERANCE) -> ReplayResult:
+def replay(cfg: ControllerConfig, kernel: Float32Kernel, rows,
+           tolerance: float = TOLERANCE) -> ReplayResult:
     """Every row's inputs through the float32 step, from init; each command against the row's."""
     st = kernel.init()
     v32 = np.empty(len(rows))
@@ -476,8 +528,8 @@ def replay(kernel: Float32Kernel, rows, tolerance: Tolerance = TOLERANCE) -> Rep
         v32[i] = out.v
     v64 = np.array([row[5] for row in rows], dtype=float)
     err = np.abs(v32 - v64)
-    ok = tolerance.allows(v32, v64)
-    outside = np.flatnonzero(~ok)
+    share = err / command_scale(cfg, v64)
+    outside = np.flatnonzero(share > tolerance)
     return ReplayResult(len(rows), int(outside.size), float(err.max(initial=0.0)),
-                        float((err / (tolerance.abs_v + tolerance.rel * np.abs(v64))).max(initial=0.0)),
+                        float(share.max(initial=0.0)),
                         int(rows[outside[0]][0]) if outside.size else None)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 # target -> QEMU board
 TARGETS = {"cortex-m4": "mps2-an386", "cortex-m3": "mps2-an385"}
-TARGET_FILES = ("startup.c", "harness.c", "harness.h", "semihost.h", "console.c", "console.h",
+TARGET_FILES = ("startup.c", "harness.c", "harness_f32.c", "harness.h", "semihost.h", "console.c", "console.h",
                 "icount.c", "icount.h", "pil.c", "mps2.ld", "golden_to_bin.py")
 RUN_SCRIPT = "run_qemu.sh"
 KERNEL_OBJECTS = "ppaftc_*.o"       # what run_qemu.sh compiles from the exported ppaftc_*.c
@@ -63,17 +63,24 @@ def _template(name: str) -> str:
     return resources.files("firmware_model").joinpath("targets", "cortex_m", name).read_text("utf-8")
 
 
-def write_target_files(out: Path, target: str) -> list[Path]:
-    """The harness files and run_qemu.sh (defaulting to ``target``), into ``out``."""
+# the kernels run_qemu.sh builds: the integer one, and the float32 one on the M4's FPU
+ARITHS = ("fixed", "float32")
+
+
+def write_target_files(out: Path, target: str, arith: str = "fixed") -> list[Path]:
+    """The harness files and run_qemu.sh (defaulting to ``target`` and ``arith``), into ``out``."""
     if target not in TARGETS:
         raise ValueError(f"unknown target {target!r}; one of {', '.join(TARGETS)}")
+    if arith not in ARITHS or (arith == "float32" and target != "cortex-m4"):
+        raise ValueError(f"no {arith} kernel for {target}")
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for name in TARGET_FILES:
         (out / name).write_text(_template(name), encoding="utf-8")
         written.append(out / name)
     script = out / RUN_SCRIPT
-    script.write_text(_template(RUN_SCRIPT).replace("@CPU@", target), encoding="utf-8")
+    script.write_text(_template(RUN_SCRIPT).replace("@CPU@", target).replace("@ARITH@", arith),
+                      encoding="utf-8")
     script.chmod(0o755)
     written.append(script)
     return written
@@ -108,15 +115,16 @@ class HarnessResult:
         return self.instructions_total / self.steps
 
 
-def script_env(target: str, opt: str, extra: dict[str, str] | None = None) -> dict[str, str]:
+def script_env(target: str, opt: str, extra: dict[str, str] | None = None,
+               arith: str = "fixed") -> dict[str, str]:
     """The environment run_qemu.sh takes its settings from."""
-    env = dict(os.environ, CPU=target, OPT=opt, PYTHON=sys.executable)
+    env = dict(os.environ, CPU=target, OPT=opt, PYTHON=sys.executable, ARITH=arith)
     env.update(extra or {})
     return env
 
 
-def build_dir(run_dir: Path, target: str, opt: str) -> Path:
-    return run_dir / f"build-{target}{opt}"
+def build_dir(run_dir: Path, target: str, opt: str, arith: str = "fixed") -> Path:
+    return run_dir / (f"build-{target}{opt}" if arith == "fixed" else f"build-{target}-{arith}{opt}")
 
 
 def section_sizes(obj: Path) -> dict[str, int]:
@@ -137,18 +145,21 @@ def linked_helpers(elf: Path) -> tuple[str, ...]:
     return tuple(sorted(n for n in names if FORBIDDEN_HELPER.match(n)))
 
 
-# image -> the run_qemu.sh command that builds it
-IMAGES = {"harness": "build", "pil": "pil-build"}
+# image -> the run_qemu.sh command that builds it, and the arithmetic it is for
+IMAGES = {"harness": ("build", "fixed"), "pil": ("pil-build", "fixed"),
+          "harness_f32": ("build", "float32")}
 
 
 def build(run_dir: Path, target: str, opt: str = "-O2", image: str = "harness") -> Image:
     """Build an image of an exported directory with its run_qemu.sh: the golden-vector
-    harness, or "pil", the processor-in-the-loop image (firmware_model.pil)."""
-    res = subprocess.run(["sh", str(run_dir / RUN_SCRIPT), IMAGES[image]],
-                         env=script_env(target, opt), capture_output=True, text=True)
+    harness, "pil", the processor-in-the-loop image (firmware_model.pil), or
+    "harness_f32", the float32 kernel's harness."""
+    command, arith = IMAGES[image]
+    res = subprocess.run(["sh", str(run_dir / RUN_SCRIPT), command],
+                         env=script_env(target, opt, arith=arith), capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"building the {target} {image} image failed:\n{res.stderr}")
-    out = build_dir(run_dir, target, opt)
+    out = build_dir(run_dir, target, opt, arith)
     sizes: Counter[str] = Counter()
     for obj in sorted(out.glob(KERNEL_OBJECTS)):
         sizes.update(section_sizes(obj))
@@ -174,19 +185,59 @@ def parse_harness_output(text: str, exit_status: int) -> HarnessResult:
         output=text)
 
 
-def run(run_dir: Path, target: str, opt: str = "-O2", golden: Path | None = None,
-        timeout_s: float = 3600.0, qemu_extra: str = "", icount_shift: str = "10") -> HarnessResult:
-    """Build and run the harness over a golden CSV (default: the run's golden_vectors.csv)."""
+def _run_script(run_dir: Path, target: str, opt: str, golden: Path | None, timeout_s: float,
+                qemu_extra: str, icount_shift: str, arith: str) -> subprocess.CompletedProcess:
     extra = {"QEMU_EXTRA": qemu_extra, "ICOUNT_SHIFT": icount_shift}
     if golden is not None:
         extra["GOLDEN"] = str(golden)
     res = subprocess.run(["sh", str(run_dir / RUN_SCRIPT), "run"], stdin=subprocess.DEVNULL,
-                         env=script_env(target, opt, extra), capture_output=True, text=True,
-                         timeout=timeout_s)
+                         env=script_env(target, opt, extra, arith), capture_output=True,
+                         text=True, timeout=timeout_s)
     if res.returncode != 0 and not res.stdout.strip():
         # the harness always prints: a failure before it ran (build, conversion, QEMU)
         raise RuntimeError(f"run_qemu.sh failed with status {res.returncode}:\n{res.stderr}")
+    return res
+
+
+def run(run_dir: Path, target: str, opt: str = "-O2", golden: Path | None = None,
+        timeout_s: float = 3600.0, qemu_extra: str = "", icount_shift: str = "10") -> HarnessResult:
+    """Build and run the harness over a golden CSV (default: the run's golden_vectors.csv)."""
+    res = _run_script(run_dir, target, opt, golden, timeout_s, qemu_extra, icount_shift, "fixed")
     return parse_harness_output(res.stdout, res.returncode)
+
+
+@dataclass(frozen=True)
+class Float32Result:
+    """What harness_f32 reported: the float32 kernel against the float64 golden steps."""
+    exit_status: int
+    steps: int | None
+    outside: int | None             # steps whose command left the tolerance
+    max_error_uv: int | None        # largest |v32 - v64|, microvolts
+    tolerance_uv: int | None
+    instructions_total: int | None
+    instructions_min: int | None
+    instructions_max: int | None
+    output: str
+
+    @property
+    def instructions_per_step(self) -> float | None:
+        if self.instructions_total is None or not self.steps:
+            return None
+        return self.instructions_total / self.steps
+
+
+def run_float32(run_dir: Path, opt: str = "-O2", timeout_s: float = 3600.0,
+                icount_shift: str = "10") -> Float32Result:
+    """Build and run the float32 harness on the M4 over the run's golden_vectors_f32.bin."""
+    res = _run_script(run_dir, "cortex-m4", opt, None, timeout_s, "", icount_shift, "float32")
+    text = res.stdout
+    summary = re.search(r"^steps (\d+), outside tolerance (\d+), max error (\d+) uV, "
+                        r"tolerance (\d+) uV$", text, re.M)
+    ins = re.search(r"^instructions per step: total (\d+) over \d+ steps, min (\d+), max (\d+)$",
+                    text, re.M)
+    group = (lambda m, i: int(m.group(i)) if m else None)
+    return Float32Result(res.returncode, group(summary, 1), group(summary, 2), group(summary, 3),
+                         group(summary, 4), group(ins, 1), group(ins, 2), group(ins, 3), text)
 
 
 # ---- executed instruction mix and a cycle estimate -------------------------

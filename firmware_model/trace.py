@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import math
 import operator
+
+import numpy as np
 from typing import Any, Callable
 
 from ppaftc_discrete.ops import Ops
@@ -158,6 +160,10 @@ class Graph:
     def __init__(self) -> None:
         self.nodes: list[Node] = []
         self._interned: dict[tuple, Node] = {}
+        # node index -> a proven lower bound of its value as float32 computes it
+        # (rounding is monotonic, so bounds propagate through + and * of non-negative
+        # values); it removes guards that cannot act, such as max(t, 0) of t = k h
+        self.lower: dict[int, float] = {}
 
     def _make(self, op: str, args: tuple, kind: str, cls=Node) -> Node:
         # constants by their exact bits (0.0 and -0.0 differ for copysign)
@@ -170,16 +176,28 @@ class Graph:
         node = cls(self, op, args, kind, len(self.nodes))
         self.nodes.append(node)
         self._interned[key] = node
+        bound = _lower_bound(self, op, args, kind)
+        if bound is not None:
+            self.lower[node.index] = bound
         return node
+
+    def bound(self, node: Node) -> float | None:
+        if node.is_const:
+            return float32_value(node.value) if node.kind == FLOAT else float(node.value)
+        return self.lower.get(node.index)
 
     def const(self, value) -> Node:
         kind = _kind_of(value)
         value = bool(value) if kind == BOOL else int(value) if kind == INT else float(value)
         return self._make("const", (value,), kind)
 
-    def input(self, name: str, kind: str = FLOAT) -> Node:
-        """A value the step reads (an input or a state field), named as the emitter reads it."""
-        return self._make("input", (name,), kind, SampleIndex if kind == INT else Node)
+    def input(self, name: str, kind: str = FLOAT, lower: float | None = None) -> Node:
+        """A value the step reads (an input or a state field), named as the emitter reads
+        it; ``lower``: a bound the caller guarantees (the sample counter k >= 1)."""
+        node = self._make("input", (name,), kind, SampleIndex if kind == INT else Node)
+        if lower is not None:
+            self.lower[node.index] = lower
+        return node
 
     def node(self, value) -> Node:
         if isinstance(value, Node):
@@ -219,10 +237,61 @@ def _untraceable(name: str):
     return refuse
 
 
+FLT_MIN = float(np.finfo(np.float32).tiny)
+FLT_MAX = float(np.finfo(np.float32).max)
+
+
+def float32_value(x: float) -> float:
+    """The float32 constant that stands for x in the kernel: x rounded once, except that
+    a non-zero x below FLT_MIN stays non-zero (FLT_MIN: a guard against a division by
+    zero) and a finite x beyond float32 is infinity."""
+    if math.isnan(x) or math.isinf(x):
+        return x
+    if abs(x) > FLT_MAX:
+        return math.copysign(math.inf, x)
+    if 0.0 < abs(x) < FLT_MIN:
+        return math.copysign(FLT_MIN, x)
+    return _f32(x)
+
+
+def _f32(x: float) -> float:
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        return float(np.float32(x))
+
+
+def _lower_bound(g: Graph, op: str, args: tuple, kind: str) -> float | None:
+    """A lower bound of op(args) from its operands' (None: none known), computed in
+    float32 as the kernel computes the value itself."""
+    low = [g.bound(a) if isinstance(a, Node) else None for a in args]
+    if op == "maximum":
+        known = [b for b in low if b is not None]
+        return max(known) if known else None
+    if op in ("abs",) or (op == "mul" and args[0] is args[1]):
+        return 0.0
+    if op == "sqrt":
+        return 0.0 if low[0] is None or low[0] < 0 else _f32(np.sqrt(np.float32(low[0])))
+    if None in low or kind == BOOL:
+        return None
+    if op == "add":
+        return _f32(np.float32(low[0]) + np.float32(low[1]))
+    if op == "sub" and args[1].is_const:
+        return _f32(np.float32(low[0]) - np.float32(g.bound(args[1])))
+    if op == "mul" and low[0] >= 0 and low[1] >= 0:
+        return _f32(np.float32(low[0]) * np.float32(low[1]))
+    if op == "div" and low[0] >= 0 and low[1] > 0:
+        return 0.0
+    return None
+
+
 def _simplify(g: Graph, op: str, args: tuple[Node, ...]) -> Node | None:
     """A node equal to op(args) for finite operands, or None."""
     def is_(node: Node, value) -> bool:
         return node.is_const and node.value == value and node.kind != BOOL
+    if op in ("maximum", "gt", "ge") and args[1].is_const:
+        low = g.bound(args[0])
+        if low is not None and (low > g.bound(args[1]) or
+                                (op != "gt" and low == g.bound(args[1]))):
+            return args[0] if op == "maximum" else g.const(True)   # the guard cannot act
     if op == "where":
         cond, a, b = args
         if cond.is_const:

@@ -357,8 +357,10 @@ def _alpha1(cfg: ControllerConfig, e, mu: float, rate: float, D1, width, dyd: fl
     th = ops.tanh(s / width)
     alpha = -cfg.c1 * e * (1.0 - z1 * z1) - rate * e - th * D1 + dyd
     ds_de = mu * mu * (1.0 + z1 * z1) * chi * chi
+    # sech^2 = 1 - tanh^2 from the tanh just formed (as the fixed kernel does): one
+    # transcendental fewer per step, exact to the last bits of a float64
     dalpha_de = (-cfg.c1 * (1.0 - 3.0 * z1 * z1) - rate
-                 - D1 * _sech2(s / width, ops) * ds_de / width)
+                 - D1 * (1.0 - th * th) * ds_de / width)
     if cfg.braking_fraction is not None:
         # |alpha1 - y_d'| <= v_b = sqrt(2 a_b |e|) fade: the speed from which the error
         # can still be stopped at a_b, faded out as omega -> 0 (v_b -> infinity).

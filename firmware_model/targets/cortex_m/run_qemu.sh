@@ -12,6 +12,9 @@
 #
 # Environment: CPU      cortex-m4 (QEMU board mps2-an386) or cortex-m3 (mps2-an385);
 #                       default @CPU@
+#              ARITH    fixed (the integer kernel, soft-float ABI: no FPU is used) or
+#                       float32 (the float32 kernel on the M4's FPU, harness_f32.c against
+#                       golden_vectors_f32.bin); default @ARITH@
 #              OPT      optimisation flag, default -O2
 #              CROSS    toolchain prefix, default arm-none-eabi-
 #              QEMU     default qemu-system-arm
@@ -19,10 +22,12 @@
 #              ICOUNT_SHIFT  default 10: 1024 ns of virtual time per instruction,
 #                       so the 25 MHz SysTick resolves single instructions;
 #                       "none" runs without -icount and counts nothing (not for pil)
-#              GOLDEN   golden vectors to run, default golden_vectors.csv
+#              GOLDEN   golden vectors to run, default golden_vectors.csv (float32:
+#                       golden_vectors_f32.bin)
 #              QEMU_EXTRA    more QEMU options (e.g. "-d in_asm,exec,nochain -D trace.log")
-# Exit status: the harness's (0 every word matched, 1 mismatches, 2 missing, empty
-# or bad golden file, 3 processor fault, 4 instruction-count check failed); 2 for bad usage.
+# Exit status: the harness's (0 every word matched, or with float32 every command within
+# the tolerance; 1 mismatches, 2 missing, empty or bad golden file, 3 processor fault,
+# 4 instruction-count check failed); 2 for bad usage.
 set -eu
 cd "$(dirname "$0")"
 cpu=${CPU:-@CPU@}
@@ -34,10 +39,21 @@ case $cpu in
     cortex-m3) machine=mps2-an385 ;;
     *) echo "run_qemu.sh: CPU must be cortex-m4 or cortex-m3, not '$cpu'" >&2; exit 2 ;;
 esac
+arith=${ARITH:-@ARITH@}
+case $arith in
+    fixed) harness=harness ;;
+    float32)
+        harness=harness_f32
+        [ "$cpu" = cortex-m4 ] || { echo "run_qemu.sh: the float32 kernel needs the M4's FPU (CPU=cortex-m4)" >&2; exit 2; } ;;
+    *) echo "run_qemu.sh: ARITH must be fixed or float32, not '$arith'" >&2; exit 2 ;;
+esac
 mode=${1:-run}
 case $mode in
-    build|run) app=harness; [ $# -le 1 ] || mode=usage ;;
-    pil|pil-build) app=pil; { [ $mode = pil ] && [ $# -eq 3 ]; } || [ $# -eq 1 ] || mode=usage ;;
+    build|run) app=$harness; [ $# -le 1 ] || mode=usage ;;
+    pil|pil-build) app=pil; { [ $mode = pil ] && [ $# -eq 3 ]; } || [ $# -eq 1 ] || mode=usage
+        if [ $arith = float32 ]; then
+            echo "run_qemu.sh: processor in the loop runs the fixed kernel only" >&2; exit 2
+        fi ;;
     *) mode=usage ;;
 esac
 if [ $mode = usage ]; then
@@ -46,12 +62,14 @@ if [ $mode = usage ]; then
 fi
 
 golden=${GOLDEN:-golden_vectors.csv}
+[ $arith = fixed ] || golden=${GOLDEN:-golden_vectors_f32.bin}   # written by the export
 if [ $mode = run ] && [ ! -f "$golden" ]; then
     echo "run_qemu.sh: no $golden here (export with --case or --scenario)" >&2
     exit 2
 fi
 
 out=build-$cpu$opt
+[ $arith = fixed ] || out=build-$cpu-$arith$opt
 elf=$out/$app.elf
 mkdir -p "$out"
 # Rebuilt when a source is newer than the image (the build directory names CPU and OPT).
@@ -64,13 +82,20 @@ if [ $stale = yes ]; then
     # -ffreestanding: no hosted libc; the soft-float ABI on both cores, so that any
     # floating-point operation would show up as an __aeabi_f*/__aeabi_d* helper.
     cflags="-mcpu=$cpu -mthumb -mfloat-abi=soft $opt -std=c99 -Wall -Wextra -Werror -ffreestanding"
+    fpu="-mfloat-abi=soft" libs=""
+    if [ $arith = float32 ]; then
+        # the single-precision FPU and its ABI; -Wdouble-promotion: no double may sneak in;
+        # hosted (no -ffreestanding) and -fno-math-errno, so that sqrtf is one VSQRT
+        fpu="-mfloat-abi=hard -mfpu=fpv4-sp-d16" libs="-lm"
+        cflags="-mcpu=$cpu -mthumb $fpu $opt -std=c99 -Wall -Wextra -Wdouble-promotion -Werror -fno-math-errno"
+    fi
     objects=""
     for src in startup.c console.c icount.c $app.c ppaftc_*.c; do  # ppaftc_*.c: the exported kernel
         "${cross}gcc" $cflags -c -o "$out/${src%.c}.o" "$src"
         objects="$objects $out/${src%.c}.o"
     done
-    "${cross}gcc" -mcpu="$cpu" -mthumb -mfloat-abi=soft -nostartfiles --specs=nano.specs \
-        -T mps2.ld -Wl,-Map="$out/$app.map" -o "$elf" $objects
+    "${cross}gcc" -mcpu="$cpu" -mthumb $fpu -nostartfiles --specs=nano.specs \
+        -T mps2.ld -Wl,-Map="$out/$app.map" -o "$elf" $objects $libs
 fi
 case $mode in
     build|pil-build) echo "$elf"; exit 0 ;;
@@ -83,13 +108,15 @@ case $mode in
         image_args="arg=pil,arg=$2,arg=$3,arg=$shift_ns" icount="-icount shift=$shift_ns" ;;
     run)
         bin=${golden%.csv}.bin
-        if [ ! "$bin" -nt "$golden" ]; then
+        if [ $arith = float32 ]; then
+            bin=$golden
+        elif [ ! "$bin" -nt "$golden" ]; then
             "${PYTHON:-python3}" golden_to_bin.py "$golden" "$bin"
         fi
         if [ "$shift_ns" = none ]; then
-            image_args="arg=harness,arg=$bin" icount=""
+            image_args="arg=$app,arg=$bin" icount=""
         else
-            image_args="arg=harness,arg=$bin,arg=$shift_ns" icount="-icount shift=$shift_ns"
+            image_args="arg=$app,arg=$bin,arg=$shift_ns" icount="-icount shift=$shift_ns"
         fi ;;
 esac
 # The image's text goes to stdout (semihosting console on a stdio chardev).

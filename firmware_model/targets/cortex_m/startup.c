@@ -15,9 +15,17 @@ extern uint32_t __bss_start__[], __bss_end__[], __stack_top__[];
 void reset_handler(void);
 void fault_handler(void);
 
+#define SCB_CPACR (*(volatile uint32_t *)0xE000ED88u)
+
 void reset_handler(void)
 {
     const uint32_t *src = __data_load__;
+#if defined(__ARM_FP)
+    /* an image built for the FPU (the float32 kernel): full access to CP10 and CP11
+     * before the first floating-point instruction, which would fault otherwise */
+    SCB_CPACR |= 0xFu << 20;
+    __asm__ volatile ("dsb\n\tisb" ::: "memory");
+#endif
     for (uint32_t *dst = __data_start__; dst < __data_end__; ++dst, ++src) {
         *dst = *src;
     }
