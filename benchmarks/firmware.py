@@ -20,9 +20,13 @@ mps2-an386) and Cortex-M3 (mps2-an385) cores, case 1 at 1 kHz: instructions
 per ppaftc_step counted in QEMU (-icount, SysTick), the executed multiplies
 and a cycle estimate from a QEMU execution trace of the first --trace-steps
 steps (the model is in firmware_model/qemu.py), and .text at -O2 and -Os.
+With --cortex-m also the float32 kernel (``export --arith float32``) on the
+Cortex-M4's FPU: instructions per step, .text, its error against the float64 law.
+
 With --validate: every golden step of the seven cases at 1 kHz and of case 1
 at 10 kHz, ideal and with the physical drive, replayed on both emulated cores; the mismatching words of each run
-(exit status 1 if any).
+(exit status 1 if any); then the same steps of the float64 law through the
+float32 kernel on the M4's FPU, and the steps outside its tolerance.
 
 A figure whose tool is missing is reported as such.  Benchmarks only print;
 they assert nothing (tests check correctness).
@@ -170,15 +174,15 @@ def cortex_m_rows(figures: dict | None) -> list[tuple[str, float | None, str]]:
 
 
 def export_case(out: Path, case: int, fs_hz: float, golden_s: float | None,
-                drive: dict | None = None) -> list[Path]:
-    """``ppaftc export --target cortex-m4`` of one case (golden_s None: its whole duration)
-    with the drive overrides ``drive``; the run directories."""
+                drive: dict | None = None, arith: str = "fixed") -> list[Path]:
+    """``ppaftc export --target cortex-m4 --arith ARITH`` of one case (golden_s None: its
+    whole duration) with the drive overrides ``drive``; the run directories."""
     from contextlib import redirect_stdout
     from io import StringIO
 
     from ppaftc_discrete.cli import main as ppaftc
     argv = ["export", "--out", str(out), "--case", str(case), "--fs", f"{fs_hz:g}",
-            "--target", "cortex-m4", "--no-progress"]
+            "--target", "cortex-m4", "--no-progress", "--arith", arith]
     if golden_s is not None:
         argv += ["--golden-duration", f"{golden_s:g}"]
     argv += drive_flags(drive or {})
@@ -224,6 +228,33 @@ def cortex_m_figures(steps: int, trace_steps: int, drive: dict | None = None) ->
                 "helpers": sorted({h for img in images.values() for h in img.forbidden_helpers}),
             }
     return figures
+
+
+def float32_figures(steps: int, drive: dict | None = None) -> dict | None:
+    """The float32 kernel on the emulated Cortex-M4's FPU, case 1 at 1 kHz (None without
+    the tools): instructions per step, the error against the float64 law, .text."""
+    if qemu.missing_tools() is not None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = export_case(Path(tmp), 1, 1000.0, (steps - 1) / 1000.0, drive, "float32")[0]
+        image = qemu.build(run_dir, "cortex-m4", image="harness_f32")
+        r = qemu.run_float32(run_dir)
+        return {"steps": r.steps, "outside": r.outside, "max_error_uv": r.max_error_uv,
+                "tolerance_uv": r.tolerance_uv, "instructions_per_step": r.instructions_per_step,
+                "instructions_min": r.instructions_min, "instructions_max": r.instructions_max,
+                "text": image.kernel_text, "helpers": list(image.forbidden_helpers)}
+
+
+def print_float32(f: dict | None) -> None:
+    if f is None:
+        print("float32 on the Cortex-M4 FPU:", qemu.missing_tools())
+        return
+    print(f"cortex-m4 float32 kernel (FPU, -O2): {f['instructions_per_step']:.1f} instructions "
+          f"per step (min {f['instructions_min']}, max {f['instructions_max']}; over "
+          f"{f['steps']} steps); .text {f['text']} bytes; command within "
+          f"{f['max_error_uv']} uV of the float64 law (tolerance {f['tolerance_uv']} uV, "
+          f"{f['outside']} steps outside); float/64-bit division helpers: "
+          f"{', '.join(f['helpers']) or 'none'}")
 
 
 def print_cortex_m(figures: dict | None) -> None:
@@ -275,7 +306,31 @@ def validate() -> int:
                           f"{time.perf_counter() - t0:.1f} s, export {export_s:.1f} s)",
                           flush=True)
     print(f"validation: {total_steps} steps replayed, {total_wrong} mismatching words")
-    return 0 if total_wrong == 0 else 1
+    outside = validate_float32()
+    return 0 if total_wrong == 0 and outside == 0 else 1
+
+
+def validate_float32() -> int:
+    """Every golden step of VALIDATION through the float32 kernel on the emulated M4's FPU;
+    the steps outside the tolerance (missing tools count as one)."""
+    total_steps = total_outside = 0
+    worst = 0.0
+    for case, fs, drive in VALIDATION:
+        with tempfile.TemporaryDirectory() as tmp:
+            for run_dir in export_case(Path(tmp), case, fs, None, drive, "float32"):
+                r = qemu.run_float32(run_dir)
+                total_steps += r.steps or 0
+                total_outside += r.outside if r.outside is not None else 1
+                share = (r.max_error_uv or 0) / max(r.tolerance_uv or 1, 1)
+                worst = max(worst, share)
+                print(f"float32 case {case} {fs:g} Hz {' '.join(drive_flags(drive)) or 'ideal'} "
+                      f"{run_dir.name} cortex-m4: {r.steps} steps, {r.outside} outside the "
+                      f"tolerance, max error {r.max_error_uv} uV of {r.tolerance_uv} uV, "
+                      f"{r.instructions_per_step:.1f} instructions per step, exit "
+                      f"{r.exit_status}", flush=True)
+    print(f"float32 validation: {total_steps} steps replayed, {total_outside} outside the "
+          f"tolerance, largest error {worst:.3f} of the tolerance")
+    return total_outside
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -309,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
               f"ratio {fixed_us / float_us:.2f}")
         if args.cortex_m:
             print_cortex_m(cortex_m_figures(args.steps, min(args.trace_steps, args.steps), drive))
+            print_float32(float32_figures(args.steps, drive))
     return 0
 
 

@@ -51,11 +51,13 @@ HOST_FLAGS = (*CFLAGS, "-fPIC", "-shared")
 
 # A float32 command matches the float64 reference when |v32 - v64| <= TOLERANCE * scale,
 # scale the voltage limit (or, for the paper's unlimited actuator, the run's peak |v64|).
-# Measured on every golden step of the seven cases at 1 kHz and of case 1 at 10 kHz,
-# ideal and physical drive: at most 3.3e-4 (docs/porting.md, "The float32 kernel").
-# The law's own sensitivity to y sets it: y rounded to float32 (6e-8 rad at 1 rad)
-# moves the command by as much as y rounded to the fixed kernel's Q7.24 does.
-TOLERANCE = 1e-3
+# Measured over every golden step of the seven cases at 1 kHz and of case 1 at 10 kHz,
+# ideal and physical drive (docs/porting.md, "The float32 kernel"): 99.9 % of the steps
+# within 1.5e-4 of the scale, the largest error 3.2e-3, on a step where float32 and
+# float64 take different sides of a switch of the law (an encoder count, the braking
+# curve); the ideal drive's steps within 2.2e-4.  y rounded to float32 (6e-8 rad at
+# 1 rad) moves the command as much as y rounded to the fixed kernel's Q7.24 does.
+TOLERANCE = 1e-2
 
 
 def command_scale(cfg: ControllerConfig, v64) -> float:

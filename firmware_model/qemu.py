@@ -246,7 +246,13 @@ NOT_PER_STEP = {"ppaftc_init"}      # kernel functions a step never calls
 CONDITIONS = ("eq", "ne", "cs", "hs", "cc", "lo", "mi", "pl", "vs", "vc", "hi", "ls",
               "ge", "lt", "gt", "le", "al")
 BRANCHES = {"b", "bl", "bx", "blx", "cbz", "cbnz"}
-MULTIPLE = {"push", "pop", "ldm", "ldmia", "stm", "stmia", "stmdb", "ldmdb"}
+MULTIPLE = {"push", "pop", "ldm", "ldmia", "stm", "stmia", "stmdb", "ldmdb",
+            "vpush", "vpop", "vldmia", "vstmia", "vstmdb", "vldmdb"}
+# the single-precision FPU of the Cortex-M4F (the float32 kernel)
+VFP_MNEMONICS = {"vadd", "vsub", "vmul", "vnmul", "vmla", "vmls", "vnmla", "vnmls", "vfma",
+                 "vfms", "vfnma", "vfnms", "vdiv", "vsqrt", "vabs", "vneg", "vmov", "vcmp",
+                 "vcmpe", "vcvt", "vcvtr", "vldr", "vstr", "vmrs", "vmsr", "vpush", "vpop",
+                 "vldmia", "vstmia", "vstmdb", "vldmdb"}
 
 # Thumb-2 mnemonics without condition, flag-setting or width suffixes
 KNOWN_MNEMONICS = {
@@ -256,7 +262,7 @@ KNOWN_MNEMONICS = {
     "mla", "mls", "mov", "movt", "movw", "mul", "mvn", "nop", "orn", "orr", "pop", "push",
     "rbit", "rev", "ror", "rrx", "rsb", "sbc", "sbfx", "sdiv", "smlal", "smull", "ssat", "stm",
     "stmia", "stmdb", "str", "strb", "strd", "strh", "sub", "sxtb", "sxth", "teq", "tst",
-    "ubfx", "udiv", "umlal", "umull", "usat", "uxtb", "uxth"}
+    "ubfx", "udiv", "umlal", "umull", "usat", "uxtb", "uxth"} | VFP_MNEMONICS
 
 
 @dataclass
@@ -273,8 +279,10 @@ class InstructionMix:
 
 
 def base_mnemonic(mnemonic: str) -> str:
-    """'movge.w' -> 'mov', 'adds' -> 'add', 'bls' -> 'b', 'smlal' -> 'smlal'."""
+    """'movge.w' -> 'mov', 'adds' -> 'add', 'bls' -> 'b', 'smlal' -> 'smlal',
+    'vmovgt.f32' -> 'vmov'."""
     m = re.sub(r"\.(w|n)$", "", mnemonic)
+    m = re.sub(r"(\.[fsu]?(?:8|16|32|64))+$", "", m)     # FPU data types: .f32, .f32.s32
     known = KNOWN_MNEMONICS
     if m in known:
         return m
@@ -315,7 +323,7 @@ def _register_count(operands: str) -> int:
         return 0
     n = 0
     for item in inside.group(1).split(","):
-        lo_hi = re.match(r"\s*r(\d+)\s*-\s*r(\d+)", item)
+        lo_hi = re.match(r"\s*[rsd](\d+)\s*-\s*[rsd](\d+)", item)
         n += int(lo_hi.group(2)) - int(lo_hi.group(1)) + 1 if lo_hi else 1
     return n
 
@@ -369,19 +377,25 @@ def parse_trace(log: str, ranges: list[tuple[int, int]]) -> InstructionMix:
     return mix
 
 
-def instruction_mix(run_dir: Path, target: str, golden: Path, opt: str = "-O2") -> InstructionMix:
-    """Run a (short) golden file under a QEMU execution trace; the kernel's instruction mix.
+def instruction_mix(run_dir: Path, target: str, golden: Path, opt: str = "-O2",
+                    arith: str = "fixed") -> InstructionMix:
+    """Run a (short) golden file under a QEMU execution trace; the kernel's instruction mix
+    (the float32 kernel calls no libm function unless the drive rounds to a PWM step).
 
     Without -icount: under it QEMU also translates shortened blocks where the
     instruction budget runs out, which the log cannot tell from the full ones."""
-    log = build_dir(run_dir, target, opt) / "trace.log"
-    result = run(run_dir, target, opt, golden=golden, icount_shift="none",
-                 qemu_extra=f"-d in_asm,exec,nochain -D {log}")
-    if result.exit_status != 0:
-        raise RuntimeError(f"the traced run failed:\n{result.output}")
-    mix = parse_trace(log.read_text(), _kernel_ranges(build_dir(run_dir, target, opt) / "harness.elf"))
+    out = build_dir(run_dir, target, opt, arith)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "trace.log"
+    res = _run_script(run_dir, target, opt, golden, 3600.0, f"-d in_asm,exec,nochain -D {log}",
+                      "none", arith)
+    if res.returncode != 0:
+        raise RuntimeError(f"the traced run failed:\n{res.stdout}")
+    steps = re.search(r"^steps (\d+)", res.stdout, re.M)
+    elf = out / ("harness.elf" if arith == "fixed" else "harness_f32.elf")
+    mix = parse_trace(log.read_text(), _kernel_ranges(elf))
     log.unlink()
-    mix.steps = result.steps or 0
+    mix.steps = int(steps.group(1)) if steps else 0
     return mix
 
 
@@ -397,6 +411,13 @@ _IT = {m: (0, 1) for m in KNOWN_MNEMONICS if m.startswith("it")}
 CYCLE_TABLES = {
     "cortex-m4": {**_COMMON, **_IT, "mla": (1, 1), "mls": (1, 1), "umull": (1, 1),
                   "smull": (1, 1), "umlal": (1, 1), "smlal": (1, 1)},
+    # the FPU (Cortex-M4 TRM, "FPU instruction set"): 1 cycle, but multiply-accumulate 3,
+    # division and square root 14, loads and stores 2
+    "cortex-m4-fpu": {**_COMMON, **_IT, "mla": (1, 1), "mls": (1, 1), "umull": (1, 1),
+                      "smull": (1, 1), "umlal": (1, 1), "smlal": (1, 1),
+                      **{m: (3, 3) for m in ("vmla", "vmls", "vnmla", "vnmls", "vfma", "vfms",
+                                             "vfnma", "vfnms")},
+                      "vdiv": (14, 14), "vsqrt": (14, 14), "vldr": (2, 2), "vstr": (2, 2)},
     "cortex-m3": {**_COMMON, **_IT, "mla": (2, 2), "mls": (2, 2), "umull": (3, 5),
                   "smull": (3, 5), "umlal": (4, 7), "smlal": (4, 7)},
 }

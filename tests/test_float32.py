@@ -1,0 +1,165 @@
+"""The float32 kernel generated from the float law (firmware_model/float32.py): it compiles
+with no double in it, follows the float64 law within its stated tolerance on golden steps
+(over the drive envelope too), keeps the funnel in the closed loop, and runs on the
+emulated Cortex-M4's FPU; its rational tanh is within its stated error."""
+import ctypes
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from firmware_model import float32 as f32
+from firmware_model import qemu
+from firmware_model.ckernel import host_compiler
+from ppaftc_discrete.cli import main
+from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.errors import ParameterError
+from ppaftc_discrete.scenario import load_case
+
+DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
+needs_cc = pytest.mark.skipif(host_compiler() is None, reason="no host C compiler")
+MISSING = qemu.missing_tools()
+needs_arm = pytest.mark.skipif(MISSING is not None, reason=f"Cortex-M4 harness: {MISSING}")
+
+
+def replay_case(case: int, run: int, duration_s: float, drive=None, fs: float = 1000.0,
+                **controller):
+    spec = load_case(case).runs[run - 1].with_drive(drive)
+    cfg = spec.drive_controller(fs, **controller)
+    rows = f32.golden_rows(cfg, spec, duration_s)
+    return cfg, rows, f32.replay(cfg, f32.kernel_for(cfg), rows)
+
+
+@needs_cc
+def test_the_host_flags_refuse_a_double_and_the_kernel_compiles_under_them(tmp_path):
+    """-Wdouble-promotion -Werror is what keeps doubles out: a float times a double
+    literal fails under the kernel's flags, and the generated kernel (drive law, delay of
+    two, PWM step) compiles under them."""
+    bad = tmp_path / "bad.c"
+    bad.write_text("float f(float x) { return x * 0.5; }\n")
+    res = subprocess.run([host_compiler(), *f32.CFLAGS, "-c", str(bad), "-o", str(tmp_path / "b.o")],
+                         capture_output=True, text=True)
+    assert res.returncode != 0 and "double" in res.stderr
+    cfg = ControllerConfig(output_limit=24.0, pwm_lsb=24.0 / 1024, delay_samples=2,
+                           encoder_count_rad=2 * np.pi / 4096, braking_fraction=1.0,
+                           error_integral_gain=1000.0, inner_gain_max=50.0,
+                           outer_slope_max=100.0)
+    f32.write_float32_files(tmp_path / "k", cfg)
+    res = subprocess.run([host_compiler(), *f32.CFLAGS, "-c", str(tmp_path / "k" / "ppaftc_kernel.c"),
+                          "-o", str(tmp_path / "k.o")], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    source = (tmp_path / "k" / "ppaftc_kernel.c").read_text()
+    assert "double" not in source and "tanhf(" not in source.replace("ppaftc_tanhf(", "")
+    assert "v_line1" in (tmp_path / "k" / "ppaftc_kernel.h").read_text()
+
+
+@needs_cc
+@pytest.mark.parametrize("drive", [None, DRIVE], ids=["ideal", "physical-drive"])
+@pytest.mark.parametrize("case", [1, 5])
+def test_golden_steps_replay_within_the_tolerance(case, drive):
+    cfg, rows, res = replay_case(case, 1, 5.0, drive)
+    assert res.steps == 5001
+    assert res.outside == 0, res
+    # and it is not the tolerance that does the work: the replay is far closer than it
+    assert res.max_share < f32.TOLERANCE / 3
+    # a command off by the tolerance's size would be seen
+    shifted = [r[:5] + (r[5] + 3 * f32.TOLERANCE * f32.command_scale(cfg, [x[5] for x in rows]),)
+               + r[6:] for r in rows]
+    assert f32.replay(cfg, f32.kernel_for(cfg), shifted).outside == len(rows)
+
+
+@needs_cc
+@pytest.mark.slow
+def test_golden_steps_of_every_case_replay_within_the_tolerance():
+    for case in range(1, 8):
+        for run in range(1, len(load_case(case).runs) + 1):
+            for drive in (None, DRIVE):
+                res = replay_case(case, run, 20.0, drive)[2]
+                assert res.outside == 0, (case, run, drive, res)
+
+
+@needs_cc
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(limit=st.floats(12.0, 48.0), cpr=st.integers(1024, 65536), delay=st.integers(0, 1),
+       fs=st.sampled_from([1000.0, 4000.0]), case=st.sampled_from([1, 3, 5]),
+       integral=st.booleans())
+def test_the_generator_follows_the_law_over_the_drive_envelope(limit, cpr, delay, fs, case,
+                                                               integral):
+    drive = {"voltage_limit": limit, "encoder_cpr": cpr, "delay_samples": delay}
+    extra = {} if integral else {"error_integral_gain": 0.0}
+    cfg, rows, res = replay_case(case, 1, 1.0, drive, fs, **extra)
+    assert res.outside == 0, (cfg, res)
+
+
+@needs_cc
+def test_the_float32_kernel_keeps_the_funnel_in_the_closed_loop(capsys):
+    flags = ["--case", "1", "--voltage-limit", "24", "--encoder-cpr", "4096",
+             "--delay-samples", "1", "--duration", "6", "--json"]
+    results = {}
+    for arith in ("float", "float32"):
+        assert main(["simulate", *flags, "--arith", arith]) == 0
+        results[arith] = json.loads(capsys.readouterr().out)
+    a, b = results["float"], results["float32"]
+    assert b["arith"] == "float32" and b["inside_effective_funnel"]
+    assert b["peak_command"] <= 24.0
+    assert b["max_effective_funnel_ratio"] == pytest.approx(a["max_effective_funnel_ratio"], abs=1e-3)
+    assert b["steady_rms_command"] == pytest.approx(a["steady_rms_command"], rel=1e-2)
+
+
+def test_the_literal_law_is_refused_in_one_line():
+    with pytest.raises(ParameterError, match="discrete law"):
+        f32.trace_step(ControllerConfig(law="literal"))
+
+
+def test_export_float32_for_the_m3_is_a_usage_error(tmp_path, capsys):
+    assert main(["export", "--out", str(tmp_path / "x"), "--arith", "float32",
+                 "--target", "cortex-m3"]) == 2
+    assert "FPU" in capsys.readouterr().err
+
+
+@needs_cc
+def test_the_rational_tanh_is_within_its_stated_error(tmp_path):
+    cfg = ControllerConfig()
+    f32.write_float32_files(tmp_path, cfg)
+    shim = tmp_path / "shim.c"
+    shim.write_text('#include "ppaftc_kernel.c"\nfloat shim_tanhf(float x) { return ppaftc_tanhf(x); }\n')
+    lib = tmp_path / "libshim.so"
+    subprocess.run([host_compiler(), *f32.HOST_FLAGS, "-o", str(lib), str(shim), "-lm"], check=True)
+    fn = ctypes.CDLL(str(lib)).shim_tanhf
+    fn.restype, fn.argtypes = ctypes.c_float, [ctypes.c_float]
+    xs = np.concatenate([np.linspace(-12, 12, 48001), np.geomspace(1e-30, 1e-2, 200)])
+    xs = xs.astype(np.float32)
+    got = np.array([fn(float(x)) for x in xs])
+    err = np.abs(got - np.tanh(xs.astype(np.float64)))
+    assert err.max() <= 3.5e-7
+    assert np.all(np.abs(got) <= 1.0) and fn(20.0) == 1.0 and fn(-20.0) == -1.0
+    assert np.array_equal(got[:48001], -got[:48001][::-1])      # odd
+
+
+@needs_arm
+@pytest.mark.slow
+def test_the_float32_kernel_runs_on_the_m4_fpu_within_the_tolerance(tmp_path, capsys):
+    out = tmp_path / "fw"
+    assert main(["export", "--out", str(out), "--case", "1", "--arith", "float32",
+                 "--target", "cortex-m4", "--golden-duration", "2", "--no-progress",
+                 "--voltage-limit", "24", "--encoder-cpr", "4096", "--delay-samples", "1"]) == 0
+    capsys.readouterr()
+    run = out / "run1"
+    image = qemu.build(run, "cortex-m4", image="harness_f32")
+    assert image.forbidden_helpers == ()          # no soft-float, no double
+    result = qemu.run_float32(run)
+    assert result.exit_status == 0, result.output
+    assert result.steps == 2001 and result.outside == 0
+    assert 0 < result.max_error_uv < result.tolerance_uv
+    assert 200 < result.instructions_per_step < 2000
+    # the harness fails a wrong command: a golden file with every command moved by 2 tolerances
+    data = bytearray((run / f32.GOLDEN_BIN_NAME).read_bytes())
+    rows = np.frombuffer(bytes(data[20:]), dtype="<f4").reshape(-1, 5).copy()
+    tolerance = np.frombuffer(bytes(data[16:20]), dtype="<f4")[0]
+    rows[:, 4] += 2 * tolerance
+    Path(run / f32.GOLDEN_BIN_NAME).write_bytes(bytes(data[:20]) + rows.tobytes())
+    bad = qemu.run_float32(run)
+    assert bad.exit_status == 1 and bad.outside == 2001
