@@ -195,16 +195,23 @@ def golden_rows(cfg: ControllerConfig, spec: RunSpec, duration_s: float, progres
     ``cfg`` is the controller of ``spec`` including its drive (drive.controller_fields)."""
     from .ckernel import recording_fixed
     recorder, rows = recording_fixed()
-    simulate(cfg, spec.plant, spec.reference, spec.x0, duration_s,
-             sensor_noise_std=spec.sensor_noise_std, progress=progress, arithmetic=recorder,
-             drive=physical_drive(spec.drive))
+    run_recording(cfg, spec, duration_s, recorder, progress)
     return rows
 
 
-def write_golden(path: Path, rows) -> None:
+def run_recording(cfg: ControllerConfig, spec: RunSpec, duration_s: float, recorder,
+                  progress=None) -> None:
+    """One run of a scenario in the closed loop, with its drive, stepping ``recorder``
+    (an Arithmetic whose step keeps the golden rows)."""
+    simulate(cfg, spec.plant, spec.reference, spec.x0, duration_s,
+             sensor_noise_std=spec.sensor_noise_std, progress=progress, arithmetic=recorder,
+             drive=physical_drive(spec.drive))
+
+
+def write_golden(path: Path, rows, columns: tuple[str, ...] = GOLDEN_COLUMNS) -> None:
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
-        w.writerow(GOLDEN_COLUMNS)
+        w.writerow(columns)
         w.writerows(rows)
 
 

@@ -18,7 +18,6 @@ command stays within :data:`TOLERANCE` of them (docs/porting.md).
 from __future__ import annotations
 
 import ctypes
-import csv
 import functools
 import hashlib
 import math
@@ -470,8 +469,8 @@ def golden_rows(cfg: ControllerConfig, spec, duration_s: float, progress=None) -
     """(step, y, yd, dyd, ddyd, v, estimates...) of every step of the float64 law in the
     closed loop of ``spec`` with its drive: what a float32 port replays."""
     from ppaftc_discrete.arithmetic import FLOAT as FLOAT64
-    from ppaftc_discrete.drive import physical_drive
-    from ppaftc_discrete.simulate import simulate
+
+    from .export import run_recording
     rows: list[tuple] = []
 
     def step(cfg_, st: ControllerState, y: float, ref):
@@ -479,18 +478,16 @@ def golden_rows(cfg: ControllerConfig, spec, duration_s: float, progress=None) -
         rows.append((st.k, y, *ref, out.v_applied, *(getattr(nxt, n) for n in GOLDEN_STATE)))
         return out.v_applied, nxt
 
-    recorder = Arithmetic("float", FLOAT64.init, step, FLOAT64.telemetry)
-    simulate(cfg, spec.plant, spec.reference, spec.x0, duration_s,
-             sensor_noise_std=spec.sensor_noise_std, progress=progress, arithmetic=recorder,
-             drive=physical_drive(spec.drive))
+    run_recording(cfg, spec, duration_s, Arithmetic("float", FLOAT64.init, step,
+                                                    FLOAT64.telemetry), progress)
     return rows
 
 
 def write_golden(path: Path, rows) -> None:
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(GOLDEN_COLUMNS)
-        w.writerows([(int(r[0]), *(repr(float(x)) for x in r[1:])) for r in rows])
+    """golden_vectors.csv of the float64 law: each float as Python writes it back exactly."""
+    from . import export
+    export.write_golden(path, [(int(r[0]), *(repr(float(x)) for x in r[1:])) for r in rows],
+                        GOLDEN_COLUMNS)
 
 
 GOLDEN_BIN_NAME = "golden_vectors_f32.bin"

@@ -22,7 +22,7 @@ from pathlib import Path
 
 # target -> QEMU board
 TARGETS = {"cortex-m4": "mps2-an386", "cortex-m3": "mps2-an385"}
-TARGET_FILES = ("startup.c", "harness.c", "harness_f32.c", "harness.h", "semihost.h", "console.c", "console.h",
+TARGET_FILES = ("startup.c", "harness.c", "harness_f32.c", "counter.c", "counter.h", "harness.h", "semihost.h", "console.c", "console.h",
                 "icount.c", "icount.h", "pil.c", "mps2.ld", "golden_to_bin.py")
 RUN_SCRIPT = "run_qemu.sh"
 KERNEL_OBJECTS = "ppaftc_*.o"       # what run_qemu.sh compiles from the exported ppaftc_*.c
@@ -95,8 +95,18 @@ class Image:
     forbidden_helpers: tuple[str, ...]   # linked helpers matching FORBIDDEN_HELPER
 
 
+class PerStep:
+    """instructions_per_step of a harness result (instructions_total over steps)."""
+
+    @property
+    def instructions_per_step(self) -> float | None:
+        if self.instructions_total is None or not self.steps:
+            return None
+        return self.instructions_total / self.steps
+
+
 @dataclass(frozen=True)
-class HarnessResult:
+class HarnessResult(PerStep):
     """What the harness reported after replaying a golden file."""
     exit_status: int
     steps: int | None
@@ -108,11 +118,6 @@ class HarnessResult:
     instructions_max: int | None
     output: str
 
-    @property
-    def instructions_per_step(self) -> float | None:
-        if self.instructions_total is None or not self.steps:
-            return None
-        return self.instructions_total / self.steps
 
 
 def script_env(target: str, opt: str, extra: dict[str, str] | None = None,
@@ -207,7 +212,7 @@ def run(run_dir: Path, target: str, opt: str = "-O2", golden: Path | None = None
 
 
 @dataclass(frozen=True)
-class Float32Result:
+class Float32Result(PerStep):
     """What harness_f32 reported: the float32 kernel against the float64 golden steps."""
     exit_status: int
     steps: int | None
@@ -219,11 +224,6 @@ class Float32Result:
     instructions_max: int | None
     output: str
 
-    @property
-    def instructions_per_step(self) -> float | None:
-        if self.instructions_total is None or not self.steps:
-            return None
-        return self.instructions_total / self.steps
 
 
 def run_float32(run_dir: Path, opt: str = "-O2", timeout_s: float = 3600.0,

@@ -16,6 +16,7 @@
 #include <string.h>
 
 #include "console.h"
+#include "counter.h"
 #include "harness.h"
 #include "icount.h"
 #include "ppaftc_kernel.h"
@@ -33,33 +34,12 @@ enum {
     HEADER_WORDS = 8,      /* magic, version, inputs, outputs, state words, rows, first step, name bytes */
     NAMES_MAX = 2048,
     CHUNK_ROWS = 64,
-    MAX_REPORTED = 20,
-    CMDLINE_MAX = 256
+    MAX_REPORTED = 20
 };
 
 static int32_t rows[CHUNK_ROWS][ROW_WORDS];
 static char names[NAMES_MAX];
 static uint32_t mismatches[N_CHECKED];
-
-/* ---- instruction counting --------------------------------------------- */
-
-typedef struct {
-    icount_t icount;        /* shift 0: no figure */
-    uint32_t min, max;
-    uint32_t total_low;     /* total = total_high * 10^9 + total_low */
-    uint32_t total_high;
-} counter_t;
-
-static void count_step(counter_t *c, uint32_t n)
-{
-    if (n < c->min) { c->min = n; }
-    if (n > c->max) { c->max = n; }
-    c->total_low += n;
-    while (c->total_low >= 1000000000u) {
-        c->total_low -= 1000000000u;
-        c->total_high++;
-    }
-}
 
 /* ---- golden file ------------------------------------------------------ */
 
@@ -169,66 +149,19 @@ static uint32_t check_row(const golden_t *g, ppaftc_state_t *state, const int32_
     return wrong;
 }
 
-static void print_counter(const counter_t *c, uint32_t steps)
-{
-    line_t line = {{0}, 0};
-    if (c->icount.shift == 0u || steps == 0u) {
-        say("instructions per step: not measured (give the -icount shift as third argument)");
-        return;
-    }
-    put_str(&line, "instructions per step: total ");
-    if (c->total_high != 0u) {
-        static const uint32_t powers[9] = {100000000u, 10000000u, 1000000u, 100000u, 10000u,
-                                           1000u, 100u, 10u, 1u};
-        put_u32(&line, c->total_high);
-        for (size_t i = 0; i < 9u; ++i) {
-            put_u32(&line, c->total_low / powers[i] % 10u);
-        }
-    } else {
-        put_u32(&line, c->total_low);
-    }
-    put_str(&line, " over ");
-    put_u32(&line, steps);
-    put_str(&line, " steps, min ");
-    put_u32(&line, c->min);
-    put_str(&line, ", max ");
-    put_u32(&line, c->max);
-    emit(&line);
-}
-
 int32_t harness_main(void)
 {
-    static char cmdline[CMDLINE_MAX];
-    char *word[4] = {0};
+    char *file = NULL;
     golden_t g;
-    counter_t counter = {{0u, 0u}, UINT32_MAX, 0u, 0u, 0u};
+    counter_t counter = COUNTER_INIT;
     ppaftc_state_t state;
     uint32_t reported = 0, wrong = 0;
 
-    const int n_words = semihost_cmdline(cmdline, sizeof cmdline) < 0
-                            ? 0 : split_words(cmdline, word, 4);
-    if (n_words < 2) {
-        say("harness: usage: harness FILE [ICOUNT_SHIFT]");
-        return HARNESS_EXIT_BAD_INPUT;
+    const int32_t status = harness_arguments("harness", &file, &counter);
+    if (status != HARNESS_EXIT_MATCH) {
+        return status;
     }
-    if (n_words >= 3) {
-        const int32_t shift = parse_small(word[2]);
-        if (shift < ICOUNT_SHIFT_MIN || shift > ICOUNT_SHIFT_MAX) {
-            say("harness: ICOUNT_SHIFT must be 6..20 (below 6 a tick spans several instructions)");
-            return HARNESS_EXIT_BAD_INPUT;
-        }
-        const uint32_t nops = icount_start(&counter.icount, (uint32_t)shift);
-        line_t line = {{0}, 0};
-        put_str(&line, "instruction count check: ");
-        put_u32(&line, nops);
-        put_str(&line, " counted for 1000 NOPs");
-        emit(&line);
-        if (nops != ICOUNT_CALIBRATION_NOPS) {
-            say("harness: the SysTick instruction count is wrong (is QEMU run with -icount shift=SHIFT?)");
-            return HARNESS_EXIT_CALIBRATION;
-        }
-    }
-    if (golden_open(&g, word[1]) != 0) {
+    if (golden_open(&g, file) != 0) {
         return HARNESS_EXIT_BAD_INPUT;
     }
 

@@ -15,6 +15,7 @@
 #include <string.h>
 
 #include "console.h"
+#include "counter.h"
 #include "harness.h"
 #include "icount.h"
 #include "ppaftc_kernel.h"
@@ -27,8 +28,7 @@ enum {
     HEADER_WORDS = 5,      /* magic, version, rows, first step, tolerance (float bits) */
     ROW_WORDS = 5,         /* y, yd, dyd, ddyd, v of the float64 law (float bits) */
     CHUNK_ROWS = 64,
-    MAX_REPORTED = 20,
-    CMDLINE_MAX = 256
+    MAX_REPORTED = 20
 };
 
 static float rows[CHUNK_ROWS][ROW_WORDS];
@@ -59,32 +59,18 @@ static void report(int32_t step, float expected, float got)
 
 int32_t harness_main(void)
 {
-    static char cmdline[CMDLINE_MAX];
-    char *word[4] = {0};
-    icount_t ic = {0u, 0u};
+    char *file = NULL;
+    counter_t counter = COUNTER_INIT;
     uint32_t header[HEADER_WORDS];
-    uint32_t total_low = 0, total_high = 0, min = UINT32_MAX, max = 0, outside = 0, done = 0;
+    uint32_t outside = 0, done = 0;
     float tolerance, worst = 0.0f;
     ppaftc_state_t state;
 
-    const int n_words = semihost_cmdline(cmdline, sizeof cmdline) < 0
-                            ? 0 : split_words(cmdline, word, 4);
-    if (n_words < 2) {
-        say("harness_f32: usage: harness_f32 FILE [ICOUNT_SHIFT]");
-        return HARNESS_EXIT_BAD_INPUT;
+    const int32_t status = harness_arguments("harness_f32", &file, &counter);
+    if (status != HARNESS_EXIT_MATCH) {
+        return status;
     }
-    if (n_words >= 3) {
-        const int32_t shift = parse_small(word[2]);
-        if (shift < ICOUNT_SHIFT_MIN || shift > ICOUNT_SHIFT_MAX) {
-            say("harness_f32: ICOUNT_SHIFT must be 6..20");
-            return HARNESS_EXIT_BAD_INPUT;
-        }
-        if (icount_start(&ic, (uint32_t)shift) != ICOUNT_CALIBRATION_NOPS) {
-            say("harness_f32: the SysTick instruction count is wrong (is QEMU run with -icount shift=SHIFT?)");
-            return HARNESS_EXIT_CALIBRATION;
-        }
-    }
-    const int32_t handle = semihost_open_rb(word[1], (uint32_t)strlen(word[1]));
+    const int32_t handle = semihost_open_rb(file, (uint32_t)strlen(file));
     if (handle < 0 || !read_bytes(handle, header, sizeof header)
             || header[0] != GOLDEN_F32_MAGIC || header[1] != GOLDEN_F32_VERSION || header[2] == 0u) {
         say("harness_f32: not a non-empty float32 golden file of version 1");
@@ -102,13 +88,10 @@ int32_t harness_main(void)
         for (uint32_t r = 0; r < n; ++r) {
             ppaftc_input_t in = {rows[r][0], rows[r][1], rows[r][2], rows[r][3]};
             ppaftc_output_t out;
-            const uint32_t instructions = icount_step(&ic, &state, &in, &out);
+            const uint32_t instructions = icount_step(&counter.icount, &state, &in, &out);
             const float err = out.v > rows[r][4] ? out.v - rows[r][4] : rows[r][4] - out.v;
-            if (ic.shift != 0u) {
-                min = instructions < min ? instructions : min;
-                max = instructions > max ? instructions : max;
-                total_low += instructions;
-                if (total_low >= 1000000000u) { total_low -= 1000000000u; total_high++; }
+            if (counter.icount.shift != 0u) {
+                count_step(&counter, instructions);
             }
             /* (a NaN command fails too: it compares false with everything) */
             if (!(err <= tolerance)) {
@@ -123,22 +106,8 @@ int32_t harness_main(void)
     }
     semihost_close(handle);
 
+    print_counter(&counter, done);
     line_t line = {{0}, 0};
-    if (ic.shift != 0u) {
-        put_str(&line, "instructions per step: total ");
-        if (total_high != 0u) {     /* (20,001 steps of a few hundred: never reached here) */
-            put_u32(&line, total_high);
-            put_str(&line, "e9+");
-        }
-        put_u32(&line, total_low);
-        put_str(&line, " over ");
-        put_u32(&line, done);
-        put_str(&line, " steps, min ");
-        put_u32(&line, min);
-        put_str(&line, ", max ");
-        put_u32(&line, max);
-        emit(&line);
-    }
     put_str(&line, "steps ");
     put_u32(&line, done);
     put_str(&line, ", outside tolerance ");

@@ -90,7 +90,9 @@ if [ $stale = yes ]; then
         cflags="-mcpu=$cpu -mthumb $fpu $opt -std=c99 -Wall -Wextra -Wdouble-promotion -Werror -fno-math-errno"
     fi
     objects=""
-    for src in startup.c console.c icount.c $app.c ppaftc_*.c; do  # ppaftc_*.c: the exported kernel
+    shared=counter.c                            # the two harnesses' command line and totals
+    [ $app != pil ] || shared=""
+    for src in startup.c console.c icount.c $shared $app.c ppaftc_*.c; do  # ppaftc_*.c: the exported kernel
         "${cross}gcc" $cflags -c -o "$out/${src%.c}.o" "$src"
         objects="$objects $out/${src%.c}.o"
     done
