@@ -189,7 +189,7 @@ def start_hub(port: int = 0, timeout_s: float = 15.0,
     a choice and the bind)."""
     if not hub_available():
         raise ParameterError("python-can-remote is not installed (pip install python-can-remote)")
-    argv = [sys.executable, "-m", "hil.hub", "--port", str(port), "--parent", str(os.getpid())]
+    argv = [sys.executable, "-P", "-m", "hil.hub", "--port", str(port), "--parent", str(os.getpid())]
     if rt_priority:
         argv += ["--rt-priority", str(rt_priority)]
     proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,

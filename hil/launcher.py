@@ -252,7 +252,9 @@ class SessionOutcome:
 
 
 def _child_argv(role: str, config: Path, output_flag: str, output: Path) -> list[str]:
-    return [sys.executable, "-m", "ppaftc_discrete.cli", "hil", "node", role,
+    # -P: a directory named like one of our packages (say --out hil) in the working
+    # directory must not shadow it
+    return [sys.executable, "-P", "-m", "ppaftc_discrete.cli", "hil", "node", role,
             "--config", str(config), output_flag, str(output)]
 
 

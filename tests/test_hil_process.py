@@ -315,3 +315,13 @@ def test_udp_multicast_in_a_private_namespace_is_bit_exact(tmp_path, key):
                        timeout=120)
     assert r.returncode == 0, r.stderr
     assert_reproduces_simulate(load_emulator_result(trace), 1, 2.0)
+
+
+def test_an_output_directory_named_like_a_package_does_not_shadow_it(tmp_path, one_run):
+    """`--out hil` from the working directory: the nodes are started without the working
+    directory on their path, so the directory hil/ cannot stand in for the package."""
+    res = subprocess.run([*CLI, "run", "--scenario", one_run, "--duration", "0.3", "--out", "hil",
+                          "--no-plot", "--no-progress"], capture_output=True, text=True,
+                         timeout=120, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "hil" / "hil-one.json").exists()
