@@ -13,7 +13,7 @@ is flashed.
 
 Float32 is not bit-exact across toolchains (libm's tanhf, coshf differ), so
 its golden vectors are the float64 law's steps, and a port passes when its
-command stays within :data:`TOLERANCE` of them (docs/porting.md).
+command stays within :func:`tolerance_v` of them (docs/porting.md).
 """
 from __future__ import annotations
 
@@ -48,22 +48,24 @@ CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wdouble-promotion", "-Wfloat-convers
 HOST_FLAGS = (*CFLAGS, "-fPIC", "-shared")
 
 
-# A float32 command matches the float64 reference when |v32 - v64| <= TOLERANCE * scale,
-# scale the voltage limit (or, for the paper's unlimited actuator, the run's peak |v64|).
-# Measured over every golden step of the seven cases at 1 kHz and of case 1 at 10 kHz,
-# ideal and physical drive (docs/porting.md, "The float32 kernel"): 99.9 % of the steps
-# within 1.5e-4 of the scale, the largest error 3.2e-3, on a step where float32 and
-# float64 take different sides of a switch of the law (an encoder count, the braking
-# curve); the ideal drive's steps within 2.2e-4.  y rounded to float32 (6e-8 rad at
-# 1 rad) moves the command as much as y rounded to the fixed kernel's Q7.24 does.
-TOLERANCE = 1e-2
+# A float32 command matches the float64 reference when |v32 - v64| <= tolerance_v, a share
+# of the command's scale: 1 % of the voltage limit of a drive, 0.1 % of the run's peak
+# |v64| for the paper's unlimited actuator (tens of kV at start-up).  Measured over every
+# golden step of the seven cases at 1 kHz and of case 1 at 10 kHz (docs/porting.md, "The
+# float32 kernel"): with a 24 V drive 99.9 % of the steps within 1.5e-4 of the limit and
+# the largest error 3.2e-3, on a step where float32 and float64 take different sides of
+# a switch of the law (an encoder count, the braking curve); unlimited, within 2.2e-4 of
+# the peak.  y rounded to float32 (6e-8 rad at 1 rad) moves the command as much as y
+# rounded to the fixed kernel's Q7.24 does: the law's own sensitivity sets these.
+SHARE_OF_LIMIT = 1e-2
+SHARE_OF_PEAK = 1e-3
 
 
-def command_scale(cfg: ControllerConfig, v64) -> float:
-    """What the tolerance is a share of: the voltage limit, else the largest |v64|."""
+def tolerance_v(cfg: ControllerConfig, v64) -> float:
+    """The tolerance (V) of a float32 port's command on golden steps whose commands are v64."""
     if cfg.output_limit is not None:
-        return float(cfg.output_limit)
-    return float(np.max(np.abs(v64), initial=0.0)) or 1.0
+        return SHARE_OF_LIMIT * float(cfg.output_limit)
+    return SHARE_OF_PEAK * (float(np.max(np.abs(v64), initial=0.0)) or 1.0)
 
 
 # --- the state struct: the float law's ControllerState, field by field ---------------
@@ -500,12 +502,12 @@ def write_golden_bin(path: Path, cfg: ControllerConfig, rows) -> float:
     first step, the tolerance in volts), then y, yd, dyd, ddyd, v of each row as float32.
     Returns the tolerance (V)."""
     v64 = np.array([r[5] for r in rows], dtype=float)
-    tolerance_v = TOLERANCE * command_scale(cfg, v64)
+    tolerance = tolerance_v(cfg, v64)
     header = np.array([GOLDEN_BIN_MAGIC, GOLDEN_BIN_VERSION, len(rows),
                        int(rows[0][0]) if rows else 0], dtype="<u4").tobytes()
     body = np.array([r[1:6] for r in rows], dtype="<f4").reshape(-1, 5)
-    path.write_bytes(header + np.array([tolerance_v], dtype="<f4").tobytes() + body.tobytes())
-    return tolerance_v
+    path.write_bytes(header + np.array([tolerance], dtype="<f4").tobytes() + body.tobytes())
+    return tolerance
 
 
 @dataclass(frozen=True)
@@ -513,12 +515,16 @@ class ReplayResult:
     steps: int
     outside: int                # steps whose command is outside the tolerance
     max_abs_error: float        # max |v32 - v64| (V)
-    max_share: float            # max |v32 - v64| / scale: <= tolerance passes
+    tolerance_v: float
     first_outside: int | None   # the first such step
 
+    @property
+    def max_share(self) -> float:
+        """The largest error as a share of the tolerance (<= 1 passes)."""
+        return self.max_abs_error / self.tolerance_v
 
-def replay(cfg: ControllerConfig, kernel: Float32Kernel, rows,
-           tolerance: float = TOLERANCE) -> ReplayResult:
+
+def replay(cfg: ControllerConfig, kernel: Float32Kernel, rows) -> ReplayResult:
     """Every row's inputs through the float32 step, from init; each command against the row's."""
     st = kernel.init()
     v32 = np.empty(len(rows))
@@ -527,8 +533,7 @@ def replay(cfg: ControllerConfig, kernel: Float32Kernel, rows,
         v32[i] = out.v
     v64 = np.array([row[5] for row in rows], dtype=float)
     err = np.abs(v32 - v64)
-    share = err / command_scale(cfg, v64)
-    outside = np.flatnonzero(share > tolerance)
-    return ReplayResult(len(rows), int(outside.size), float(err.max(initial=0.0)),
-                        float(share.max(initial=0.0)),
+    tolerance = tolerance_v(cfg, v64)
+    outside = np.flatnonzero(~(err <= tolerance))       # (a NaN command is outside too)
+    return ReplayResult(len(rows), int(outside.size), float(err.max(initial=0.0)), tolerance,
                         int(rows[outside[0]][0]) if outside.size else None)

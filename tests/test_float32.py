@@ -64,10 +64,9 @@ def test_golden_steps_replay_within_the_tolerance(case, drive):
     assert res.steps == 5001
     assert res.outside == 0, res
     # and it is not the tolerance that does the work: the replay is far closer than it
-    assert res.max_share < f32.TOLERANCE / 3
-    # a command off by the tolerance's size would be seen
-    shifted = [r[:5] + (r[5] + 3 * f32.TOLERANCE * f32.command_scale(cfg, [x[5] for x in rows]),)
-               + r[6:] for r in rows]
+    assert res.max_share < 1 / 3
+    # a command off by twice the tolerance would be seen at every step
+    shifted = [r[:5] + (r[5] + 2 * res.tolerance_v,) + r[6:] for r in rows]
     assert f32.replay(cfg, f32.kernel_for(cfg), shifted).outside == len(rows)
 
 
