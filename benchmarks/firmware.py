@@ -230,18 +230,28 @@ def cortex_m_figures(steps: int, trace_steps: int, drive: dict | None = None) ->
     return figures
 
 
-def float32_figures(steps: int, drive: dict | None = None) -> dict | None:
+def float32_figures(steps: int, trace_steps: int, drive: dict | None = None) -> dict | None:
     """The float32 kernel on the emulated Cortex-M4's FPU, case 1 at 1 kHz (None without
-    the tools): instructions per step, the error against the float64 law, .text."""
+    the tools): instructions per step, a cycle estimate from a trace of the first
+    trace_steps steps, the error against the float64 law, .text."""
     if qemu.missing_tools() is not None:
         return None
+    from firmware_model import float32
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = export_case(Path(tmp), 1, 1000.0, (steps - 1) / 1000.0, drive, "float32")[0]
         image = qemu.build(run_dir, "cortex-m4", image="harness_f32")
         r = qemu.run_float32(run_dir)
+        short = run_dir / "trace_prefix.bin"
+        float32.golden_bin_prefix(run_dir / float32.GOLDEN_BIN_NAME, short, trace_steps)
+        mix = qemu.instruction_mix(run_dir, "cortex-m4", short, arith="float32")
+        low, high = qemu.estimate_cycles(mix, "cortex-m4-fpu")
+        traced = mix.total / mix.steps
         return {"steps": r.steps, "outside": r.outside, "max_error_uv": r.max_error_uv,
                 "tolerance_uv": r.tolerance_uv, "instructions_per_step": r.instructions_per_step,
                 "instructions_min": r.instructions_min, "instructions_max": r.instructions_max,
+                "cycles_low": low / traced * r.instructions_per_step,
+                "cycles_high": high / traced * r.instructions_per_step,
+                "divisions": (mix.counts.get("vdiv", 0) + mix.counts.get("vsqrt", 0)) / mix.steps,
                 "text": image.kernel_text, "helpers": list(image.forbidden_helpers)}
 
 
@@ -251,7 +261,9 @@ def print_float32(f: dict | None) -> None:
         return
     print(f"cortex-m4 float32 kernel (FPU, -O2): {f['instructions_per_step']:.1f} instructions "
           f"per step (min {f['instructions_min']}, max {f['instructions_max']}; over "
-          f"{f['steps']} steps); .text {f['text']} bytes; command within "
+          f"{f['steps']} steps); estimated {f['cycles_low']:.0f}-{f['cycles_high']:.0f} cycles "
+          f"per step ({f['divisions']:.1f} VDIV/VSQRT of 14 cycles); .text {f['text']} bytes; "
+          f"command within "
           f"{f['max_error_uv']} uV of the float64 law (tolerance {f['tolerance_uv']} uV, "
           f"{f['outside']} steps outside); float/64-bit division helpers: "
           f"{', '.join(f['helpers']) or 'none'}")
@@ -364,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
               f"ratio {fixed_us / float_us:.2f}")
         if args.cortex_m:
             print_cortex_m(cortex_m_figures(args.steps, min(args.trace_steps, args.steps), drive))
-            print_float32(float32_figures(args.steps, drive))
+            print_float32(float32_figures(args.steps, min(args.trace_steps, args.steps), drive))
     return 0
 
 

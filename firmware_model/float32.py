@@ -510,6 +510,15 @@ def write_golden_bin(path: Path, cfg: ControllerConfig, rows) -> float:
     return tolerance
 
 
+def golden_bin_prefix(src: Path, dst: Path, n: int) -> None:
+    """The first n rows of a golden_vectors_f32.bin (same tolerance), e.g. for a trace."""
+    data = src.read_bytes()
+    header = np.frombuffer(data[:16], dtype="<u4").copy()
+    n = min(n, int(header[2]))
+    header[2] = n
+    dst.write_bytes(header.tobytes() + data[16:20] + data[20:20 + n * 20])
+
+
 @dataclass(frozen=True)
 class ReplayResult:
     steps: int
