@@ -50,7 +50,7 @@ HOST_FLAGS = (*CFLAGS, "-fPIC", "-shared")
 
 # A float32 command matches the float64 reference when |v32 - v64| <= tolerance_v, a share
 # of the command's scale: 1 % of the voltage limit of a drive, 0.1 % of the run's peak
-# |v64| for the paper's unlimited actuator (tens of kV at start-up).  Measured over every
+# |v64| for the paper's unlimited actuator (tens of kV at start-up); plus one PWM step.  Measured over every
 # golden step of the seven cases at 1 kHz and of case 1 at 10 kHz (docs/porting.md, "The
 # float32 kernel"): with a 24 V drive 99.9 % of the steps within 1.5e-4 of the limit and
 # the largest error 3.2e-3, on a step where float32 and float64 take different sides of
@@ -64,7 +64,8 @@ SHARE_OF_PEAK = 1e-3
 def tolerance_v(cfg: ControllerConfig, v64) -> float:
     """The tolerance (V) of a float32 port's command on golden steps whose commands are v64."""
     if cfg.output_limit is not None:
-        return SHARE_OF_LIMIT * float(cfg.output_limit)
+        # plus one PWM step: a command on a rounding boundary may round either way
+        return SHARE_OF_LIMIT * float(cfg.output_limit) + cfg.pwm_lsb
     return SHARE_OF_PEAK * (float(np.max(np.abs(v64), initial=0.0)) or 1.0)
 
 

@@ -107,3 +107,35 @@ def test_misra_findings_are_the_documented_deviations(tmp_path, cfg):
     assert deviations, "no deviation table found in docs/porting.md"
     found = set(misra_rules(tmp_path, SOURCES))
     assert found <= deviations, f"undocumented MISRA rules: {sorted(found - deviations)}"
+
+
+@pytest.mark.skipif(CLANG is None or GCC is None, reason="clang or gcc not installed")
+@configs
+def test_float32_kernel_compiles_under_the_strict_compilers(tmp_path, cfg):
+    """The generated float32 kernel of the same configurations: clang -Weverything for the
+    host and for the M4's FPU, gcc -pedantic -Wconversion -Wdouble-promotion; no warning."""
+    from firmware_model.float32 import write_float32_files
+    write_float32_files(tmp_path, cfg)
+    src, obj = str(tmp_path / "ppaftc_kernel.c"), str(tmp_path / "k.o")
+    targets = [[]]
+    newlib = newlib_include()
+    if newlib is not None:      # (math.h for the M4 comes from newlib)
+        targets.append(["--target=arm-none-eabi", "-mcpu=cortex-m4", "-mthumb",
+                        "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-isystem", newlib])
+    for target in targets:
+        assert compile_warnings([CLANG, *target, "-std=c99", "-Weverything", "-Werror", "-O2",
+                                 "-c", "-o", obj, src]) == ""
+    assert compile_warnings([GCC, "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wconversion",
+                             "-Wdouble-promotion", "-Wshadow", "-Werror", "-O2", "-c", "-o", obj,
+                             src]) == ""
+
+
+def newlib_include() -> str | None:
+    """newlib's include directory, as arm-none-eabi-gcc searches it (None without it)."""
+    if shutil.which("arm-none-eabi-gcc") is None:
+        return None
+    listing = subprocess.run(["arm-none-eabi-gcc", "-xc", "-E", "-v", "-"], input="",
+                             capture_output=True, text=True).stderr
+    found = [line.strip() for line in listing.splitlines()
+             if line.strip().endswith("arm-none-eabi/include") and Path(line.strip(), "math.h").exists()]
+    return found[0] if found else None

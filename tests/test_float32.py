@@ -3,6 +3,7 @@ with no double in it, follows the float64 law within its stated tolerance on gol
 (over the drive envelope too), keeps the funnel in the closed loop, and runs on the
 emulated Cortex-M4's FPU; its rational tanh is within its stated error."""
 import ctypes
+import dataclasses
 import json
 import subprocess
 from pathlib import Path
@@ -17,6 +18,7 @@ from firmware_model.ckernel import host_compiler
 from ppaftc_discrete.cli import main
 from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.errors import ParameterError
+from ppaftc_discrete.funnel import FunnelConfig
 from ppaftc_discrete.scenario import load_case
 
 DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
@@ -91,6 +93,25 @@ def test_the_generator_follows_the_law_over_the_drive_envelope(limit, cpr, delay
     extra = {} if integral else {"error_integral_gain": 0.0}
     cfg, rows, res = replay_case(case, 1, 1.0, drive, fs, **extra)
     assert res.outside == 0, (cfg, res)
+
+
+@needs_cc
+def test_every_switch_of_the_law_is_generated_faithfully():
+    """PWM rounding (rintf), a delay of two, the polynomial funnel, encoder interpolation,
+    both deadbands, no anti-windup, the integral action and the braking curve at once."""
+    base = load_case(3).runs[1].with_drive({"voltage_limit": 12.0, "encoder_cpr": 1024,
+                                            "delay_samples": 2, "pwm_bits": 8})
+    spec = dataclasses.replace(base, funnel=FunnelConfig(form="polynomial", p=3,
+                                                         settling_time_s=2.0))
+    cfg = spec.drive_controller(2000.0, encoder_interpolation=True, error_deadband=1e-4,
+                                innovation_deadband=1e-4, anti_windup=False,
+                                braking_fraction=0.3, braking_release=0.05)
+    assert cfg.pwm_lsb > 0 and cfg.error_integral_gain > 0
+    rows = f32.golden_rows(cfg, spec, 3.0)
+    res = f32.replay(cfg, f32.kernel_for(cfg), rows)
+    assert res.steps == 6001 and res.outside == 0, res
+    assert res.tolerance_v == pytest.approx(0.12 + cfg.pwm_lsb)
+    assert "rintf(" in f32.kernel_texts(cfg)[f32.KERNEL_SOURCE_NAME]
 
 
 @needs_cc
