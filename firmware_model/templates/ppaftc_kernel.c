@@ -61,13 +61,26 @@ static void count_event(int32_t *sat)
     }
 }
 
+/* x outside int32, saturated and counted.  Kept out of line (no instruction on the
+ * path where x fits): the step has about ninety saturation tests, and inlined at each,
+ * this rare path took 1.2 of the 6.6 KiB of Cortex-M4 code. */
+#if defined(__GNUC__) || defined(__clang__)
+__attribute__((noinline))
+#endif
+static int32_t saturate(int64_t x, int32_t *sat)
+{
+    count_event(sat);
+    return x < 0 ? INT32_MIN : INT32_MAX;
+}
+
 /* Saturate to int32 and count the event.  x + 2^31 in [0, 2^32) tells that x fits
- * (unsigned arithmetic, which wraps: one 64-bit add and a test of its high word). */
+ * (unsigned arithmetic, which wraps): the high word of the sum is 0.  Written as that
+ * test, not as "> 2^32 - 1", which GCC for ARM turns into a 64-bit compare with a
+ * constant (two more instructions). */
 static int32_t sat32(int64_t x, int32_t *sat)
 {
-    if ((uint64_t)x + 0x80000000u > 0xFFFFFFFFu) {
-        count_event(sat);
-        return x < 0 ? INT32_MIN : INT32_MAX;
+    if ((((uint64_t)x + 0x80000000u) >> 32) != 0u) {
+        return saturate(x, sat);
     }
     return (int32_t)x;
 }
