@@ -5,7 +5,7 @@ import math
 from fractions import Fraction
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model.ckernel import host_compiler, kernel_for
@@ -184,3 +184,43 @@ def test_hypot_ratio(x, c):
     got = hypot_ratio_q30(x, c) / 2 ** 30
     exact = 0.0 if x == 0 and c == 0 else x / math.hypot(x, c)
     assert abs(got - exact) < 1e-8 + 2 ** -29
+
+
+# isqrt64 is compiled only with the braking curve: a kernel of a drive with it
+_isqrt64 = kernel_for(ControllerConfig(output_limit=24.0, braking_fraction=1.0)).primitive(
+    "isqrt64", ctypes.c_uint32, ctypes.c_uint64)
+ISQRT_MAX = 1 << 62
+
+
+def isqrt_edges() -> list[int]:
+    """0, 1, 2^62; k^2 - 1, k^2, k^2 + 1 for k = 2^j - 1, 2^j, 2^j + 1 (j <= 31), where the
+    root changes; 2^j - 1, 2^j, 2^j + 1 (j <= 62), where the bit length and so the
+    scaling of the estimate change."""
+    ks = {k for j in range(32) for k in (2 ** j - 1, 2 ** j, 2 ** j + 1)}
+    xs = {0, 1, ISQRT_MAX}
+    xs |= {k * k + d for k in ks for d in (-1, 0, 1)}
+    xs |= {2 ** j + d for j in range(63) for d in (-1, 0, 1)}
+    return sorted(x for x in xs if 0 <= x <= ISQRT_MAX)
+
+
+def test_isqrt64_is_exact_at_the_edges():
+    wrong = [(x, _isqrt64(x), math.isqrt(x)) for x in isqrt_edges() if _isqrt64(x) != math.isqrt(x)]
+    assert not wrong, wrong[:10]
+
+
+def test_isqrt64_is_exact_below_2_to_the_18():
+    wrong = [x for x in range(1 << 18) if _isqrt64(x) != math.isqrt(x)]
+    assert not wrong, wrong[:10]
+
+
+@settings(max_examples=5000)
+@given(st.integers(min_value=0, max_value=ISQRT_MAX))
+def test_isqrt64_is_exact(x):
+    assert _isqrt64(x) == math.isqrt(x)
+
+
+@settings(max_examples=5000)
+@given(st.integers(min_value=1, max_value=1 << 31), st.integers(min_value=-2, max_value=2))
+def test_isqrt64_is_exact_next_to_a_square(k, d):
+    x = min(max(k * k + d, 0), ISQRT_MAX)
+    assert _isqrt64(x) == math.isqrt(x)

@@ -27,3 +27,6 @@ int32_t ppaftc_test_qdiv(int64_t num, int64_t den, int shift, int32_t *sat) { re
 int64_t ppaftc_test_rsqrt_q30(int64_t u) { return rsqrt_q30((uint32_t)u); }          /* u in [2^30, 2^32) */
 int32_t ppaftc_test_tanh_q30(int32_t x) { return tanh_q30(x); }
 int32_t ppaftc_test_hypot_ratio_q30(int32_t x, int32_t c) { return hypot_ratio_q30(x, c); }  /* c >= 0 */
+#if PPAFTC_DRIVE_BRAKING
+uint32_t ppaftc_test_isqrt64(uint64_t x) { return isqrt64(x); }                    /* x <= 2^62 */
+#endif

@@ -367,23 +367,34 @@ static int32_t width_q(int32_t D1, int32_t mu, int32_t *sat)
 }
 
 #if PPAFTC_DRIVE_BRAKING
-/* floor(sqrt(x)) for x <= 2^62, digit by digit (only on the braking curve's samples). */
+/* floor(sqrt(x)) for x <= 2^62 (only on the braking curve's samples).  x 4^k lies in
+ * [2^62, 2^64) and its high word u in [2^30, 2^32), the domain of rsqrt_q30 (2^45 /
+ * sqrt(u), relative error < 3e-9): sqrt(x) ~ u rsqrt_q30(u) / 2^(29 + k), within
+ * 3e-9 2^31 + 2 < 9 of the root (the low word of x 4^k moves the root by less than 1),
+ * then stepped onto it with exact 32x32 -> 64 squares.  The steps make the result
+ * exact whatever the estimate; the bound only limits how many there are. */
 static uint32_t isqrt64(uint64_t x)
 {
-    uint64_t rem = x, root = 0u, bit = (uint64_t)1 << 62;
-    while (bit > rem) {
-        bit >>= 2;
+    const uint64_t max_root = (uint64_t)1 << 31;             /* x <= 2^62 */
+    uint64_t est;
+    uint32_t u, r, next;
+    int k;
+    if (x == 0u) {
+        return 0u;
     }
-    while (bit != 0u) {
-        if (rem >= root + bit) {
-            rem -= root + bit;
-            root = (root >> 1) + bit;
-        } else {
-            root >>= 1;
-        }
-        bit >>= 2;
+    k = (64 - bitlen64(x)) / 2;                              /* 0 <= k <= 31 */
+    u = (uint32_t)((x << (2 * k)) >> 32);
+    est = ((uint64_t)u * rsqrt_q30(u)) >> (29 + k);          /* u < 2^32, rsqrt <= 2^30 */
+    r = (uint32_t)(est < max_root ? est : max_root);
+    while ((uint64_t)r * r > x) {
+        r--;
     }
-    return (uint32_t)root;
+    next = r + 1u;                                           /* r <= 2^31: no wrap */
+    while ((uint64_t)next * next <= x) {
+        r = next;
+        next = r + 1u;
+    }
+    return r;
 }
 
 /* The braking curve (docs/drive.md 3.7): |alpha1 - y_d'| <= v_b = root (1 + release / omega),
