@@ -53,6 +53,14 @@ static int64_t rshift_round_n(int64_t x, int n)
     return x * ((int64_t)1 << (-n));
 }
 
+/* Keeps a function out of line where GCC or clang would inline it, whole or in part, at
+ * every call (a language extension, as __builtin_clzll; it changes no result). */
+#if defined(__GNUC__) || defined(__clang__)
+#define PPAFTC_NOINLINE __attribute__((noinline))
+#else
+#define PPAFTC_NOINLINE
+#endif
+
 /* Count one saturation event (sat == 0: a documented, uncounted clamp). */
 static void count_event(int32_t *sat)
 {
@@ -64,10 +72,7 @@ static void count_event(int32_t *sat)
 /* x outside int32, saturated and counted.  Kept out of line (no instruction on the
  * path where x fits): the step has about ninety saturation tests, and inlined at each,
  * this rare path took 1.2 of the 6.6 KiB of Cortex-M4 code. */
-#if defined(__GNUC__) || defined(__clang__)
-__attribute__((noinline))
-#endif
-static int32_t saturate(int64_t x, int32_t *sat)
+PPAFTC_NOINLINE static int32_t saturate(int64_t x, int32_t *sat)
 {
     count_event(sat);
     return x < 0 ? INT32_MIN : INT32_MAX;
@@ -191,8 +196,8 @@ static uint32_t rsqrt_q30(uint32_t u)
 
 /* num / den * 2^shift, magnitude rounded half up, saturated symmetrically to
  * +-INT32_MAX (a division by zero too), so that the result can always be negated.
- * |num|, |den| < 2^63. */
-static int32_t qdiv(int64_t num, int64_t den, int shift, int32_t *sat)
+ * |num|, |den| < 2^63.  Out of line: GCC inlined its zero tests at every call. */
+PPAFTC_NOINLINE static int32_t qdiv(int64_t num, int64_t den, int shift, int32_t *sat)
 {
     int negative, nb, db, sh;
     uint32_t nm, dm;
