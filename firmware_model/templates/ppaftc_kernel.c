@@ -54,8 +54,11 @@ static int64_t rshift_round_n(int64_t x, int n)
 }
 
 /* Keeps a function out of line where GCC or clang would inline it, whole or in part, at
- * every call (a language extension, as __builtin_clzll; it changes no result). */
-#if defined(__GNUC__) || defined(__clang__)
+ * every call: on 32-bit ARM, where code size counts and the call is off the path that
+ * runs.  Not on a 64-bit host, where inlined is faster (x86-64: about 90 instructions
+ * per step) and size does not matter.  A language extension, as __builtin_clzll; it
+ * changes no result. */
+#if (defined(__GNUC__) || defined(__clang__)) && defined(__arm__)
 #define PPAFTC_NOINLINE __attribute__((noinline))
 #else
 #define PPAFTC_NOINLINE
