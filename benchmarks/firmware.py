@@ -105,10 +105,9 @@ def arm_sizes(work: Path) -> dict | None:
         res = subprocess.run([cc, *ARM_FLAGS, "-c", "-o", str(obj), str(work / f"{name}.c")],
                              capture_output=True, text=True, check=True)
         warnings.append(res.stderr.strip())
-        sections = subprocess.run([size, "-A", str(obj)], capture_output=True, text=True,
-                                  check=True).stdout
-        for section, n in re.findall(r"^(\.text|\.rodata)\s+(\d+)", sections, re.M):
-            found[section] += int(n)
+        sections = qemu.section_sizes(obj)        # .text.unlikely etc. counted as .text
+        for section in found:
+            found[section] += sections.get(section, 0)
     return {"text": found[".text"], "rodata": found[".rodata"],
             "warnings": "\n".join(w for w in warnings if w)}
 
