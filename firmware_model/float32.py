@@ -88,10 +88,11 @@ def state_fields(cfg: ControllerConfig) -> tuple[CField, ...]:
         if f.name == "v_line":
             out += [CField(f"v_line{i}", "float", "command in flight" + (", oldest" if i == 0 else ""))
                     for i in range(cfg.delay_samples)]
-        elif f.name in ("k", "saturated"):
-            out.append(CField(f.name, "int32_t", _DOCS[f.name]))
         else:
-            out.append(CField(f.name, "float", _DOCS[f.name]))
+            # the fixed kernel's layout documents the fields both kernels have; a field of
+            # the float law alone is named after ControllerState
+            doc = _DOCS.get(f.name, f"ControllerState.{f.name} of the float law")
+            out.append(CField(f.name, "int32_t" if f.name in ("k", "saturated") else "float", doc))
     return (*out, CField("config_id", "int32_t", _DOCS["config_id"]))
 
 
