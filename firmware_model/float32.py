@@ -257,7 +257,7 @@ def _as_int(text: str) -> str:
 
 # tanh as a rational function of x (the odd degree-13 / even degree-6 fit that Eigen's
 # fast float tanh uses): max error 3.3e-7 over the float32 line, against 6e-8 for one
-# ulp at 1, in about 20 instructions, where newlib's tanhf takes about 100.
+# ulp at 1, in about 20 instructions a call, where newlib's tanhf took about 50 (with expm1f).
 TANH_CLAMP = 7.90531110763549805      # tanh(x) rounds to +-1 in float32 beyond it
 TANH_NUMERATOR = (4.89352455891786e-03, 6.37261928875436e-04, 1.48572235717979e-05,
                   5.12229709037114e-08, -8.60467152213735e-11, 2.00018790482477e-13,
