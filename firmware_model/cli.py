@@ -74,14 +74,31 @@ def write_run_files(run_dir: Path, cfg: ControllerConfig, target: str | None,
 
 def checked_config(cfg: ControllerConfig, arith: str) -> ControllerConfig:
     if arith == "float32":
-        from .float32 import trace_step
-        trace_step(cfg)         # refuses what it cannot generate, in one line
-        return cfg
+        from .float32 import check_config
+        return check_config(cfg)
     return checked_coefficients(cfg)
 
 
+def write_golden_files(run_dir: Path, cfg: ControllerConfig, spec, duration: float, arith: str,
+                       progress) -> tuple[int, str]:
+    """The golden vectors of one run into run_dir (printing the files); (rows, what
+    run.txt adds for them)."""
+    from . import export
+    if arith == "fixed":
+        rows = export.golden_rows(cfg, spec, duration, progress=progress)
+        export.write_golden(run_dir / export.GOLDEN_NAME, rows)
+        print(run_dir / export.GOLDEN_NAME)
+        return len(rows), ""
+    from . import float32
+    rows = float32.golden_rows(cfg, spec, duration, progress=progress)
+    float32.write_golden(run_dir / float32.GOLDEN_NAME, rows)
+    tolerance_v = float32.write_golden_bin(run_dir / float32.GOLDEN_BIN_NAME, cfg, rows)
+    print(run_dir / float32.GOLDEN_BIN_NAME)
+    print(run_dir / float32.GOLDEN_NAME)
+    return len(rows), f"tolerance_v {tolerance_v:.6g}\n"
+
+
 def cmd_export(args: argparse.Namespace) -> int:
-    from .export import GOLDEN_NAME, golden_rows, write_golden
     if args.arith == "float32" and args.target not in (None, "cortex-m4"):
         raise UsageError(f"--arith float32 runs on an FPU: --target cortex-m4, not {args.target}")
     overrides = drive_overrides(args)
@@ -105,26 +122,13 @@ def cmd_export(args: argparse.Namespace) -> int:
             print(path)
         update, close = progress_bar(show, f"golden vectors {scenario.name} run {i}/{n}")
         try:
-            if args.arith == "float32":
-                from . import float32
-                rows = float32.golden_rows(cfg, spec, duration, progress=update)
-            else:
-                rows = golden_rows(cfg, spec, duration, progress=update)
+            steps, extra = write_golden_files(run_dir, cfg, spec, duration, args.arith, update)
         finally:
             close()
-        if args.arith == "float32":
-            float32.write_golden(run_dir / GOLDEN_NAME, rows)
-            tolerance_v = float32.write_golden_bin(run_dir / float32.GOLDEN_BIN_NAME, cfg, rows)
-            print(run_dir / float32.GOLDEN_BIN_NAME)
-            tolerance = f"tolerance_v {tolerance_v:.6g}\n"
-        else:
-            write_golden(run_dir / GOLDEN_NAME, rows)
-            tolerance = ""
         (run_dir / "run.txt").write_text(
             f"scenario {scenario.name}, run {i}: {spec.label}\nfs_hz {args.fs:g}\n"
-            f"steps {len(rows)}\nduration_s {duration:g}\narith {args.arith}\n{tolerance}",
+            f"steps {steps}\nduration_s {duration:g}\narith {args.arith}\n{extra}",
             encoding="utf-8")
-        print(run_dir / GOLDEN_NAME)
     return EXIT_OK
 
 

@@ -181,6 +181,13 @@ def hub_available() -> bool:
     return True
 
 
+def python_module(module: str, *args: str) -> list[str]:
+    """argv of a child process that runs ``python -m module args``.  -P: a directory
+    named like one of our packages (say --out hil) in the working directory must not
+    shadow it."""
+    return [sys.executable, "-P", "-m", module, *args]
+
+
 def start_hub(port: int = 0, timeout_s: float = 15.0,
               rt_priority: int | None = None) -> tuple[subprocess.Popen, int]:
     """A python-can-remote hub (a virtual bus shared by its clients) as a child
@@ -189,7 +196,7 @@ def start_hub(port: int = 0, timeout_s: float = 15.0,
     a choice and the bind)."""
     if not hub_available():
         raise ParameterError("python-can-remote is not installed (pip install python-can-remote)")
-    argv = [sys.executable, "-P", "-m", "hil.hub", "--port", str(port), "--parent", str(os.getpid())]
+    argv = python_module("hil.hub", "--port", str(port), "--parent", str(os.getpid()))
     if rt_priority:
         argv += ["--rt-priority", str(rt_priority)]
     proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,

@@ -42,8 +42,8 @@ from ppaftc_discrete.runner import RunResult, effective_funnel_line, scenario_re
 from ppaftc_discrete.loop import check_run_size, default_substeps, sample_count
 
 from . import protocol as P
-from .bus import (BusSpec, close_bus, hub_channel, open_bus, resolve_bus, socket_drops,
-                  spawn_child, start_hub, stop_process)
+from .bus import (BusSpec, close_bus, hub_channel, open_bus, python_module, resolve_bus,
+                  socket_drops, spawn_child, start_hub, stop_process)
 from .cli import EXIT_RUNTIME
 from .faults import faults_from_args
 from .nodes import emulator_trace, empty_telemetry, load_emulator_result, node_link
@@ -252,10 +252,8 @@ class SessionOutcome:
 
 
 def _child_argv(role: str, config: Path, output_flag: str, output: Path) -> list[str]:
-    # -P: a directory named like one of our packages (say --out hil) in the working
-    # directory must not shadow it
-    return [sys.executable, "-P", "-m", "ppaftc_discrete.cli", "hil", "node", role,
-            "--config", str(config), output_flag, str(output)]
+    return python_module("ppaftc_discrete.cli", "hil", "node", role, "--config", str(config),
+                         output_flag, str(output))
 
 
 class _Session:
