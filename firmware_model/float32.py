@@ -56,7 +56,8 @@ HOST_FLAGS = (*CFLAGS, "-fPIC", "-shared")
 # the largest error 3.2e-3, on a step where float32 and float64 take different sides of
 # a switch of the law (an encoder count, the braking curve); unlimited, within 2.2e-4 of
 # the peak.  y rounded to float32 (6e-8 rad at 1 rad) moves the command as much as y
-# rounded to the fixed kernel's Q7.24 does: the law's own sensitivity sets these.
+# rounded to the fixed kernel's Q7.24 does: the law's own sensitivity sets these, and
+# a fine encoder (a larger gain bound) exceeds the 1 % (docs/porting.md).
 SHARE_OF_LIMIT = 1e-2
 SHARE_OF_PEAK = 1e-3
 
@@ -122,11 +123,17 @@ def _traced_state(g: Graph, cfg: ControllerConfig, k) -> ControllerState:
     return ControllerState(**values)
 
 
-def trace_step(cfg: ControllerConfig) -> tuple[Graph, Block, Block]:
-    """(graph, first sample's block, every later sample's block) of ``cfg``'s step."""
+def check_config(cfg: ControllerConfig) -> ControllerConfig:
+    """``cfg``, refused in one line when no float32 kernel can be generated for it."""
     if cfg.law != "discrete":
         raise ParameterError("the float32 kernel is generated from the discrete law; "
                              f"controller.law is {cfg.law!r}")
+    return cfg
+
+
+def trace_step(cfg: ControllerConfig) -> tuple[Graph, Block, Block]:
+    """(graph, first sample's block, every later sample's block) of ``cfg``'s step."""
+    check_config(cfg)
     g = Graph()
     ops = g.ops()
     y = g.input("in->y")
@@ -163,7 +170,7 @@ def c_float(x: float) -> str:
     if abs(v) == FLT_MIN:
         return "FLT_MIN" if v > 0 else "-FLT_MIN"
     text = f"{v:.9g}"
-    if not any(ch in text for ch in ".en"):
+    if not any(ch in text for ch in ".e"):
         text += ".0"
     return text + "f"
 
@@ -237,15 +244,12 @@ def _block_lines(block: Block, indent: str) -> list[str]:
         lines.append(f"{indent}const {_CTYPE[node.kind]} {name} = {_expression(node, ref)};")
         local[node.index] = name
     # every value is formed before the state is written (a new field may read an old one)
-    held = []
-    for target, node in block.assigns:
-        if node.op == "input" and node.args[0].startswith("s->"):
+    for _, node in block.assigns:
+        if node.op == "input" and node.args[0].startswith("s->") and node.index not in local:
             name = f"old_{node.args[0][3:]}"
-            if node.index not in local:
-                lines.append(f"{indent}const {_CTYPE[node.kind]} {name} = {node.args[0]};")
-                local[node.index] = name
-        held.append((target, node))
-    for target, node in held:
+            lines.append(f"{indent}const {_CTYPE[node.kind]} {name} = {node.args[0]};")
+            local[node.index] = name
+    for target, node in block.assigns:
         kind = INT if target == "s->saturated" else FLOAT
         lines.append(f"{indent}{target} = {ref(node, kind) if kind == FLOAT else _as_int(ref(node, BOOL))};")
     return lines
