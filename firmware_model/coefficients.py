@@ -186,6 +186,20 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     add("secant_gain", kappa, "K = min(kappa_inner / (h b_nom), inner_gain_max), the largest "
         "secant gain |v/z2|")
     add("inv_secant_gain", 1.0 / kappa, "1/K")
+    if cfg.flicker_headroom is not None:
+        # the headroom scales inner_gain_max only, so the two bounds stay apart
+        add("inv_kappa_gain", h * cfg.input_gain_nominal / cfg.kappa_inner,
+            "h b_nom / kappa_inner, the dead-beat bound of the secant gain")
+        add("inv_gain_max", 1.0 / cfg.inner_gain_max, "1 / inner_gain_max")
+        add("headroom_gain", cfg.flicker_headroom / cfg.output_limit,
+            "flicker headroom k_h / output_limit, 1/V")
+        coefs.append(Coef("headroom_floor", to_q(cfg.flicker_headroom_floor, 30), 30,
+                          cfg.flicker_headroom_floor, "smallest share of inner_gain_max, Q30"))
+        add("headroom_alpha", min(1.0, h / cfg.flicker_headroom_tau),
+            "low-pass of the applied command: min(1, h / flicker_headroom_tau)")
+    if cfg.command_slew_max is not None:
+        add_fixed("slew_step", cfg.command_slew_max * h, "beta",
+                  "slew limit: command_slew_max h, the largest change of v per sample, V")
     add_fixed("eta", cfg.eta, "x2", "smoothing width eta of (52)")
     add_fixed("m", cfg.m, "mu", "smallest tanh width m")
     add_fixed("rate_cap", cfg.startup_rate_max, "mu", "cap of mu'/mu at start-up (startup_rate_max), 1/s")
@@ -275,6 +289,9 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
              ("error_integral", cfg.error_integral_gain > 0.0, "integral action of step 1"),
              ("drive_braking", cfg.braking_fraction is not None,
               "braking curve of step 1 while the funnel is widened"),
+             ("drive_headroom", cfg.flicker_headroom is not None,
+              "inner gain bound scaled by the headroom of the smoothed command"),
+             ("drive_slew", cfg.command_slew_max is not None, "slew-rate limit of the command"),
              ("delay_samples", cfg.delay_samples, "samples between a command and the motor"))
     return FixedCoefficients(coefs=tuple(coefs), tanh=tanh_table(), funnel_form=fc.form,
                              funnel_p=int(fc.p),

@@ -46,6 +46,8 @@ STATE_FIELDS: tuple[Field, ...] = (
     Field("v_line2", "beta", "command in flight"),
     Field("v_line3", "beta", "command in flight, newest with a delay of 4"),
     Field("velocity_correction", "y", "integral action: correction c of y_d' (rad/s)"),
+    Field("v_smooth", "beta", "flicker headroom: low-pass of the applied command"),
+    Field("v_prev", "beta", "slew limit: the previous applied command"),
     # set by ppaftc_init from the generated header: the golden vectors carry it in every
     # row, so a replay of vectors made for other constants fails at its first row
     Field("config_id", None, "configuration ID of the constants (PPAFTC_CONFIG_ID)"),

@@ -156,6 +156,17 @@ class ControllerConfig:
     # None: off (the paper's law).
     braking_fraction: float | None = None
     braking_release: float = 0.005
+    # flicker headroom (docs/drive.md section 3.8): the inner gain bound becomes
+    # inner_gain_max * clip(flicker_headroom * (V - |v_smooth|) / V, flicker_headroom_floor, 1),
+    # v_smooth a first-order low-pass (time constant flicker_headroom_tau, s) of the
+    # applied command: near the rail, a one-count flicker must fit in what is left.
+    # None: off.  Needs output_limit and inner_gain_max.
+    flicker_headroom: float | None = None
+    flicker_headroom_floor: float = 0.25
+    flicker_headroom_tau: float = 0.02
+    # slew-rate limit of the command, V/s: |v_k - v_{k-1}| <= command_slew_max / fs around
+    # the previous applied command, before the bridge (None: off)
+    command_slew_max: float | None = None
     # derived: element (2,1) of the observer's Lyapunov matrix P, the only one (24)
     # uses, with its sign flipped when theta_law == "corrected"
     p21: float = field(init=False, repr=False, compare=False)
@@ -248,6 +259,25 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
         if cfg.output_limit is None or cfg.law != "discrete":
             raise ParameterError("controller.braking_fraction needs controller.output_limit "
                                  "and the discrete law")
+    if cfg.flicker_headroom is not None:
+        if not (cfg.flicker_headroom > 0 and math.isfinite(cfg.flicker_headroom)):
+            raise ParameterError(f"controller.flicker_headroom must be positive or None, "
+                                 f"got {cfg.flicker_headroom}")
+        if not 0.0 < cfg.flicker_headroom_floor <= 1.0:
+            raise ParameterError(f"controller.flicker_headroom_floor must lie in (0, 1], "
+                                 f"got {cfg.flicker_headroom_floor}")
+        if not (cfg.flicker_headroom_tau > 0 and math.isfinite(cfg.flicker_headroom_tau)):
+            raise ParameterError(f"controller.flicker_headroom_tau must be positive, "
+                                 f"got {cfg.flicker_headroom_tau}")
+        if cfg.output_limit is None or cfg.inner_gain_max is None or cfg.law != "discrete":
+            raise ParameterError("controller.flicker_headroom needs controller.output_limit, "
+                                 "controller.inner_gain_max and the discrete law")
+    if cfg.command_slew_max is not None:
+        if not (cfg.command_slew_max > 0 and math.isfinite(cfg.command_slew_max)):
+            raise ParameterError(f"controller.command_slew_max must be positive or None, "
+                                 f"got {cfg.command_slew_max}")
+        if cfg.law != "discrete":
+            raise ParameterError("controller.command_slew_max needs the discrete law")
     if cfg.error_integral_gain > 0 and cfg.law != "discrete":
         raise ParameterError("controller.error_integral_gain needs the discrete law")
     # (a cap near 0 would make the widening's 1 / (z_cap mu) overflow)
@@ -304,6 +334,9 @@ class ControllerState:
     v_line: tuple = ()
     # integral action: the correction c of the reference velocity (rad/s)
     velocity_correction: Any = 0.0
+    # flicker headroom: low-pass of the applied command; slew limit: the last applied command
+    v_smooth: Any = 0.0
+    v_prev: Any = 0.0
 
 
 def controller_init(cfg: ControllerConfig, n: int | None = None) -> ControllerState:
@@ -317,7 +350,7 @@ def controller_init(cfg: ControllerConfig, n: int | None = None) -> ControllerSt
         prev_D1_hat=init(cfg.D1_hat0), prev_yd=0.0, prev_dyd=0.0,
         saturated=False if n is None else np.zeros(n, dtype=bool),
         omega=init(0.0), v_line=(init(0.0),) * cfg.delay_samples,
-        velocity_correction=init(0.0))
+        velocity_correction=init(0.0), v_smooth=init(0.0), v_prev=init(0.0))
 
 
 def _deadband(x, width: float, ops: Ops):
@@ -465,10 +498,22 @@ def _outer_width(cfg: ControllerConfig, h: float, D1, mu, ops: Ops):
     return width
 
 
+def _inner_gain_bound(cfg: ControllerConfig, v_smooth, ops: Ops):
+    """inner_gain_max, lowered as the smoothed command nears the rail (flicker_headroom):
+    the one-count flicker it lets through must fit in the headroom that is left."""
+    if cfg.flicker_headroom is None:
+        return cfg.inner_gain_max
+    lim = cfg.output_limit
+    share = ops.clip(cfg.flicker_headroom / lim * (lim - ops.abs(v_smooth)),
+                     cfg.flicker_headroom_floor, 1.0)
+    return cfg.inner_gain_max * share
+
+
 def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, float],
                  est: tuple, *, mode: str, h: float,
                  prev: tuple | None = None, ops: Ops = SCALAR,
-                 widening: tuple = (0.0, False), v_in_flight=None) -> LawOutput:
+                 widening: tuple = (0.0, False), v_in_flight=None,
+                 last_commands: tuple = (0.0, 0.0)) -> LawOutput:
     """The control law at time t for estimates ``est`` (ordered as in LawOutput.rates).
 
     ``mode`` is one of MODES:
@@ -486,7 +531,8 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
     ``widening`` = (omega of the previous sample, whether it saturated) drives
     the input-constrained funnel of the discrete law; ``v_in_flight`` is the
     command the motor receives over this period when the drive delays commands
-    (None: the command computed now).
+    (None: the command computed now); ``last_commands`` = (v_smooth, v_prev) of
+    the state, read by the flicker headroom and the slew limit.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}")
@@ -561,9 +607,13 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
     eta = cfg.eta
     if discrete:
         eta = ops.maximum(eta, h * cfg.input_gain_nominal * gain2 / cfg.kappa_inner)
-        if cfg.inner_gain_max is not None:  # |v / z2| <= gain2 / eta <= inner_gain_max
-            eta = ops.maximum(eta, gain2 / cfg.inner_gain_max)
+        if cfg.inner_gain_max is not None:  # |v / z2| <= gain2 / eta <= inner gain bound
+            eta = ops.maximum(eta, gain2 / _inner_gain_bound(cfg, last_commands[0], ops))
     v = -z2 * gain2 / ops.sqrt(gain2 * z2 * z2 + eta * eta)
+    if discrete and cfg.command_slew_max is not None:
+        # before the bridge, so that |v| > V still counts as saturated
+        step = cfg.command_slew_max * h
+        v = ops.clip(v, last_commands[1] - step, last_commands[1] + step)
     v_applied = clamp_voltage(v, cfg.output_limit, cfg.pwm_lsb, ops)
     saturated = (ops.abs(v) > cfg.output_limit) if cfg.output_limit is not None else (v != v_applied)
 
@@ -611,7 +661,8 @@ def controller_update(cfg: ControllerConfig, st: ControllerState, y,
     # the integral action shifts the reference velocity that alpha1 follows
     law_ref = (ref[0], ref[1] - c, ref[2]) if cfg.error_integral_gain else ref
     out = evaluate_law(cfg, st.k * h, y, law_ref, est, mode=cfg.law, h=h, prev=prev, ops=ops,
-                       widening=(st.omega, st.saturated), v_in_flight=in_flight)
+                       widening=(st.omega, st.saturated), v_in_flight=in_flight,
+                       last_commands=(st.v_smooth, st.v_prev))
     r = out.rates
     tb = cfg.theta_bound
     nxt = ControllerState(
@@ -627,8 +678,18 @@ def controller_update(cfg: ControllerConfig, st: ControllerState, y,
         z1=out.z1, z2=out.z2, beta=out.beta, v_unlimited=out.v,
         saturated=out.saturated, omega=out.omega,
         v_line=st.v_line[1:] + (out.v_applied,) if st.v_line else (),
-        velocity_correction=error_integral(cfg, h, c, out, ops))
+        velocity_correction=error_integral(cfg, h, c, out, ops),
+        v_smooth=smoothed_command(cfg, h, st.v_smooth, out.v_applied),
+        v_prev=out.v_applied if cfg.command_slew_max is not None else st.v_prev)
     return out, nxt
+
+
+def smoothed_command(cfg: ControllerConfig, h: float, v_smooth, v_applied):
+    """The next low-pass of the applied command for the flicker headroom (held when off)."""
+    if cfg.flicker_headroom is None:
+        return v_smooth
+    a = min(1.0, h / cfg.flicker_headroom_tau)
+    return v_smooth + a * (v_applied - v_smooth)
 
 
 def error_integral(cfg: ControllerConfig, h: float, c, out: LawOutput, ops: Ops = SCALAR):

@@ -32,6 +32,12 @@ ENCODER_INTEGRAL_GAIN = 1000.0
 # the nominal actuator's acceleration at the limit (on case 1, 0.25 to 2 keep the effective
 # funnel; the overload of section 8 returns fastest near 1: 0.70 s, 0.85 s at 0.25, 1.06 s at 2)
 BRAKING_FRACTION = 1.0
+# with an encoder under a voltage limit (docs/drive.md section 3.8): the inner gain bound
+# scaled by the headroom of the smoothed command, and a slew limit of the command that
+# crosses from 0 to the limit in COMMAND_SLEW_TIME (2000 V/s at 24 V; at 1 kHz 1500 V/s
+# limit-cycles and 2500-4000 V/s leave single saturated samples)
+FLICKER_HEADROOM = 2.0
+COMMAND_SLEW_TIME = 0.012          # s
 
 
 @dataclass(frozen=True)
@@ -178,6 +184,9 @@ def controller_fields(drive: DriveConfig) -> dict:
         fields["outer_slope_max"] = ENCODER_OUTER_SLOPE
         fields["inner_gain_max"] = flicker / (ENCODER_OUTER_SLOPE * drive.count_rad)
         fields["error_integral_gain"] = ENCODER_INTEGRAL_GAIN
+        if drive.voltage_limit is not None:
+            fields["flicker_headroom"] = FLICKER_HEADROOM
+            fields["command_slew_max"] = drive.voltage_limit / COMMAND_SLEW_TIME
     if drive.delay_samples:
         fields["delay_samples"] = drive.delay_samples
     return fields

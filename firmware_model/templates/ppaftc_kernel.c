@@ -524,6 +524,8 @@ void ppaftc_init(ppaftc_state_t *s)
     s->v_line2 = 0;
     s->v_line3 = 0;
     s->velocity_correction = 0;
+    s->v_smooth = 0;
+    s->v_prev = 0;
     s->config_id = PPAFTC_CONFIG_ID;
 }
 
@@ -631,11 +633,30 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     if (a == 0) {
         v = 0;
     } else {
+#if PPAFTC_DRIVE_HEADROOM
+        /* the inner gain bound inner_gain_max f, f = clip(k_h (V - |v_smooth|) / V, floor, 1):
+         * near the rail a one-count flicker must fit in the headroom left */
+        int32_t headroom = PPAFTC_OUTPUT_LIMIT - (s->v_smooth < 0 ? -s->v_smooth : s->v_smooth);
+        int32_t share = (int32_t)clamp64(rshift_round((int64_t)PPAFTC_HEADROOM_GAIN * headroom,
+                                                      PPAFTC_HEADROOM_GAIN_F + PPAFTC_FRAC_BETA - 30),
+                                         PPAFTC_HEADROOM_FLOOR, ONE_Q30);
+        int32_t c_kappa = mul(PPAFTC_INV_KAPPA_GAIN, a, PPAFTC_INV_KAPPA_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat);
+        int32_t c_flicker = qdiv(mul(PPAFTC_INV_GAIN_MAX, a, PPAFTC_INV_GAIN_MAX_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat),
+                                 share, 30, &sat);
+        int32_t c_gain = c_kappa > c_flicker ? c_kappa : c_flicker;
+#else
         int32_t c_gain = mul(PPAFTC_INV_SECANT_GAIN, a, PPAFTC_INV_SECANT_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat);
+#endif
         int32_t c_eta = qdiv(PPAFTC_ETA, a, PPAFTC_FRAC_BETA, 0);
         int32_t ratio = hypot_ratio_q30(z2, c_gain > c_eta ? c_gain : c_eta);
         v = -mul(a, ratio, PPAFTC_FRAC_Z1, &sat);
     }
+#if PPAFTC_DRIVE_SLEW
+    /* the slew limit around the previous applied command, before the bridge, so that
+     * |v| > V still counts as saturated */
+    v = clamp32(v, sat32((int64_t)s->v_prev - PPAFTC_SLEW_STEP, &sat),
+                sat32((int64_t)s->v_prev + PPAFTC_SLEW_STEP, &sat));
+#endif
     v_unlimited = v;
 #if PPAFTC_DRIVE_LIMIT
     /* the H-bridge's limit, and its PWM step: the observer integrates what it applies */
@@ -733,6 +754,13 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     s->v_unlimited = v_unlimited;
     s->saturated = saturated;
     s->omega = omega;
+#if PPAFTC_DRIVE_HEADROOM
+    s->v_smooth = sat32((int64_t)s->v_smooth + mul(PPAFTC_HEADROOM_ALPHA, sat32((int64_t)v - s->v_smooth, &sat),
+                                                   PPAFTC_HEADROOM_ALPHA_F, &sat), &sat);
+#endif
+#if PPAFTC_DRIVE_SLEW
+    s->v_prev = v;
+#endif
     out->v = v;
 #ifdef PPAFTC_DIAGNOSTICS
     out->mu = mu;
