@@ -10,6 +10,7 @@ to first order, from the intermediates it is computed from and from the
 documented approximations of the primitives (docs/fixed-point.md): tanh table
 6e-6 absolute, reciprocal and rsqrt below 4e-9 relative.
 """
+import dataclasses
 import math
 
 import pytest
@@ -41,11 +42,13 @@ def float_state(c, delay_samples: int = 0) -> ControllerState:
         prev_yd=real("prev_yd", "y"), prev_dyd=real("prev_dyd", "y"),
         saturated=bool(c.saturated), omega=real("omega", "y"),
         velocity_correction=real("velocity_correction", "y"),
+        v_smooth=real("v_smooth", "beta"), v_prev=real("v_prev", "beta"),
         v_line=tuple(real(f"v_line{i}", "beta") for i in range(delay_samples)))
 
 
-def tolerances(cfg, st: ControllerState, out) -> dict[str, float]:
-    """First-order error bound of each intermediate (see the module docstring)."""
+def tolerances(cfg, st: ControllerState, out, v_raw: float) -> dict[str, float]:
+    """First-order error bound of each intermediate (see the module docstring); v_raw is
+    the command before the slew limit, which passes an error on and never enlarges it."""
     tol = {"mu": 8 * lsb("mu") + 1e-7 * out.mu,
            "rate": 4 * lsb("mu"),
            "omega": 4 * lsb("y") + 1e-7 * out.omega,
@@ -83,7 +86,7 @@ def tolerances(cfg, st: ControllerState, out) -> dict[str, float]:
     # most those of beta (through a = |xi beta| and c) and of z2, plus rsqrt's
     rel_v = (tol["beta"] / max(abs(out.beta), 1e-300) + tol["z2"] / max(abs(out.z2), 1e-300)
              + 1e-6)
-    tol["v_unlimited"] = 8 * lsb("beta") + 2 * rel_v * abs(out.v)
+    tol["v_unlimited"] = 8 * lsb("beta") + 2 * rel_v * abs(v_raw)
     return tol
 
 
@@ -125,7 +128,9 @@ def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, flo
         floats = {"mu": out.mu, "rate": out.rate, "inv_width": 1.0 / out.width, "s": out.s,
                   "alpha1": out.alpha1, "dalpha_dx1": out.dalpha_dx1, "delta1": out.delta1,
                   "z2": out.z2, "beta": out.beta, "v_unlimited": out.v, "omega": out.omega}
-        tol = tolerances(cfg, st, out)
+        v_raw = out.v if cfg.command_slew_max is None else controller_update(
+            dataclasses.replace(cfg, command_slew_max=None), st, y, ref)[0].v
+        tol = tolerances(cfg, st, out, v_raw)
         for name, value in floats.items():
             err = abs(getattr(diag, name) * lsb(FMTS[name]) - value)
             assert math.isfinite(value) and err <= tol[name], (name, row[0], value, err, tol[name])

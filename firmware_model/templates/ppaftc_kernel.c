@@ -633,22 +633,26 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     if (a == 0) {
         v = 0;
     } else {
+        int32_t c_eta = qdiv(PPAFTC_ETA, a, PPAFTC_FRAC_BETA, 0);
 #if PPAFTC_DRIVE_HEADROOM
-        /* the inner gain bound inner_gain_max f, f = clip(k_h (V - |v_smooth|) / V, floor, 1):
-         * near the rail a one-count flicker must fit in the headroom left */
+        /* The inner gain bound inner_gain_max f, f = clip(k_h (V - |v_smooth|) / V, floor, 1):
+         * near the rail a one-count flicker must fit in the headroom left.  Its c = a / (G f)
+         * can leave the format of c, so the ratio z2 / hypot(z2, c), homogeneous of degree
+         * 0, is taken of (f z2, f c): the bound's term is then a / G, and no division. */
         int32_t headroom = PPAFTC_OUTPUT_LIMIT - (s->v_smooth < 0 ? -s->v_smooth : s->v_smooth);
         int32_t share = (int32_t)clamp64(rshift_round((int64_t)PPAFTC_HEADROOM_GAIN * headroom,
                                                       PPAFTC_HEADROOM_GAIN_F + PPAFTC_FRAC_BETA - 30),
                                          PPAFTC_HEADROOM_FLOOR, ONE_Q30);
-        int32_t c_kappa = mul(PPAFTC_INV_KAPPA_GAIN, a, PPAFTC_INV_KAPPA_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat);
-        int32_t c_flicker = qdiv(mul(PPAFTC_INV_GAIN_MAX, a, PPAFTC_INV_GAIN_MAX_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat),
-                                 share, 30, &sat);
+        int32_t c_kappa = mul(share, mul(PPAFTC_INV_KAPPA_GAIN, a,
+                                         PPAFTC_INV_KAPPA_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat), 30, &sat);
+        int32_t c_flicker = mul(PPAFTC_INV_GAIN_MAX, a, PPAFTC_INV_GAIN_MAX_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat);
         int32_t c_gain = c_kappa > c_flicker ? c_kappa : c_flicker;
+        int32_t c_eta_share = mul(share, c_eta, 30, &sat);
+        int32_t ratio = hypot_ratio_q30(mul(share, z2, 30, &sat), c_gain > c_eta_share ? c_gain : c_eta_share);
 #else
         int32_t c_gain = mul(PPAFTC_INV_SECANT_GAIN, a, PPAFTC_INV_SECANT_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat);
-#endif
-        int32_t c_eta = qdiv(PPAFTC_ETA, a, PPAFTC_FRAC_BETA, 0);
         int32_t ratio = hypot_ratio_q30(z2, c_gain > c_eta ? c_gain : c_eta);
+#endif
         v = -mul(a, ratio, PPAFTC_FRAC_Z1, &sat);
     }
 #if PPAFTC_DRIVE_SLEW
