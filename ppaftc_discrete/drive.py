@@ -164,6 +164,10 @@ def delay_push(line: tuple[float, ...], v: float) -> tuple[float, tuple[float, .
     return line[0], line[1:] + (v,)
 
 
+# the fields of controller_fields that state what the drive is, not how to control it
+DRIVE_FACTS = ("output_limit", "pwm_lsb", "encoder_count_rad", "delay_samples")
+
+
 def controller_fields(drive: DriveConfig) -> dict:
     """The ControllerConfig fields through which the controller knows this drive.
 

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from .controller import ControllerConfig
-from .drive import DriveConfig, controller_fields
+from .drive import DRIVE_FACTS, DriveConfig, controller_fields
 from .errors import ParameterError, ScenarioError
 from .funnel import FunnelConfig
 from .plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig, PlantConfig
@@ -70,8 +70,13 @@ class RunSpec:
 
     def drive_controller(self, fs_hz: float, law: str = "discrete", **extra: Any) -> ControllerConfig:
         """The controller config of this run, knowing the run's drive
-        (``drive.controller_fields``; ``extra`` wins over both)."""
-        return self.controller(fs_hz, law, **{**controller_fields(self.drive), **extra})
+        (``drive.controller_fields``).  The scenario's own ``controller`` fields win
+        over the gains and bounds the drive derives (so that they can be tuned), not
+        over the drive's facts (limit, PWM step, count, delay); ``extra`` wins over all."""
+        derived = controller_fields(self.drive)
+        facts = {k: v for k, v in derived.items() if k in DRIVE_FACTS}
+        return self.controller(fs_hz, law, **{**derived, **self.controller_overrides,
+                                              **facts, **extra})
 
     def with_drive(self, overrides: dict | None) -> RunSpec:
         """This run with some fields of its drive replaced (e.g. from the command line)."""

@@ -1,4 +1,5 @@
 """The drive model, its wiring into the loop and the CLI, and the law's drive-aware parts."""
+import dataclasses
 import json
 import math
 import tomllib
@@ -223,3 +224,77 @@ def test_after_an_overload_the_error_is_back_inside_within_one_second(arith, bra
         assert back_after_s <= back_within_s, back_after_s
     else:
         assert back_after_s > 1.0, back_after_s
+
+
+README_DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
+
+
+@pytest.mark.parametrize("arith", ["float", "fixed", "float32"])
+def test_with_an_encoder_the_command_moves_at_most_one_slew_step_per_sample(arith):
+    from ppaftc_discrete.arithmetic import get_arithmetic
+    from ppaftc_discrete.runner import run_scenario
+    from ppaftc_discrete.scenario import load_case
+    if arith != "float":
+        from firmware_model.ckernel import host_compiler
+        if host_compiler() is None:
+            pytest.skip("no C compiler")
+    run = run_scenario(load_case(1), 1000.0, duration_s=1.5, drive_overrides=README_DRIVE,
+                       arithmetic=get_arithmetic(arith))[1]
+    cfg = run.spec.drive_controller(1000.0)
+    step = cfg.command_slew_max / cfg.fs_hz
+    assert step == pytest.approx(2.0)                   # 24 V / 12 ms at 1 kHz
+    # trace.v is what the motor gets: with the one-sample delay 0 V first, then each
+    # command one sample late, so the differences are those of the commands
+    moves = np.abs(np.diff(np.concatenate(([0.0], run.trace.v))))
+    # the start-up from x0 = (-0.5, -0.1) wants the rail at once: the slew limit binds
+    assert moves.max() <= step + 2.0 ** -12 and moves[1:6].min() >= step - 2.0 ** -12
+    assert np.abs(run.trace.v).max() <= 24.0
+
+
+def test_the_inner_gain_bound_falls_as_the_smoothed_command_nears_the_rail():
+    cfg = ControllerConfig(**controller_fields(DriveConfig(**README_DRIVE)))
+    assert cfg.flicker_headroom == 2.0 and cfg.inner_gain_max > 0
+    st = controller_init(cfg)
+    st.k = 3000                                   # past the start-up
+    ref = (0.0, 0.0, 0.0)
+
+    def secant_gain(v_smooth: float) -> float:
+        """The bound on |v / z2| that the law enforced: xi^2 beta^2 / eta (52)."""
+        probe = dataclasses.replace(st, v_smooth=v_smooth, v_prev=0.0)
+        from ppaftc_discrete.controller import controller_update
+        out, _ = controller_update(dataclasses.replace(cfg, command_slew_max=None), probe,
+                                   -2e-3, ref)
+        gain = (probe.xi_hat * out.beta) ** 2 / out.eta
+        assert abs(out.v / out.z2) <= gain * (1 + 1e-12)
+        return gain
+    far, half, near, rail = (secant_gain(v) for v in (0.0, 12.0, 21.0, -24.0))
+    assert far == half == pytest.approx(cfg.inner_gain_max, rel=1e-12)   # |v_smooth| <= V / 2
+    assert near == pytest.approx(far * 0.25, rel=1e-6)     # 2 (24 - 21) / 24 = 0.25, the floor
+    assert rail == pytest.approx(far * 0.25, rel=1e-6)
+    assert secant_gain(18.0) == pytest.approx(far * 0.5, rel=1e-6)
+
+
+def test_a_scenario_tunes_the_drive_derived_bounds_but_not_the_drive_itself():
+    sc = parse_scenario({"defaults": {"drive": README_DRIVE,
+                                      "controller": {"command_slew_max": 3000.0,
+                                                     "inner_gain_max": 50.0,
+                                                     "output_limit": 48.0}},
+                         "run": [{}]})
+    cfg = sc.runs[0].drive_controller(1000.0)
+    assert cfg.command_slew_max == 3000.0 and cfg.inner_gain_max == 50.0
+    assert cfg.output_limit == 24.0             # the bridge's limit is the drive's
+    assert cfg.flicker_headroom == 2.0 and cfg.encoder_count_rad == pytest.approx(2 * math.pi / 4096)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"flicker_headroom": 2.0}, "flicker_headroom"),
+    ({"flicker_headroom": -1.0, "output_limit": 24.0, "inner_gain_max": 90.0}, "flicker_headroom"),
+    ({"flicker_headroom": 2.0, "output_limit": 24.0, "inner_gain_max": 90.0,
+      "flicker_headroom_floor": 0.0}, "flicker_headroom_floor"),
+    ({"flicker_headroom": 2.0, "output_limit": 24.0, "inner_gain_max": 90.0,
+      "flicker_headroom_tau": math.nan}, "flicker_headroom_tau"),
+    ({"command_slew_max": 0.0}, "command_slew_max"),
+    ({"command_slew_max": math.inf}, "command_slew_max")])
+def test_bad_headroom_and_slew_settings_are_rejected_by_name(kwargs, name):
+    with pytest.raises(ParameterError, match=name):
+        ControllerConfig(**kwargs)
