@@ -204,6 +204,14 @@ _POSITIVE = ("fs_hz", "c2", "L1", "L2", "gamma0", "sigma0", "q11", "q22",
              "D1_max", "xi_min", "xi_max", "Xi_max", "startup_rate_max", "adapt_rate_max")
 
 
+def _require_positive(cfg: ControllerConfig, name: str, alternative: str = "") -> None:
+    value = getattr(cfg, name)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not (value > 0 and math.isfinite(value)):
+        raise ParameterError(f"controller.{name} must be a positive number{alternative}, "
+                             f"got {value!r}")
+
+
 def validate_controller_config(cfg: ControllerConfig) -> None:
     """Reject parameters outside the paper's conditions or our numeric limits."""
     for f in fields(cfg):
@@ -246,36 +254,24 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
     if not 0.0 < cfg.error_integral_zone <= 1.0:
         raise ParameterError(f"controller.error_integral_zone must lie in (0, 1], "
                              f"got {cfg.error_integral_zone}")
-    if not (cfg.error_integral_limit > 0 and math.isfinite(cfg.error_integral_limit)):
-        raise ParameterError(f"controller.error_integral_limit must be positive, "
-                             f"got {cfg.error_integral_limit}")
+    _require_positive(cfg, "error_integral_limit")
     if cfg.braking_fraction is not None:
-        if not (cfg.braking_fraction > 0 and math.isfinite(cfg.braking_fraction)):
-            raise ParameterError(f"controller.braking_fraction must be positive or None, "
-                                 f"got {cfg.braking_fraction}")
-        if not (cfg.braking_release > 0 and math.isfinite(cfg.braking_release)):
-            raise ParameterError(f"controller.braking_release must be positive, "
-                                 f"got {cfg.braking_release}")
+        _require_positive(cfg, "braking_fraction", " or None")
+        _require_positive(cfg, "braking_release")
         if cfg.output_limit is None or cfg.law != "discrete":
             raise ParameterError("controller.braking_fraction needs controller.output_limit "
                                  "and the discrete law")
     if cfg.flicker_headroom is not None:
-        if not (cfg.flicker_headroom > 0 and math.isfinite(cfg.flicker_headroom)):
-            raise ParameterError(f"controller.flicker_headroom must be positive or None, "
-                                 f"got {cfg.flicker_headroom}")
+        _require_positive(cfg, "flicker_headroom", " or None")
+        _require_positive(cfg, "flicker_headroom_tau")
         if not 0.0 < cfg.flicker_headroom_floor <= 1.0:
             raise ParameterError(f"controller.flicker_headroom_floor must lie in (0, 1], "
                                  f"got {cfg.flicker_headroom_floor}")
-        if not (cfg.flicker_headroom_tau > 0 and math.isfinite(cfg.flicker_headroom_tau)):
-            raise ParameterError(f"controller.flicker_headroom_tau must be positive, "
-                                 f"got {cfg.flicker_headroom_tau}")
         if cfg.output_limit is None or cfg.inner_gain_max is None or cfg.law != "discrete":
             raise ParameterError("controller.flicker_headroom needs controller.output_limit, "
                                  "controller.inner_gain_max and the discrete law")
     if cfg.command_slew_max is not None:
-        if not (cfg.command_slew_max > 0 and math.isfinite(cfg.command_slew_max)):
-            raise ParameterError(f"controller.command_slew_max must be positive or None, "
-                                 f"got {cfg.command_slew_max}")
+        _require_positive(cfg, "command_slew_max", " or None")
         if cfg.law != "discrete":
             raise ParameterError("controller.command_slew_max needs the discrete law")
     if cfg.error_integral_gain > 0 and cfg.law != "discrete":
