@@ -14,6 +14,7 @@ import pytest
 
 from firmware_model.export import write_controller_files
 from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.drive import DriveConfig, controller_fields
 from ppaftc_discrete.funnel import FunnelConfig
 
 CLANG = shutil.which("clang")
@@ -24,13 +25,15 @@ PORTING = Path(__file__).resolve().parents[1] / "docs" / "porting.md"
 
 CONFIGS = {
     "ideal": ControllerConfig(),
-    "physical-drive": ControllerConfig(output_limit=24.0, encoder_count_rad=6.283185307179586 / 4096,
-                                       delay_samples=1, braking_fraction=1.0),
+    "physical-drive": ControllerConfig(**controller_fields(DriveConfig(
+        voltage_limit=24.0, encoder_cpr=4096, delay_samples=1))),
     "every-switch-polynomial": ControllerConfig(
         funnel=FunnelConfig(form="polynomial", p=3), output_limit=12.0, pwm_lsb=12.0 / 1024,
         encoder_count_rad=6.283185307179586 / 1024, encoder_interpolation=True,
         error_deadband=1e-4, innovation_deadband=1e-4, delay_samples=4, anti_windup=False,
-        error_integral_gain=100.0, braking_fraction=0.3, braking_release=0.05),
+        error_integral_gain=100.0, braking_fraction=0.3, braking_release=0.05,
+        inner_gain_max=50.0, flicker_headroom=3.0, flicker_headroom_floor=0.1,
+        flicker_headroom_tau=0.05, command_slew_max=5000.0),
 }
 configs = pytest.mark.parametrize("cfg", CONFIGS.values(), ids=CONFIGS.keys())
 

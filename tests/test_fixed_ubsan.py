@@ -19,6 +19,7 @@ from firmware_model.ckernel import host_compiler
 from firmware_model.coefficients import derive_coefficients
 from firmware_model.export import write_controller_files
 from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.drive import DriveConfig, controller_fields
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.funnel import FunnelConfig
 
@@ -139,7 +140,14 @@ def random_config(rng: random.Random) -> ControllerConfig:
                       else 0.0,
                       braking_fraction=log_uniform(rng, 0.01, 100.0) if rng.random() < 0.7
                       else None,
-                      braking_release=log_uniform(rng, 1e-4, 1.0))
+                      braking_release=log_uniform(rng, 1e-4, 1.0),
+                      command_slew_max=log_uniform(rng, 1.0, 1e7) if rng.random() < 0.5
+                      else None)
+        if rng.random() < 0.5:     # the flicker headroom scales an inner gain bound
+            cfg = replace(cfg, inner_gain_max=log_uniform(rng, 0.1, 1e5),
+                          flicker_headroom=log_uniform(rng, 0.1, 100.0),
+                          flicker_headroom_floor=rng.uniform(0.01, 1.0),
+                          flicker_headroom_tau=log_uniform(rng, 1e-5, 10.0))
     return cfg
 
 
@@ -187,9 +195,9 @@ def test_the_sanitizer_reports_undefined_behaviour(cc, tmp_path):
 # xi_hat rate's shift count is -4, a left shift that once overflowed int64
 @pytest.mark.parametrize("cfg", [ControllerConfig(), ControllerConfig(input_gain_nominal=1e-5),
                                  ControllerConfig(gamma2=1e6),
-                                 ControllerConfig(output_limit=24.0, pwm_lsb=24.0 / 4096,
-                                                  encoder_count_rad=6.283185307179586 / 4096,
-                                                  delay_samples=1, braking_fraction=1.0)],
+                                 ControllerConfig(**controller_fields(DriveConfig(
+                                     voltage_limit=24.0, encoder_cpr=4096, delay_samples=1,
+                                     pwm_bits=13)))],
                          ids=["default", "tiny-input-gain", "big-gamma2", "physical-drive"])
 @compilers
 def test_no_undefined_behaviour_on_hostile_inputs(cc, tmp_path, cfg):
