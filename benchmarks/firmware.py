@@ -21,7 +21,8 @@ per ppaftc_step counted in QEMU (-icount, SysTick), the executed multiplies
 and a cycle estimate from a QEMU execution trace of the first --trace-steps
 steps (the model is in firmware_model/qemu.py), and .text at -O2 and -Os.
 With --cortex-m also the float32 kernel (``export --arith float32``) on the
-Cortex-M4's FPU: instructions per step, .text, its error against the float64 law.
+Cortex-M4's FPU and, soft-float, on the Cortex-M3: instructions per step (with
+the helpers they call), .text, its error against the float64 law.
 
 With --validate: every golden step of the seven cases at 1 kHz and of case 1
 at 10 kHz, ideal and with the physical drive, replayed on both emulated cores; the mismatching words of each run
@@ -229,43 +230,58 @@ def cortex_m_figures(steps: int, trace_steps: int, drive: dict | None = None) ->
     return figures
 
 
+# the float32 kernel on each core: the M4's FPU, and soft-float on the M3 (no FPU)
+FLOAT32_CORES = {"cortex-m4": "cortex-m4-fpu", "cortex-m3": "cortex-m3"}
+
+
 def float32_figures(steps: int, trace_steps: int, drive: dict | None = None) -> dict | None:
-    """The float32 kernel on the emulated Cortex-M4's FPU, case 1 at 1 kHz (None without
-    the tools): instructions per step, a cycle estimate from a trace of the first
-    trace_steps steps, the error against the float64 law, .text."""
+    """The float32 kernel on the emulated Cortex-M4's FPU and, soft-float, on the M3, case 1
+    at 1 kHz (None without the tools): per core, instructions per step, a cycle estimate
+    from a trace of the first trace_steps steps, the error against the float64 law, .text."""
     if qemu.missing_tools() is not None:
         return None
     from firmware_model import float32
+    figures = {}
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = export_case(Path(tmp), 1, 1000.0, (steps - 1) / 1000.0, drive, "float32")[0]
-        image = qemu.build(run_dir, "cortex-m4", image="harness_f32")
-        r = qemu.run_float32(run_dir)
         short = run_dir / "trace_prefix.bin"
         float32.golden_bin_prefix(run_dir / float32.GOLDEN_BIN_NAME, short, trace_steps)
-        mix = qemu.instruction_mix(run_dir, "cortex-m4", short, arith="float32")
-        low, high = qemu.estimate_cycles(mix, "cortex-m4-fpu")
-        traced = mix.total / mix.steps
-        return {"steps": r.steps, "outside": r.outside, "max_error_uv": r.max_error_uv,
+        for target, cycle_table in FLOAT32_CORES.items():
+            image = qemu.build(run_dir, target, image="harness_f32")
+            r = qemu.run_float32(run_dir, target=target)
+            mix = qemu.instruction_mix(run_dir, target, short, arith="float32")
+            low, high = qemu.estimate_cycles(mix, cycle_table)
+            traced = mix.total / mix.steps
+            figures[target] = {
+                "steps": r.steps, "outside": r.outside, "max_error_uv": r.max_error_uv,
                 "tolerance_uv": r.tolerance_uv, "instructions_per_step": r.instructions_per_step,
                 "instructions_min": r.instructions_min, "instructions_max": r.instructions_max,
                 "cycles_low": low / traced * r.instructions_per_step,
                 "cycles_high": high / traced * r.instructions_per_step,
                 "divisions": (mix.counts.get("vdiv", 0) + mix.counts.get("vsqrt", 0)) / mix.steps,
                 "text": image.kernel_text, "helpers": list(image.forbidden_helpers)}
+    return figures
 
 
-def print_float32(f: dict | None) -> None:
-    if f is None:
+def print_float32(figures: dict | None) -> None:
+    if figures is None:
         print("float32 on the Cortex-M4 FPU:", qemu.missing_tools())
         return
-    print(f"cortex-m4 float32 kernel (FPU, -O2): {f['instructions_per_step']:.1f} instructions "
-          f"per step (min {f['instructions_min']}, max {f['instructions_max']}; over "
-          f"{f['steps']} steps); estimated {f['cycles_low']:.0f}-{f['cycles_high']:.0f} cycles "
-          f"per step ({f['divisions']:.1f} VDIV/VSQRT of 14 cycles); .text {f['text']} bytes; "
-          f"command within "
-          f"{f['max_error_uv']} uV of the float64 law (tolerance {f['tolerance_uv']} uV, "
-          f"{f['outside']} steps outside); float/64-bit division helpers: "
-          f"{', '.join(f['helpers']) or 'none'}")
+    for target, f in figures.items():
+        if target == "cortex-m4":
+            how = "FPU"
+            extra = f"{f['divisions']:.1f} VDIV/VSQRT of 14 cycles"
+            helpers = f"float/64-bit division helpers: {', '.join(f['helpers']) or 'none'}"
+        else:
+            how = "soft-float"
+            extra = "libgcc's soft-float helpers counted"
+            helpers = f"{len(f['helpers'])} soft-float helper symbols linked"
+        print(f"{target} float32 kernel ({how}, -O2): {f['instructions_per_step']:.1f} "
+              f"instructions per step (min {f['instructions_min']}, max {f['instructions_max']}; "
+              f"over {f['steps']} steps); estimated {f['cycles_low']:.0f}-{f['cycles_high']:.0f} "
+              f"cycles per step ({extra}); .text {f['text']} bytes (the kernel object); "
+              f"command within {f['max_error_uv']} uV of the float64 law (tolerance "
+              f"{f['tolerance_uv']} uV, {f['outside']} steps outside); {helpers}")
 
 
 def print_cortex_m(figures: dict | None) -> None:

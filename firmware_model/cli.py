@@ -52,8 +52,9 @@ def register(subparsers) -> None:
                         "qemu-system-arm (mps2-an386 / mps2-an385)")
     p.add_argument("--arith", choices=("fixed", "float32"), default="fixed",
                    help="the kernel: fixed, the integer kernel (default), or float32, generated "
-                        "from the float law for a core with an FPU (with --target, cortex-m4 "
-                        "only: its harness runs on the M4's FPU)")
+                        "from the float law for a core with an FPU (with --target cortex-m4 "
+                        "its harness runs on the M4's FPU; cortex-m3 has none, so there it is "
+                        "built soft-float, to compare the cost: docs/porting.md)")
     add_drive_arguments(p)
 
 
@@ -99,8 +100,6 @@ def write_golden_files(run_dir: Path, cfg: ControllerConfig, spec, duration: flo
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    if args.arith == "float32" and args.target not in (None, "cortex-m4"):
-        raise UsageError(f"--arith float32 runs on an FPU: --target cortex-m4, not {args.target}")
     overrides = drive_overrides(args)
     if args.case is None and args.scenario is None:
         cfg = checked_config(ControllerConfig(

@@ -63,7 +63,8 @@ def _template(name: str) -> str:
     return resources.files("firmware_model").joinpath("targets", "cortex_m", name).read_text("utf-8")
 
 
-# the kernels run_qemu.sh builds: the integer one, and the float32 one on the M4's FPU
+# the kernels run_qemu.sh builds: the integer one, and the float32 one (on the M4's FPU;
+# soft-float on the M3, to measure what a float port costs a core without FPU)
 ARITHS = ("fixed", "float32")
 
 
@@ -71,7 +72,7 @@ def write_target_files(out: Path, target: str, arith: str = "fixed") -> list[Pat
     """The harness files and run_qemu.sh (defaulting to ``target`` and ``arith``), into ``out``."""
     if target not in TARGETS:
         raise ValueError(f"unknown target {target!r}; one of {', '.join(TARGETS)}")
-    if arith not in ARITHS or (arith == "float32" and target != "cortex-m4"):
+    if arith not in ARITHS:
         raise ValueError(f"no {arith} kernel for {target}")
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -227,9 +228,10 @@ class Float32Result(PerStep):
 
 
 def run_float32(run_dir: Path, opt: str = "-O2", timeout_s: float = 3600.0,
-                icount_shift: str = "10") -> Float32Result:
-    """Build and run the float32 harness on the M4 over the run's golden_vectors_f32.bin."""
-    res = _run_script(run_dir, "cortex-m4", opt, None, timeout_s, "", icount_shift, "float32")
+                icount_shift: str = "10", target: str = "cortex-m4") -> Float32Result:
+    """Build and run the float32 harness over the run's golden_vectors_f32.bin: on the
+    M4's FPU, or soft-float on the M3."""
+    res = _run_script(run_dir, target, opt, None, timeout_s, "", icount_shift, "float32")
     text = res.stdout
     summary = re.search(r"^steps (\d+), outside tolerance (\d+), max error (\d+) uV, "
                         r"tolerance (\d+) uV$", text, re.M)
@@ -317,6 +319,24 @@ def _kernel_ranges(elf: Path) -> list[tuple[int, int]]:
     return ranges
 
 
+# library functions a kernel step may call: soft-float and 64-bit division helpers, and
+# libm's square root (the float32 kernel on a core without FPU)
+LIBRARY_HELPER = re.compile(FORBIDDEN_HELPER.pattern + r"|^(?:sqrtf|__ieee754_sqrtf)$")
+
+
+def _helper_ranges(elf: Path) -> list[tuple[int, int]]:
+    """Address ranges of the linked library helpers (LIBRARY_HELPER)."""
+    listing = subprocess.run(["arm-none-eabi-nm", "-S", "--defined-only", str(elf)],
+                             capture_output=True, text=True, check=True).stdout
+    ranges = []
+    for line in listing.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[2] in "tTW" and LIBRARY_HELPER.match(parts[3]):
+            start = int(parts[0], 16) & ~1
+            ranges.append((start, start + int(parts[1], 16)))
+    return ranges
+
+
 def _register_count(operands: str) -> int:
     inside = re.search(r"\{([^}]*)\}", operands)
     if not inside:
@@ -328,20 +348,24 @@ def _register_count(operands: str) -> int:
     return n
 
 
-def parse_trace(log: str, ranges: list[tuple[int, int]]) -> InstructionMix:
+def parse_trace(log: str, ranges: list[tuple[int, int]],
+                helper_ranges: list[tuple[int, int]] = ()) -> InstructionMix:
     """The instruction mix inside ``ranges`` from a QEMU ``-d in_asm,exec,nochain`` log.
 
     Each executed translation block is counted with the instructions of its
     latest translation; its last instruction counts as a taken branch when the
-    next block does not start right after it."""
+    next block does not start right after it.  A block in ``helper_ranges`` (library
+    functions, e.g. soft-float) counts when it was reached from the kernel: the last
+    block run outside them was the kernel's, not the harness's."""
     blocks: dict[int, list[tuple[str, str, int]]] = {}   # start -> [(mnemonic, operands, end)]
     mix = InstructionMix()
     current: list | None = None
     pending_end: int | None = None      # fall-through address of the last kernel block run
     pending_branch = False
 
-    def inside(pc: int) -> bool:
-        return any(a <= pc < b for a, b in ranges)
+    def within(pc: int, spans) -> bool:
+        return any(a <= pc < b for a, b in spans)
+    called_from_kernel = False
 
     for line in log.splitlines():
         if line.startswith("IN:"):
@@ -364,8 +388,13 @@ def parse_trace(log: str, ranges: list[tuple[int, int]]) -> InstructionMix:
         if pending_end is not None and pending_branch and pc != pending_end:
             mix.taken_branches += 1
         pending_end, pending_branch = None, False
-        if not inside(pc) or pc not in blocks:
-            continue
+        if within(pc, helper_ranges):
+            if not called_from_kernel or pc not in blocks:
+                continue
+        else:
+            called_from_kernel = within(pc, ranges)
+            if not called_from_kernel or pc not in blocks:
+                continue
         for mnemonic, operands, _end in blocks[pc]:
             base = base_mnemonic(mnemonic)
             mix.counts[base] += 1
@@ -393,7 +422,7 @@ def instruction_mix(run_dir: Path, target: str, golden: Path, opt: str = "-O2",
         raise RuntimeError(f"the traced run failed:\n{res.stdout}")
     steps = re.search(r"^steps (\d+)", res.stdout, re.M)
     elf = out / ("harness.elf" if arith == "fixed" else "harness_f32.elf")
-    mix = parse_trace(log.read_text(), _kernel_ranges(elf))
+    mix = parse_trace(log.read_text(), _kernel_ranges(elf), _helper_ranges(elf))
     log.unlink()
     mix.steps = int(steps.group(1)) if steps else 0
     return mix

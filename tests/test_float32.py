@@ -143,12 +143,6 @@ def test_the_literal_law_is_refused_in_one_line():
         f32.trace_step(ControllerConfig(law="literal"))
 
 
-def test_export_float32_for_the_m3_is_a_usage_error(tmp_path, capsys):
-    assert main(["export", "--out", str(tmp_path / "x"), "--arith", "float32",
-                 "--target", "cortex-m3"]) == 2
-    assert "FPU" in capsys.readouterr().err
-
-
 @needs_cc
 def test_the_rational_tanh_is_within_its_stated_error(tmp_path):
     cfg = ControllerConfig()
@@ -192,3 +186,24 @@ def test_the_float32_kernel_runs_on_the_m4_fpu_within_the_tolerance(tmp_path, ca
     Path(run / f32.GOLDEN_BIN_NAME).write_bytes(bytes(data[:20]) + rows.tobytes())
     bad = qemu.run_float32(run)
     assert bad.exit_status == 1 and bad.outside == 2001
+
+
+@needs_arm
+@pytest.mark.slow
+def test_on_the_m3_the_float32_kernel_is_soft_float_and_gives_the_m4_fpus_commands(tmp_path,
+                                                                                  capsys):
+    """The M3 has no FPU: its build calls libgcc's helpers.  IEEE single precision, with the
+    same correctly rounded sqrtf, gives the same commands as the M4's FPU (max error alike)."""
+    out = tmp_path / "fw"
+    assert main(["export", "--out", str(out), "--case", "1", "--arith", "float32",
+                 "--target", "cortex-m3", "--golden-duration", "1", "--no-progress"]) == 0
+    capsys.readouterr()
+    run = out / "run1"
+    assert "cortex-m3" in (run / qemu.RUN_SCRIPT).read_text()
+    image = qemu.build(run, "cortex-m3", image="harness_f32")
+    assert {"__aeabi_fmul", "__aeabi_fadd", "__aeabi_fdiv"} <= set(image.forbidden_helpers)
+    soft, fpu = qemu.run_float32(run, target="cortex-m3"), qemu.run_float32(run)
+    assert soft.exit_status == 0 and soft.steps == 1001 and soft.outside == 0, soft.output
+    assert soft.max_error_uv == fpu.max_error_uv
+    # the helpers are counted: several times the FPU's instructions per step
+    assert soft.instructions_per_step > 5 * fpu.instructions_per_step

@@ -13,8 +13,9 @@
 # Environment: CPU      cortex-m4 (QEMU board mps2-an386) or cortex-m3 (mps2-an385);
 #                       default @CPU@
 #              ARITH    fixed (the integer kernel, soft-float ABI: no FPU is used) or
-#                       float32 (the float32 kernel on the M4's FPU, harness_f32.c against
-#                       golden_vectors_f32.bin); default @ARITH@
+#                       float32 (the float32 kernel, harness_f32.c against
+#                       golden_vectors_f32.bin: on the M4's FPU, soft-float on the M3);
+#                       default @ARITH@
 #              OPT      optimisation flag, default -O2
 #              CROSS    toolchain prefix, default arm-none-eabi-
 #              QEMU     default qemu-system-arm
@@ -42,9 +43,7 @@ esac
 arith=${ARITH:-@ARITH@}
 case $arith in
     fixed) harness=harness ;;
-    float32)
-        harness=harness_f32
-        [ "$cpu" = cortex-m4 ] || { echo "run_qemu.sh: the float32 kernel needs the M4's FPU (CPU=cortex-m4)" >&2; exit 2; } ;;
+    float32) harness=harness_f32 ;;
     *) echo "run_qemu.sh: ARITH must be fixed or float32, not '$arith'" >&2; exit 2 ;;
 esac
 mode=${1:-run}
@@ -84,9 +83,11 @@ if [ $stale = yes ]; then
     cflags="-mcpu=$cpu -mthumb -mfloat-abi=soft $opt -std=c99 -Wall -Wextra -Werror -ffreestanding"
     fpu="-mfloat-abi=soft" libs=""
     if [ $arith = float32 ]; then
-        # the single-precision FPU and its ABI; -Wdouble-promotion: no double may sneak in;
-        # hosted (no -ffreestanding) and -fno-math-errno, so that sqrtf is one VSQRT
-        fpu="-mfloat-abi=hard -mfpu=fpv4-sp-d16" libs="-lm"
+        # the M4's single-precision FPU and its ABI (the M3 has none: soft-float, libgcc's
+        # helpers); -Wdouble-promotion: no double may sneak in; hosted (no -ffreestanding)
+        # and -fno-math-errno, so that sqrtf is one VSQRT on the FPU
+        fpu="-mfloat-abi=soft" libs="-lm"
+        [ "$cpu" != cortex-m4 ] || fpu="-mfloat-abi=hard -mfpu=fpv4-sp-d16"
         cflags="-mcpu=$cpu -mthumb $fpu $opt -std=c99 -Wall -Wextra -Wdouble-promotion -Werror -fno-math-errno"
     fi
     objects=""
