@@ -195,6 +195,8 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
             "flicker headroom k_h / output_limit, 1/V")
         coefs.append(Coef("headroom_floor", to_q(cfg.flicker_headroom_floor, 30), 30,
                           cfg.flicker_headroom_floor, "smallest share of inner_gain_max, Q30"))
+        add("inv_z_cap", 1.0 / cfg.widening_z_cap,
+            "1 / widening_z_cap: the headroom is gone at |z1| = z_cap")
         add("headroom_alpha", min(1.0, h / cfg.flicker_headroom_tau),
             "low-pass of the applied command: min(1, h / flicker_headroom_tau)")
     if cfg.command_slew_max is not None:

@@ -494,15 +494,18 @@ def _outer_width(cfg: ControllerConfig, h: float, D1, mu, ops: Ops):
     return width
 
 
-def _inner_gain_bound(cfg: ControllerConfig, v_smooth, ops: Ops):
+def _inner_gain_bound(cfg: ControllerConfig, v_smooth, z1, ops: Ops):
     """inner_gain_max, lowered as the smoothed command nears the rail (flicker_headroom):
-    the one-count flicker it lets through must fit in the headroom that is left."""
+    the one-count flicker it lets through must fit in the headroom that is left.  Never
+    near the funnel's edge: at |z1| = widening_z_cap the whole bound is back, so that the
+    law does not give up the rail where the funnel needs it (an unsaturated sample does
+    not widen the funnel)."""
     if cfg.flicker_headroom is None:
         return cfg.inner_gain_max
     lim = cfg.output_limit
-    share = ops.clip(cfg.flicker_headroom / lim * (lim - ops.abs(v_smooth)),
-                     cfg.flicker_headroom_floor, 1.0)
-    return cfg.inner_gain_max * share
+    share = ops.maximum(cfg.flicker_headroom / lim * (lim - ops.abs(v_smooth)),
+                        ops.abs(z1) / cfg.widening_z_cap)
+    return cfg.inner_gain_max * ops.clip(share, cfg.flicker_headroom_floor, 1.0)
 
 
 def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, float],
@@ -604,7 +607,7 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
     if discrete:
         eta = ops.maximum(eta, h * cfg.input_gain_nominal * gain2 / cfg.kappa_inner)
         if cfg.inner_gain_max is not None:  # |v / z2| <= gain2 / eta <= inner gain bound
-            eta = ops.maximum(eta, gain2 / _inner_gain_bound(cfg, last_commands[0], ops))
+            eta = ops.maximum(eta, gain2 / _inner_gain_bound(cfg, last_commands[0], mu * e, ops))
     v = -z2 * gain2 / ops.sqrt(gain2 * z2 * z2 + eta * eta)
     if discrete and cfg.command_slew_max is not None:
         # before the bridge, so that |v| > V still counts as saturated

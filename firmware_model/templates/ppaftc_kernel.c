@@ -635,14 +635,22 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     } else {
         int32_t c_eta = qdiv(PPAFTC_ETA, a, PPAFTC_FRAC_BETA, 0);
 #if PPAFTC_DRIVE_HEADROOM
-        /* The inner gain bound inner_gain_max f, f = clip(k_h (V - |v_smooth|) / V, floor, 1):
-         * near the rail a one-count flicker must fit in the headroom left.  Its c = a / (G f)
-         * can leave the format of c, so the ratio z2 / hypot(z2, c), homogeneous of degree
-         * 0, is taken of (f z2, f c): the bound's term is then a / G, and no division. */
+        /* The inner gain bound inner_gain_max f, f = clip(max(k_h (V - |v_smooth|) / V,
+         * |z1| / z_cap), floor, 1): near the rail a one-count flicker must fit in the headroom
+         * left, but near the funnel's edge the whole bound is back.  Its c = a / (G f) can
+         * leave the format of c, so the ratio z2 / hypot(z2, c), homogeneous of degree 0, is
+         * taken of (f z2, f c): the bound's term is then a / G, and no division. */
         int32_t headroom = PPAFTC_OUTPUT_LIMIT - (s->v_smooth < 0 ? -s->v_smooth : s->v_smooth);
-        int32_t share = (int32_t)clamp64(rshift_round((int64_t)PPAFTC_HEADROOM_GAIN * headroom,
-                                                      PPAFTC_HEADROOM_GAIN_F + PPAFTC_FRAC_BETA - 30),
-                                         PPAFTC_HEADROOM_FLOOR, ONE_Q30);
+        int64_t z1_q44 = (int64_t)mu * e;           /* z1 = mu_eff e, Q44 */
+        int32_t share = ONE_Q30;
+        z1_q44 = z1_q44 < 0 ? -z1_q44 : z1_q44;
+        if (z1_q44 < PPAFTC_WIDEN_Z_CAP_Q44) {      /* below z_cap: |z1| / z_cap < 1 */
+            int32_t edge = mul((int32_t)(z1_q44 >> 14), PPAFTC_INV_Z_CAP, PPAFTC_INV_Z_CAP_F, &sat);
+            int32_t room = (int32_t)clamp64(rshift_round((int64_t)PPAFTC_HEADROOM_GAIN * headroom,
+                                                         PPAFTC_HEADROOM_GAIN_F + PPAFTC_FRAC_BETA - 30),
+                                            PPAFTC_HEADROOM_FLOOR, ONE_Q30);
+            share = room > edge ? room : edge;
+        }
         int32_t c_kappa = mul(share, mul(PPAFTC_INV_KAPPA_GAIN, a,
                                          PPAFTC_INV_KAPPA_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat), 30, &sat);
         int32_t c_flicker = mul(PPAFTC_INV_GAIN_MAX, a, PPAFTC_INV_GAIN_MAX_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat);
