@@ -160,3 +160,12 @@ def test_each_drive_law_intermediate_within_its_error_bound(case):
     worst, seen = compare_intermediates(load_case(case), DRIVE)
     assert set(worst) == set(FMTS)
     assert min(seen.values()) > 0, seen      # the drive law ran: saturated, widened, integrating
+
+
+def test_a_coarse_encoder_keeps_the_command_law_within_its_error_bound():
+    """1024 counts: the gain bound G_max = 23 V per rad/s makes c = a / G_max of the command
+    law exceed its int32 format (+-2048 rad/s) at start-up and in steady state; the kernel
+    once saturated it there, which tripled the gain (38 % of the steady samples on the rail
+    where float had 1 %).  c is an int64 since."""
+    worst, seen = compare_intermediates(load_case(1), {**DRIVE, "encoder_cpr": 1024})
+    assert set(worst) == set(FMTS) and seen["saturated"] > 0

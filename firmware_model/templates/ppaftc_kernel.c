@@ -250,14 +250,16 @@ static int32_t tanh_q30(int32_t x)
     return x < 0 ? -r : r;
 }
 
-/* x / sqrt(x^2 + c^2) in Q30, c >= 0: both scaled so that the larger lies in
- * [2^30, 2^31), then S = x^2 + c^2 in [2^60, 2^63) and
+/* x / sqrt(x^2 + c^2) in Q30, 0 <= c < 2^63 (an int64: c of the command law can exceed
+ * its int32 format where the gain bound is small): both scaled so that the larger lies
+ * in [2^30, 2^31), then S = x^2 + c^2 in [2^60, 2^63) and
  * x / sqrt(S) = x rsqrt(S / 2^(60 + e)) / 2^((60 + e) / 2), e in {0, 2}. */
-static int32_t hypot_ratio_q30(int32_t x, int32_t c)
+static int32_t hypot_ratio_q30(int32_t x, int64_t c)
 {
-    uint32_t ax = x < 0 ? 0u - (uint32_t)x : (uint32_t)x;      /* up to 2^31 */
-    uint32_t uc = (uint32_t)c;
-    uint32_t big = ax > uc ? ax : uc;
+    uint64_t ax64 = x < 0 ? (uint64_t)(0u - (uint32_t)x) : (uint64_t)(uint32_t)x;  /* <= 2^31 */
+    uint64_t uc64 = (uint64_t)c;
+    uint64_t big = ax64 > uc64 ? ax64 : uc64;
+    uint32_t ax, uc;
     uint64_t sum, q;
     int b, e;
     if (big == 0u) {
@@ -265,11 +267,11 @@ static int32_t hypot_ratio_q30(int32_t x, int32_t c)
     }
     b = bitlen64(big);
     if (b <= 31) {
-        ax <<= (31 - b);
-        uc <<= (31 - b);
+        ax = (uint32_t)(ax64 << (31 - b));
+        uc = (uint32_t)(uc64 << (31 - b));
     } else {
-        ax >>= (b - 31);
-        uc >>= (b - 31);
+        ax = (uint32_t)(ax64 >> (b - 31));
+        uc = (uint32_t)(uc64 >> (b - 31));
     }
     sum = (uint64_t)ax * ax + (uint64_t)uc * uc;
     e = sum >= ((uint64_t)1 << 62) ? 2 : 0;
@@ -496,6 +498,26 @@ static int32_t alpha1_q(int32_t e_in, int32_t mu, int32_t rate, int32_t D1, int3
     return alpha;
 }
 
+#if PPAFTC_DRIVE_HEADROOM
+/* The share f of inner_gain_max, Q30: clip(max(k_h (V - |v_smooth|) / V, |z1| / z_cap),
+ * floor, 1), z1 = mu_eff e. */
+static int32_t headroom_share_q30(int32_t v_smooth, int32_t mu, int32_t e, int32_t *sat)
+{
+    int32_t headroom = PPAFTC_OUTPUT_LIMIT - (v_smooth < 0 ? -v_smooth : v_smooth);
+    int64_t z1_q44 = (int64_t)mu * e;
+    int32_t edge, room;
+    z1_q44 = z1_q44 < 0 ? -z1_q44 : z1_q44;
+    if (z1_q44 >= PPAFTC_WIDEN_Z_CAP_Q44) {     /* at the funnel's edge: the whole bound */
+        return ONE_Q30;
+    }
+    edge = mul((int32_t)(z1_q44 >> 14), PPAFTC_INV_Z_CAP, PPAFTC_INV_Z_CAP_F, sat);
+    room = (int32_t)clamp64(rshift_round((int64_t)PPAFTC_HEADROOM_GAIN * headroom,
+                                         PPAFTC_HEADROOM_GAIN_F + PPAFTC_FRAC_BETA - 30),
+                            PPAFTC_HEADROOM_FLOOR, ONE_Q30);
+    return room > edge ? room : edge;
+}
+#endif
+
 void ppaftc_init(ppaftc_state_t *s)
 {
     s->k = 0;
@@ -637,28 +659,21 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
 #if PPAFTC_DRIVE_HEADROOM
         /* The inner gain bound inner_gain_max f, f = clip(max(k_h (V - |v_smooth|) / V,
          * |z1| / z_cap), floor, 1): near the rail a one-count flicker must fit in the headroom
-         * left, but near the funnel's edge the whole bound is back.  Its c = a / (G f) can
-         * leave the format of c, so the ratio z2 / hypot(z2, c), homogeneous of degree 0, is
-         * taken of (f z2, f c): the bound's term is then a / G, and no division. */
-        int32_t headroom = PPAFTC_OUTPUT_LIMIT - (s->v_smooth < 0 ? -s->v_smooth : s->v_smooth);
-        int64_t z1_q44 = (int64_t)mu * e;           /* z1 = mu_eff e, Q44 */
-        int32_t share = ONE_Q30;
-        z1_q44 = z1_q44 < 0 ? -z1_q44 : z1_q44;
-        if (z1_q44 < PPAFTC_WIDEN_Z_CAP_Q44) {      /* below z_cap: |z1| / z_cap < 1 */
-            int32_t edge = mul((int32_t)(z1_q44 >> 14), PPAFTC_INV_Z_CAP, PPAFTC_INV_Z_CAP_F, &sat);
-            int32_t room = (int32_t)clamp64(rshift_round((int64_t)PPAFTC_HEADROOM_GAIN * headroom,
-                                                         PPAFTC_HEADROOM_GAIN_F + PPAFTC_FRAC_BETA - 30),
-                                            PPAFTC_HEADROOM_FLOOR, ONE_Q30);
-            share = room > edge ? room : edge;
-        }
-        int32_t c_kappa = mul(share, mul(PPAFTC_INV_KAPPA_GAIN, a,
-                                         PPAFTC_INV_KAPPA_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat), 30, &sat);
-        int32_t c_flicker = mul(PPAFTC_INV_GAIN_MAX, a, PPAFTC_INV_GAIN_MAX_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat);
-        int32_t c_gain = c_kappa > c_flicker ? c_kappa : c_flicker;
+         * left, but near the funnel's edge the whole bound is back.  Its c = a / (G f) would
+         * take a division, so the ratio z2 / hypot(z2, c), homogeneous of degree 0, is taken
+         * of (f z2, f c), where the bound's term is a / G. */
+        int32_t share = headroom_share_q30(s->v_smooth, mu, e, &sat);
+        int64_t c_kappa = rshift_round((int64_t)PPAFTC_INV_KAPPA_GAIN * mul(a, share, 30, &sat),
+                                       PPAFTC_INV_KAPPA_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2);
+        int64_t c_flicker = rshift_round((int64_t)PPAFTC_INV_GAIN_MAX * a,
+                                         PPAFTC_INV_GAIN_MAX_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2);
+        int64_t c_gain = c_kappa > c_flicker ? c_kappa : c_flicker;
         int32_t c_eta_share = mul(share, c_eta, 30, &sat);
         int32_t ratio = hypot_ratio_q30(mul(share, z2, 30, &sat), c_gain > c_eta_share ? c_gain : c_eta_share);
 #else
-        int32_t c_gain = mul(PPAFTC_INV_SECANT_GAIN, a, PPAFTC_INV_SECANT_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat);
+        /* c = a / K in int64: with a small gain bound K it exceeds the x2 format (+-2048) */
+        int64_t c_gain = rshift_round((int64_t)PPAFTC_INV_SECANT_GAIN * a,
+                                      PPAFTC_INV_SECANT_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2);
         int32_t ratio = hypot_ratio_q30(z2, c_gain > c_eta ? c_gain : c_eta);
 #endif
         v = -mul(a, ratio, PPAFTC_FRAC_Z1, &sat);
