@@ -199,9 +199,9 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
             "1 / widening_z_cap: the headroom is gone at |z1| = z_cap")
         add("headroom_alpha", min(1.0, h / cfg.flicker_headroom_tau),
             "low-pass of the applied command: min(1, h / flicker_headroom_tau)")
-    if cfg.command_slew_max is not None:
-        add_fixed("slew_step", cfg.command_slew_max * h, "beta",
-                  "slew limit: command_slew_max h, the largest change of v per sample, V")
+    if cfg.command_slew_time is not None:
+        add_fixed("slew_step", cfg.command_slew_rate * h, "beta",
+                  "slew limit: the largest change of v per sample, V")
     add_fixed("eta", cfg.eta, "x2", "smoothing width eta of (52)")
     add_fixed("m", cfg.m, "mu", "smallest tanh width m")
     add_fixed("rate_cap", cfg.startup_rate_max, "mu", "cap of mu'/mu at start-up (startup_rate_max), 1/s")
@@ -293,7 +293,7 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
               "braking curve of step 1 while the funnel is widened"),
              ("drive_headroom", cfg.flicker_headroom is not None,
               "inner gain bound scaled by the headroom of the smoothed command"),
-             ("drive_slew", cfg.command_slew_max is not None, "slew-rate limit of the command"),
+             ("drive_slew", cfg.command_slew_time is not None, "slew-rate limit of the command"),
              ("delay_samples", cfg.delay_samples, "samples between a command and the motor"))
     return FixedCoefficients(coefs=tuple(coefs), tanh=tanh_table(), funnel_form=fc.form,
                              funnel_p=int(fc.p),

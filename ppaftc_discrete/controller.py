@@ -164,9 +164,11 @@ class ControllerConfig:
     flicker_headroom: float | None = None
     flicker_headroom_floor: float = 0.25
     flicker_headroom_tau: float = 0.02
-    # slew-rate limit of the command, V/s: |v_k - v_{k-1}| <= command_slew_max / fs around
-    # the previous applied command, before the bridge (None: off)
-    command_slew_max: float | None = None
+    # slew-rate limit of the command (docs/drive.md section 3.8): it crosses from 0 to
+    # output_limit in command_slew_time inner-loop time constants 1 / (input_gain_nominal
+    # inner_gain_max), around the previous applied command, before the bridge (None: off).
+    # Relative to the inner loop: a slower limit than its own response makes it limit-cycle.
+    command_slew_time: float | None = None
     # derived: element (2,1) of the observer's Lyapunov matrix P, the only one (24)
     # uses, with its sign flipped when theta_law == "corrected"
     p21: float = field(init=False, repr=False, compare=False)
@@ -182,6 +184,14 @@ class ControllerConfig:
         if self.braking_fraction is None:
             return None
         return self.braking_fraction * self.input_gain_nominal * self.output_limit
+
+    @property
+    def command_slew_rate(self) -> float | None:
+        """The slew limit in V/s (None: off)."""
+        if self.command_slew_time is None:
+            return None
+        return (self.output_limit * self.input_gain_nominal * self.inner_gain_max
+                / self.command_slew_time)
 
     @property
     def period_s(self) -> float:
@@ -270,10 +280,11 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
         if cfg.output_limit is None or cfg.inner_gain_max is None or cfg.law != "discrete":
             raise ParameterError("controller.flicker_headroom needs controller.output_limit, "
                                  "controller.inner_gain_max and the discrete law")
-    if cfg.command_slew_max is not None:
-        _require_positive(cfg, "command_slew_max", " or None")
-        if cfg.law != "discrete":
-            raise ParameterError("controller.command_slew_max needs the discrete law")
+    if cfg.command_slew_time is not None:
+        _require_positive(cfg, "command_slew_time", " or None")
+        if cfg.output_limit is None or cfg.inner_gain_max is None or cfg.law != "discrete":
+            raise ParameterError("controller.command_slew_time needs controller.output_limit, "
+                                 "controller.inner_gain_max and the discrete law")
     if cfg.error_integral_gain > 0 and cfg.law != "discrete":
         raise ParameterError("controller.error_integral_gain needs the discrete law")
     # (a cap near 0 would make the widening's 1 / (z_cap mu) overflow)
@@ -609,9 +620,9 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
         if cfg.inner_gain_max is not None:  # |v / z2| <= gain2 / eta <= inner gain bound
             eta = ops.maximum(eta, gain2 / _inner_gain_bound(cfg, last_commands[0], mu * e, ops))
     v = -z2 * gain2 / ops.sqrt(gain2 * z2 * z2 + eta * eta)
-    if discrete and cfg.command_slew_max is not None:
+    if discrete and cfg.command_slew_time is not None:
         # before the bridge, so that |v| > V still counts as saturated
-        step = cfg.command_slew_max * h
+        step = cfg.command_slew_rate * h
         v = ops.clip(v, last_commands[1] - step, last_commands[1] + step)
     v_applied = clamp_voltage(v, cfg.output_limit, cfg.pwm_lsb, ops)
     saturated = (ops.abs(v) > cfg.output_limit) if cfg.output_limit is not None else (v != v_applied)
@@ -679,7 +690,7 @@ def controller_update(cfg: ControllerConfig, st: ControllerState, y,
         v_line=st.v_line[1:] + (out.v_applied,) if st.v_line else (),
         velocity_correction=error_integral(cfg, h, c, out, ops),
         v_smooth=smoothed_command(cfg, h, st.v_smooth, out.v_applied),
-        v_prev=out.v_applied if cfg.command_slew_max is not None else st.v_prev)
+        v_prev=out.v_applied if cfg.command_slew_time is not None else st.v_prev)
     return out, nxt
 
 

@@ -34,10 +34,10 @@ ENCODER_INTEGRAL_GAIN = 1000.0
 BRAKING_FRACTION = 1.0
 # with an encoder under a voltage limit (docs/drive.md section 3.8): the inner gain bound
 # scaled by the headroom of the smoothed command, and a slew limit of the command that
-# crosses from 0 to the limit in COMMAND_SLEW_TIME (2000 V/s at 24 V; at 1 kHz 1500 V/s
-# limit-cycles and 2500-4000 V/s leave single saturated samples)
+# crosses from 0 to the limit in COMMAND_SLEW_TIME inner-loop time constants
+# 1 / (b_nom G_max) (2028 V/s at 24 V and 4096 counts; at 1 kHz 0.54 of them limit-cycles)
 FLICKER_HEADROOM = 2.0
-COMMAND_SLEW_TIME = 0.012          # s
+COMMAND_SLEW_TIME = 0.4
 
 
 @dataclass(frozen=True)
@@ -190,7 +190,7 @@ def controller_fields(drive: DriveConfig) -> dict:
         fields["error_integral_gain"] = ENCODER_INTEGRAL_GAIN
         if drive.voltage_limit is not None:
             fields["flicker_headroom"] = FLICKER_HEADROOM
-            fields["command_slew_max"] = drive.voltage_limit / COMMAND_SLEW_TIME
+            fields["command_slew_time"] = COMMAND_SLEW_TIME
     if drive.delay_samples:
         fields["delay_samples"] = drive.delay_samples
     return fields

@@ -241,8 +241,10 @@ def test_with_an_encoder_the_command_moves_at_most_one_slew_step_per_sample(arit
     run = run_scenario(load_case(1), 1000.0, duration_s=1.5, drive_overrides=README_DRIVE,
                        arithmetic=get_arithmetic(arith))[1]
     cfg = run.spec.drive_controller(1000.0)
-    step = cfg.command_slew_max / cfg.fs_hz
-    assert step == pytest.approx(2.0)                   # 24 V / 12 ms at 1 kHz
+    step = cfg.command_slew_rate / cfg.fs_hz
+    # 24 V in 0.4 / (b_nom G_max) s: 2.03 V per sample at 1 kHz with 4096 counts
+    assert step == pytest.approx(24.0 * 0.36 * cfg.inner_gain_max / 0.4 / 1000.0)
+    assert 2.0 < step < 2.1
     # trace.v is what the motor gets: with the one-sample delay 0 V first, then each
     # command one sample late, so the differences are those of the commands
     moves = np.abs(np.diff(np.concatenate(([0.0], run.trace.v))))
@@ -262,7 +264,7 @@ def test_the_inner_gain_bound_falls_as_the_smoothed_command_nears_the_rail():
         """The bound on |v / z2| that the law enforced: xi^2 beta^2 / eta (52)."""
         probe = dataclasses.replace(st, v_smooth=v_smooth, v_prev=0.0)
         from ppaftc_discrete.controller import controller_update
-        out, _ = controller_update(dataclasses.replace(cfg, command_slew_max=None), probe,
+        out, _ = controller_update(dataclasses.replace(cfg, command_slew_time=None), probe,
                                    -2e-3, ref)
         gain = (probe.xi_hat * out.beta) ** 2 / out.eta
         assert abs(out.v / out.z2) <= gain * (1 + 1e-12)
@@ -276,12 +278,13 @@ def test_the_inner_gain_bound_falls_as_the_smoothed_command_nears_the_rail():
 
 def test_a_scenario_tunes_the_drive_derived_bounds_but_not_the_drive_itself():
     sc = parse_scenario({"defaults": {"drive": README_DRIVE,
-                                      "controller": {"command_slew_max": 3000.0,
+                                      "controller": {"command_slew_time": 0.8,
                                                      "inner_gain_max": 50.0,
                                                      "output_limit": 48.0}},
                          "run": [{}]})
     cfg = sc.runs[0].drive_controller(1000.0)
-    assert cfg.command_slew_max == 3000.0 and cfg.inner_gain_max == 50.0
+    assert cfg.command_slew_time == 0.8 and cfg.inner_gain_max == 50.0
+    assert cfg.command_slew_rate == pytest.approx(24.0 * 0.36 * 50.0 / 0.8)
     assert cfg.output_limit == 24.0             # the bridge's limit is the drive's
     assert cfg.flicker_headroom == 2.0 and cfg.encoder_count_rad == pytest.approx(2 * math.pi / 4096)
 
@@ -293,8 +296,10 @@ def test_a_scenario_tunes_the_drive_derived_bounds_but_not_the_drive_itself():
       "flicker_headroom_floor": 0.0}, "flicker_headroom_floor"),
     ({"flicker_headroom": 2.0, "output_limit": 24.0, "inner_gain_max": 90.0,
       "flicker_headroom_tau": math.nan}, "flicker_headroom_tau"),
-    ({"command_slew_max": 0.0}, "command_slew_max"),
-    ({"command_slew_max": math.inf}, "command_slew_max")])
+    ({"command_slew_time": 0.4}, "command_slew_time"),
+    ({"command_slew_time": 0.0, "output_limit": 24.0, "inner_gain_max": 90.0}, "command_slew_time"),
+    ({"command_slew_time": math.inf, "output_limit": 24.0, "inner_gain_max": 90.0},
+     "command_slew_time")])
 def test_bad_headroom_and_slew_settings_are_rejected_by_name(kwargs, name):
     with pytest.raises(ParameterError, match=name):
         ControllerConfig(**kwargs)

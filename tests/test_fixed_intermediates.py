@@ -68,6 +68,13 @@ def tolerances(cfg, st: ControllerState, out, v_raw: float) -> dict[str, float]:
         tol["s"] += 4.0 * chi * abs(out.s) / mu * d_mu
         tol["inv_width"] += 2.0 / (out.width * mu) * d_mu
         alpha_extra = abs(e) * (tol["rate"] + 2.0 * cfg.c1 * abs(out.z1) * d_mu / mu)
+        if cfg.braking_fraction is not None and out.omega > 0.0:
+            # the braking curve sqrt(2 a_b |e|) (1 + rho / omega) inherits omega's error
+            # through its fade, d / d omega = -sqrt(2 a_b |e|) rho / omega^2, and the
+            # rounding of its square root and division
+            fade = cfg.braking_release / out.omega
+            curve = math.sqrt(2.0 * cfg.braking_accel * abs(e))
+            alpha_extra += curve * fade / out.omega * tol["omega"] + 1e-6 * curve * (1.0 + fade)
     # alpha1: its own rounding, plus D1_hat times the error of tanh(s / width): the
     # table's, and its argument's (the errors of s and of 1/width; tanh' <= 1)
     tanh_arg = tol["s"] / out.width + abs(out.s) * tol["inv_width"]
@@ -128,8 +135,8 @@ def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, flo
         floats = {"mu": out.mu, "rate": out.rate, "inv_width": 1.0 / out.width, "s": out.s,
                   "alpha1": out.alpha1, "dalpha_dx1": out.dalpha_dx1, "delta1": out.delta1,
                   "z2": out.z2, "beta": out.beta, "v_unlimited": out.v, "omega": out.omega}
-        v_raw = out.v if cfg.command_slew_max is None else controller_update(
-            dataclasses.replace(cfg, command_slew_max=None), st, y, ref)[0].v
+        v_raw = out.v if cfg.command_slew_time is None else controller_update(
+            dataclasses.replace(cfg, command_slew_time=None), st, y, ref)[0].v
         tol = tolerances(cfg, st, out, v_raw)
         for name, value in floats.items():
             err = abs(getattr(diag, name) * lsb(FMTS[name]) - value)

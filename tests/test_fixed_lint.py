@@ -33,7 +33,7 @@ CONFIGS = {
         error_deadband=1e-4, innovation_deadband=1e-4, delay_samples=4, anti_windup=False,
         error_integral_gain=100.0, braking_fraction=0.3, braking_release=0.05,
         inner_gain_max=50.0, flicker_headroom=3.0, flicker_headroom_floor=0.1,
-        flicker_headroom_tau=0.05, command_slew_max=5000.0),
+        flicker_headroom_tau=0.05, command_slew_time=0.3),
 }
 configs = pytest.mark.parametrize("cfg", CONFIGS.values(), ids=CONFIGS.keys())
 

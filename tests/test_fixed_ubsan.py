@@ -140,14 +140,15 @@ def random_config(rng: random.Random) -> ControllerConfig:
                       else 0.0,
                       braking_fraction=log_uniform(rng, 0.01, 100.0) if rng.random() < 0.7
                       else None,
-                      braking_release=log_uniform(rng, 1e-4, 1.0),
-                      command_slew_max=log_uniform(rng, 1.0, 1e7) if rng.random() < 0.5
-                      else None)
-        if rng.random() < 0.5:     # the flicker headroom scales an inner gain bound
+                      braking_release=log_uniform(rng, 1e-4, 1.0))
+        if rng.random() < 0.6:     # the flicker headroom and slew limit need a gain bound
             cfg = replace(cfg, inner_gain_max=log_uniform(rng, 0.1, 1e5),
-                          flicker_headroom=log_uniform(rng, 0.1, 100.0),
+                          flicker_headroom=log_uniform(rng, 0.1, 100.0) if rng.random() < 0.7
+                          else None,
                           flicker_headroom_floor=rng.uniform(0.01, 1.0),
-                          flicker_headroom_tau=log_uniform(rng, 1e-5, 10.0))
+                          flicker_headroom_tau=log_uniform(rng, 1e-5, 10.0),
+                          command_slew_time=log_uniform(rng, 1e-3, 100.0) if rng.random() < 0.7
+                          else None)
     return cfg
 
 
