@@ -552,3 +552,38 @@ def replay(cfg: ControllerConfig, kernel: Float32Kernel, rows) -> ReplayResult:
     outside = np.flatnonzero(~(err <= tolerance))       # (a NaN command is outside too)
     return ReplayResult(len(rows), int(outside.size), float(err.max(initial=0.0)), tolerance,
                         int(rows[outside[0]][0]) if outside.size else None)
+
+
+def law_state(cfg: ControllerConfig, c: ctypes.Structure) -> ControllerState:
+    """A float32 kernel state as the float law's state (every float32 is a float64)."""
+    values = {}
+    for f in fields(ControllerState):
+        if f.name == "v_line":
+            values["v_line"] = tuple(float(getattr(c, f"v_line{i}"))
+                                     for i in range(cfg.delay_samples))
+        elif f.name == "saturated":
+            values["saturated"] = bool(c.saturated)
+        elif f.name == "k":
+            values["k"] = int(c.k)
+        else:
+            values[f.name] = float(getattr(c, f.name))
+    return ControllerState(**values)
+
+
+def replay_stepwise(cfg: ControllerConfig, kernel: Float32Kernel, rows) -> ReplayResult:
+    """Every row's inputs through the float32 step, from init; each command against the
+    float64 law's evaluated from the kernel's own state of that step.  Where the law
+    amplifies its own rounding over a run (replay leaves the tolerance though no single
+    step does), this tells that the kernel still computes the law."""
+    st = kernel.init()
+    err = np.empty(len(rows))
+    v64 = np.empty(len(rows))
+    for i, row in enumerate(rows):
+        law, _ = controller_update(cfg, law_state(cfg, st), row[1], tuple(row[2:5]))
+        out, st = kernel.step(st, tuple(row[1:5]))
+        v64[i] = law.v_applied
+        err[i] = abs(out.v - law.v_applied)
+    tolerance = tolerance_v(cfg, v64)
+    outside = np.flatnonzero(~(err <= tolerance))
+    return ReplayResult(len(rows), int(outside.size), float(err.max(initial=0.0)), tolerance,
+                        int(rows[outside[0]][0]) if outside.size else None)

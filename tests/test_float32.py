@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from firmware_model import float32 as f32
 from firmware_model import qemu
-from firmware_model.ckernel import FIXED, host_compiler
+from firmware_model.ckernel import host_compiler
 from ppaftc_discrete.cli import main
 from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.errors import ParameterError
@@ -89,19 +89,31 @@ def test_golden_steps_of_every_case_replay_within_the_tolerance():
        integral=st.booleans())
 def test_the_generator_follows_the_law_over_the_drive_envelope(limit, cpr, delay, fs, case,
                                                                integral):
-    """Within the tolerance, or, where the law itself amplifies y's rounding beyond it (a
-    fine encoder raises its gain bound: cpr 34605 at 39 V gave 0.53 V against 0.39 V),
-    no farther from the float64 law than the integer kernel on the same inputs, whose y
-    has the same resolution."""
+    """Within the tolerance over the run, or, where the law itself amplifies its rounding
+    beyond it (a fine encoder raises the gain bound, and the anti-windup and the widening
+    switch on |v| > V: at 31 V, 51,073 counts and 4 kHz the run's commands drifted 3.3 V
+    apart, the integer kernel's 0.6 V), within it at every step from the kernel's own
+    state: the kernel computes the law."""
     drive = {"voltage_limit": limit, "encoder_cpr": cpr, "delay_samples": delay}
     extra = {} if integral else {"error_integral_gain": 0.0}
     cfg, rows, res = replay_case(case, 1, 1.0, drive, fs, **extra)
     if res.outside:
-        st, fixed_error = FIXED.init(cfg), 0.0
-        for r in rows:
-            v, st = FIXED.step(cfg, st, r[1], tuple(r[2:5]))
-            fixed_error = max(fixed_error, abs(v - r[5]))
-        assert res.max_abs_error <= 1.5 * fixed_error, (cfg, res, fixed_error)
+        stepwise = f32.replay_stepwise(cfg, f32.kernel_for(cfg), rows)
+        assert stepwise.outside == 0, (cfg, res, stepwise)
+
+
+@needs_cc
+def test_from_its_own_state_the_kernel_follows_the_law_where_the_run_drifts_apart():
+    """The example above: the run leaves the tolerance (the law's own sensitivity), no step
+    does; and a kernel that computes another law (a gain bound 10 % higher) fails the
+    stepwise check."""
+    drive = {"voltage_limit": 30.994658917046333, "encoder_cpr": 51073, "delay_samples": 1}
+    cfg, rows, res = replay_case(5, 1, 1.0, drive, 4000.0)
+    stepwise = f32.replay_stepwise(cfg, f32.kernel_for(cfg), rows)
+    assert res.outside > 0 and stepwise.outside == 0
+    assert stepwise.max_abs_error < 0.5 * stepwise.tolerance_v < res.max_abs_error
+    other = dataclasses.replace(cfg, inner_gain_max=cfg.inner_gain_max * 1.1)
+    assert f32.replay_stepwise(cfg, f32.kernel_for(other), rows).outside > 0
 
 
 @needs_cc
