@@ -187,11 +187,14 @@ class ControllerConfig:
 
     @property
     def command_slew_rate(self) -> float | None:
-        """The slew limit in V/s (None: off)."""
+        """The slew limit in V/s (None: off): output_limit / command_slew_time times the
+        faster of the inner loop's rate b_nom G_max and a third of the outer slope S_max."""
         if self.command_slew_time is None:
             return None
-        return (self.output_limit * self.input_gain_nominal * self.inner_gain_max
-                / self.command_slew_time)
+        rate = self.input_gain_nominal * self.inner_gain_max
+        if self.outer_slope_max is not None:
+            rate = max(rate, self.outer_slope_max / SLEW_OUTER_SHARE)
+        return self.output_limit * rate / self.command_slew_time
 
     @property
     def period_s(self) -> float:
@@ -207,6 +210,9 @@ def observer_lyapunov(L1: float, L2: float, q11: float, q22: float) -> np.ndarra
     a = np.array([[-L1, 1.0], [-L2, 0.0]])
     return solve_continuous_lyapunov(a.T, -np.diag([q11, q22]))
 
+
+# the slew limit follows the outer loop too: its slope S_max over this (docs/drive.md 3.8)
+SLEW_OUTER_SHARE = 3.0
 
 _POSITIVE = ("fs_hz", "c2", "L1", "L2", "gamma0", "sigma0", "q11", "q22",
              "regressor_friction_slope", "input_gain_nominal", "gamma12", "sigma12",

@@ -242,7 +242,8 @@ def test_with_an_encoder_the_command_moves_at_most_one_slew_step_per_sample(arit
                        arithmetic=get_arithmetic(arith))[1]
     cfg = run.spec.drive_controller(1000.0)
     step = cfg.command_slew_rate / cfg.fs_hz
-    # 24 V in 0.4 / (b_nom G_max) s: 2.03 V per sample at 1 kHz with 4096 counts
+    # 24 V in 0.4 / (b_nom G_max) s, the inner loop being the faster one here: 2.03 V
+    # per sample at 1 kHz with 4096 counts
     assert step == pytest.approx(24.0 * 0.36 * cfg.inner_gain_max / 0.4 / 1000.0)
     assert 2.0 < step < 2.1
     # trace.v is what the motor gets: with the one-sample delay 0 V first, then each
@@ -284,7 +285,8 @@ def test_a_scenario_tunes_the_drive_derived_bounds_but_not_the_drive_itself():
                          "run": [{}]})
     cfg = sc.runs[0].drive_controller(1000.0)
     assert cfg.command_slew_time == 0.8 and cfg.inner_gain_max == 50.0
-    assert cfg.command_slew_rate == pytest.approx(24.0 * 0.36 * 50.0 / 0.8)
+    # the outer slope's third (100 / 3 1/s) is faster than this inner loop (0.36 * 50)
+    assert cfg.command_slew_rate == pytest.approx(24.0 * 100.0 / 3.0 / 0.8)
     assert cfg.output_limit == 24.0             # the bridge's limit is the drive's
     assert cfg.flicker_headroom == 2.0 and cfg.encoder_count_rad == pytest.approx(2 * math.pi / 4096)
 
