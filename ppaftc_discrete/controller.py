@@ -165,9 +165,10 @@ class ControllerConfig:
     flicker_headroom_floor: float = 0.25
     flicker_headroom_tau: float = 0.02
     # slew-rate limit of the command (docs/drive.md section 3.8): it crosses from 0 to
-    # output_limit in command_slew_time inner-loop time constants 1 / (input_gain_nominal
-    # inner_gain_max), around the previous applied command, before the bridge (None: off).
-    # Relative to the inner loop: a slower limit than its own response makes it limit-cycle.
+    # output_limit in command_slew_time time constants of the faster of the inner loop
+    # (input_gain_nominal inner_gain_max) and a third of the outer slope, around the
+    # previous applied command, before the bridge (None: off).  Relative to the loops:
+    # a limit slower than their response makes them limit-cycle (command_slew_rate: V/s).
     command_slew_time: float | None = None
     # derived: element (2,1) of the observer's Lyapunov matrix P, the only one (24)
     # uses, with its sign flipped when theta_law == "corrected"

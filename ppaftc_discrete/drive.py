@@ -34,8 +34,9 @@ ENCODER_INTEGRAL_GAIN = 1000.0
 BRAKING_FRACTION = 1.0
 # with an encoder under a voltage limit (docs/drive.md section 3.8): the inner gain bound
 # scaled by the headroom of the smoothed command, and a slew limit of the command that
-# crosses from 0 to the limit in COMMAND_SLEW_TIME inner-loop time constants
-# 1 / (b_nom G_max) (2028 V/s at 24 V and 4096 counts; at 1 kHz 0.54 of them limit-cycles)
+# crosses from 0 to the limit in COMMAND_SLEW_TIME time constants of the faster loop,
+# 1 / max(b_nom G_max, S_max / 3) (2028 V/s at 24 V and 4096 counts; at 1 kHz 0.54 of
+# them limit-cycles)
 FLICKER_HEADROOM = 2.0
 COMMAND_SLEW_TIME = 0.4
 
