@@ -52,9 +52,12 @@ def effective_funnel_line(run: dict) -> str | None:
     if run.get("promised_funnel") != "effective" or run.get("max_effective_funnel_ratio") is None:
         return None
     kept = "kept" if run["inside_effective_funnel"] else "LEFT"
+    recovered = run["funnel_recovered_s"]       # None: the run diverged
+    back = (f"inside from t = {recovered:.3f} s" if recovered is not None
+            else "the run diverged")
     return (f"voltage-limited: effective funnel {kept} (max mu_eff|e| "
             f"{run['max_effective_funnel_ratio']:.3f}); outside the prescribed funnel for "
-            f"{run['prescribed_violation_s']:.3f} s, inside from t = {run['funnel_recovered_s']:.3f} s")
+            f"{run['prescribed_violation_s']:.3f} s, {back}")
 
 
 def scenario_report(scenario: Scenario, results: list[RunResult], fs_hz: float, law: str,

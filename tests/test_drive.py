@@ -305,3 +305,14 @@ def test_a_scenario_tunes_the_drive_derived_bounds_but_not_the_drive_itself():
 def test_bad_headroom_and_slew_settings_are_rejected_by_name(kwargs, name):
     with pytest.raises(ParameterError, match=name):
         ControllerConfig(**kwargs)
+
+
+def test_a_diverged_voltage_limited_run_is_reported_not_a_traceback(tmp_path, capsys):
+    """A disturbance far beyond the drive: the run diverges, so it has no recovery time; the
+    report line said "inside from t = None" (a TypeError) until it said so."""
+    path = tmp_path / "s.toml"
+    path.write_text('duration_s = 0.05\n[[run]]\ncontroller = { output_limit = 5.0 }\n'
+                    'disturbance = { pulse_amplitude = 100000.0 }\n', encoding="utf-8")
+    assert main(["simulate", "--scenario", str(path), "--fs", "200", "--no-progress"]) == 1
+    out = capsys.readouterr().out
+    assert "effective funnel LEFT" in out and "the run diverged" in out
