@@ -111,16 +111,19 @@ class Block:
     names: dict[int, str]                        # node index -> intermediate's name
 
 
-def _traced_state(g: Graph, cfg: ControllerConfig, k) -> ControllerState:
-    values = {}
+def _state_of(cfg: ControllerConfig, k, field) -> ControllerState:
+    """The float law's state of a C state: ``field(name, is_flag)`` reads the C field
+    ``name`` (the delay line as v_line0.., oldest first); k is given."""
+    values = {"k": k,
+              "v_line": tuple(field(f"v_line{i}", False) for i in range(cfg.delay_samples))}
     for f in fields(ControllerState):
-        if f.name == "k":
-            values["k"] = k
-        elif f.name == "v_line":
-            values["v_line"] = tuple(g.input(f"s->v_line{i}") for i in range(cfg.delay_samples))
-        else:
-            values[f.name] = g.input(f"s->{f.name}", BOOL if f.name == "saturated" else FLOAT)
+        if f.name not in values:
+            values[f.name] = field(f.name, f.name == "saturated")
     return ControllerState(**values)
+
+
+def _traced_state(g: Graph, cfg: ControllerConfig, k) -> ControllerState:
+    return _state_of(cfg, k, lambda name, flag: g.input(f"s->{name}", BOOL if flag else FLOAT))
 
 
 def check_config(cfg: ControllerConfig) -> ControllerConfig:
@@ -546,7 +549,11 @@ def replay(cfg: ControllerConfig, kernel: Float32Kernel, rows) -> ReplayResult:
     for i, row in enumerate(rows):
         out, st = kernel.step(st, tuple(row[1:5]))
         v32[i] = out.v
-    v64 = np.array([row[5] for row in rows], dtype=float)
+    return _judged(cfg, rows, v32, np.array([row[5] for row in rows], dtype=float))
+
+
+def _judged(cfg: ControllerConfig, rows, v32: np.ndarray, v64: np.ndarray) -> ReplayResult:
+    """The float32 commands v32 of ``rows`` against the float64 law's v64."""
     err = np.abs(v32 - v64)
     tolerance = tolerance_v(cfg, v64)
     outside = np.flatnonzero(~(err <= tolerance))       # (a NaN command is outside too)
@@ -556,18 +563,8 @@ def replay(cfg: ControllerConfig, kernel: Float32Kernel, rows) -> ReplayResult:
 
 def law_state(cfg: ControllerConfig, c: ctypes.Structure) -> ControllerState:
     """A float32 kernel state as the float law's state (every float32 is a float64)."""
-    values = {}
-    for f in fields(ControllerState):
-        if f.name == "v_line":
-            values["v_line"] = tuple(float(getattr(c, f"v_line{i}"))
-                                     for i in range(cfg.delay_samples))
-        elif f.name == "saturated":
-            values["saturated"] = bool(c.saturated)
-        elif f.name == "k":
-            values["k"] = int(c.k)
-        else:
-            values[f.name] = float(getattr(c, f.name))
-    return ControllerState(**values)
+    return _state_of(cfg, int(c.k),
+                     lambda name, flag: bool(getattr(c, name)) if flag else float(getattr(c, name)))
 
 
 def replay_stepwise(cfg: ControllerConfig, kernel: Float32Kernel, rows) -> ReplayResult:
@@ -576,14 +573,10 @@ def replay_stepwise(cfg: ControllerConfig, kernel: Float32Kernel, rows) -> Repla
     amplifies its own rounding over a run (replay leaves the tolerance though no single
     step does), this tells that the kernel still computes the law."""
     st = kernel.init()
-    err = np.empty(len(rows))
+    v32 = np.empty(len(rows))
     v64 = np.empty(len(rows))
     for i, row in enumerate(rows):
         law, _ = controller_update(cfg, law_state(cfg, st), row[1], tuple(row[2:5]))
         out, st = kernel.step(st, tuple(row[1:5]))
-        v64[i] = law.v_applied
-        err[i] = abs(out.v - law.v_applied)
-    tolerance = tolerance_v(cfg, v64)
-    outside = np.flatnonzero(~(err <= tolerance))
-    return ReplayResult(len(rows), int(outside.size), float(err.max(initial=0.0)), tolerance,
-                        int(rows[outside[0]][0]) if outside.size else None)
+        v32[i], v64[i] = out.v, law.v_applied
+    return _judged(cfg, rows, v32, v64)

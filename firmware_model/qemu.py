@@ -301,40 +301,32 @@ _TRACE_INSN = re.compile(r"^0x([0-9a-f]+):\s+([0-9a-f]{4})(?: ([0-9a-f]{4}))?\s+
 _TRACE_EXEC = re.compile(r"^Trace \d+: \S+ \[[0-9a-f]+/([0-9a-f]+)/")
 
 
-def _kernel_ranges(elf: Path) -> list[tuple[int, int]]:
-    """Address ranges of the functions of the kernel object that a step may run."""
+def _function_spans(elf: Path) -> list[tuple[str, int, int]]:
+    """(name, start, end) of every function of the image with a size."""
     listing = subprocess.run(["arm-none-eabi-nm", "-S", "--defined-only", str(elf)],
                              capture_output=True, text=True, check=True).stdout
+    spans = []
+    for line in listing.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[2] in "tTW":
+            start = int(parts[0], 16) & ~1
+            spans.append((parts[3], start, start + int(parts[1], 16)))
+    return spans
+
+
+def _kernel_ranges(elf: Path, spans: list[tuple[str, int, int]]) -> list[tuple[int, int]]:
+    """Address ranges of the functions of the kernel object that a step may run."""
     obj = subprocess.run(["arm-none-eabi-nm", "--defined-only",
                           *map(str, sorted(elf.parent.glob(KERNEL_OBJECTS)))],
                          capture_output=True, text=True, check=True).stdout
     kernel_names = {line.split()[-1] for line in obj.splitlines()
                     if line.split()[1:2] and line.split()[1] in "tT"} - NOT_PER_STEP
-    ranges = []
-    for line in listing.splitlines():
-        parts = line.split()
-        if len(parts) == 4 and parts[2] in "tT" and parts[3] in kernel_names:
-            start = int(parts[0], 16) & ~1
-            ranges.append((start, start + int(parts[1], 16)))
-    return ranges
+    return [(start, end) for name, start, end in spans if name in kernel_names]
 
 
 # library functions a kernel step may call: soft-float and 64-bit division helpers, and
 # libm's square root (the float32 kernel on a core without FPU)
 LIBRARY_HELPER = re.compile(FORBIDDEN_HELPER.pattern + r"|^(?:sqrtf|__ieee754_sqrtf)$")
-
-
-def _helper_ranges(elf: Path) -> list[tuple[int, int]]:
-    """Address ranges of the linked library helpers (LIBRARY_HELPER)."""
-    listing = subprocess.run(["arm-none-eabi-nm", "-S", "--defined-only", str(elf)],
-                             capture_output=True, text=True, check=True).stdout
-    ranges = []
-    for line in listing.splitlines():
-        parts = line.split()
-        if len(parts) == 4 and parts[2] in "tTW" and LIBRARY_HELPER.match(parts[3]):
-            start = int(parts[0], 16) & ~1
-            ranges.append((start, start + int(parts[1], 16)))
-    return ranges
 
 
 def _register_count(operands: str) -> int:
@@ -422,7 +414,9 @@ def instruction_mix(run_dir: Path, target: str, golden: Path, opt: str = "-O2",
         raise RuntimeError(f"the traced run failed:\n{res.stdout}")
     steps = re.search(r"^steps (\d+)", res.stdout, re.M)
     elf = out / ("harness.elf" if arith == "fixed" else "harness_f32.elf")
-    mix = parse_trace(log.read_text(), _kernel_ranges(elf), _helper_ranges(elf))
+    spans = _function_spans(elf)
+    helpers = [(start, end) for name, start, end in spans if LIBRARY_HELPER.match(name)]
+    mix = parse_trace(log.read_text(), _kernel_ranges(elf, spans), helpers)
     log.unlink()
     mix.steps = int(steps.group(1)) if steps else 0
     return mix

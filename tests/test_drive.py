@@ -7,15 +7,19 @@ import tomllib
 import numpy as np
 import pytest
 
+from firmware_model.ckernel import host_compiler
+from ppaftc_discrete.arithmetic import get_arithmetic
 from ppaftc_discrete.cli import main
-from ppaftc_discrete.controller import ControllerConfig, controller_init, controller_step
+from ppaftc_discrete.controller import (ControllerConfig, controller_init, controller_step,
+                                        controller_update)
 from ppaftc_discrete.drive import (DriveConfig, applied_voltage, controller_fields, delay_init,
                                    delay_push, measured_angle)
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.plant import PlantConfig
 from ppaftc_discrete.reference import ReferenceConfig
 from ppaftc_discrete.errors import ScenarioError
-from ppaftc_discrete.scenario import parse_scenario
+from ppaftc_discrete.runner import run_scenario
+from ppaftc_discrete.scenario import load_case, parse_scenario
 from ppaftc_discrete.simulate import simulate
 
 
@@ -231,13 +235,8 @@ README_DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 
 @pytest.mark.parametrize("arith", ["float", "fixed", "float32"])
 def test_with_an_encoder_the_command_moves_at_most_one_slew_step_per_sample(arith):
-    from ppaftc_discrete.arithmetic import get_arithmetic
-    from ppaftc_discrete.runner import run_scenario
-    from ppaftc_discrete.scenario import load_case
-    if arith != "float":
-        from firmware_model.ckernel import host_compiler
-        if host_compiler() is None:
-            pytest.skip("no C compiler")
+    if arith != "float" and host_compiler() is None:
+        pytest.skip("no C compiler")
     run = run_scenario(load_case(1), 1000.0, duration_s=1.5, drive_overrides=README_DRIVE,
                        arithmetic=get_arithmetic(arith))[1]
     cfg = run.spec.drive_controller(1000.0)
@@ -264,7 +263,6 @@ def test_the_inner_gain_bound_falls_as_the_smoothed_command_nears_the_rail():
     def secant_gain(v_smooth: float) -> float:
         """The bound on |v / z2| that the law enforced: xi^2 beta^2 / eta (52)."""
         probe = dataclasses.replace(st, v_smooth=v_smooth, v_prev=0.0)
-        from ppaftc_discrete.controller import controller_update
         out, _ = controller_update(dataclasses.replace(cfg, command_slew_time=None), probe,
                                    -2e-3, ref)
         gain = (probe.xi_hat * out.beta) ** 2 / out.eta
