@@ -262,15 +262,15 @@ def _as_int(text: str) -> str:
     return text if text in ("0", "1") else f"(int32_t)({text} != 0)"
 
 
-# tanh as a rational function of x (the odd degree-13 / even degree-6 fit that Eigen's
-# fast float tanh uses): max error 3.3e-7 over the float32 line, against 6e-8 for one
-# ulp at 1, in about 20 instructions a call, where newlib's tanhf took about 50 (with expm1f).
+# tanh as x P(x^2) / Q(x^2), P and Q of degree 4 with P(0) = Q(0) = 1 (an odd degree-9 /
+# even degree-8 rational, minimax-fitted on [0, TANH_CLAMP] by benchmarks/float32_tanh.py):
+# max error 2.8e-7 over the float32 line, set by the clamp (1 - tanh(7.905)), against 6e-8
+# for one ulp at 1.  It replaced Eigen's degree-13 / degree-6 fit (3.3e-7): eight
+# coefficients to load instead of eleven, and beyond the clamp no polynomial at all
+# (docs/porting.md, "The float32 kernel").
 TANH_CLAMP = 7.90531110763549805      # tanh(x) rounds to +-1 in float32 beyond it
-TANH_NUMERATOR = (4.89352455891786e-03, 6.37261928875436e-04, 1.48572235717979e-05,
-                  5.12229709037114e-08, -8.60467152213735e-11, 2.00018790482477e-13,
-                  -2.76076847742355e-16)
-TANH_DENOMINATOR = (4.89352518554385e-03, 2.26843463243900e-03, 1.18534705686654e-04,
-                    1.19825839466702e-06)
+TANH_NUMERATOR = (1.0, 0.134582070670253, 0.00358815520788458, 2.21834094159991e-05, 1.5675834849216e-08)
+TANH_DENOMINATOR = (1.0, 0.467915385025626, 0.0262266688070187, 0.000343899429435824, 8.69423314984147e-07)
 
 
 def _horner(coefficients, variable: str) -> str:
@@ -281,14 +281,16 @@ def _horner(coefficients, variable: str) -> str:
 
 
 def _tanh_lines() -> list[str]:
+    # static inline: four calls a step, each short once the clamp returns early
     return [
-        "/* tanh(x): a rational fit, max error 3.3e-7 (docs/porting.md, \"The float32 kernel\"). */",
-        "static float ppaftc_tanhf(float x)",
+        "/* tanh(x): a rational fit, max error 2.8e-7 (docs/porting.md, \"The float32 kernel\"). */",
+        "static inline float ppaftc_tanhf(float x)",
         "{",
-        f"    const float c = x < -{c_float(TANH_CLAMP)} ? -{c_float(TANH_CLAMP)} "
-        f": (x > {c_float(TANH_CLAMP)} ? {c_float(TANH_CLAMP)} : x);",
-        "    const float c2 = c * c;",
-        f"    return c * {_horner(TANH_NUMERATOR, 'c2')} / {_horner(TANH_DENOMINATOR, 'c2')};",
+        "    const float c2 = x * x;",
+        f"    if (fabsf(x) >= {c_float(TANH_CLAMP)}) {{",
+        "        return x < 0.0f ? -1.0f : 1.0f;",
+        "    }",
+        f"    return x * {_horner(TANH_NUMERATOR, 'c2')} / {_horner(TANH_DENOMINATOR, 'c2')};",
         "}", ""]
 
 

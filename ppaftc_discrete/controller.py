@@ -506,9 +506,10 @@ def funnel_widening(cfg: ControllerConfig, h: float, mu: float, abs_e, omega_pre
 def _outer_width(cfg: ControllerConfig, h: float, D1, mu, ops: Ops):
     """Width of tanh(s / width) in the D1 term: slope in e at most kappa_outer/h per
     sample and, if set, outer_slope_max 1/s."""
-    width = ops.maximum(cfg.m, h * D1 * mu * mu / cfg.kappa_outer)
+    d1_mu2 = D1 * mu * mu
+    width = ops.maximum(cfg.m, d1_mu2 * (h / cfg.kappa_outer))
     if cfg.outer_slope_max is not None:
-        width = ops.maximum(width, D1 * mu * mu / cfg.outer_slope_max)
+        width = ops.maximum(width, d1_mu2 / cfg.outer_slope_max)
     return width
 
 
