@@ -27,7 +27,8 @@ the helpers they call), .text, its error against the float64 law.
 With --validate: every golden step of the seven cases at 1 kHz and of case 1
 at 10 kHz, ideal and with the physical drive, replayed on both emulated cores; the mismatching words of each run
 (exit status 1 if any); then the same steps of the float64 law through the
-float32 kernel on the M4's FPU, and the steps outside its tolerance.
+float32 kernel on the M4's FPU, and the steps outside its tolerance
+(--validate fixed or --validate float32: one of the two).
 
 A figure whose tool is missing is reported as such.  Benchmarks only print;
 they assert nothing (tests check correctness).
@@ -306,8 +307,9 @@ VALIDATION = [(case, fs, drive) for _, drive in DRIVES
               for case, fs in [(c, 1000.0) for c in range(1, 8)] + [(1, 10000.0)]]
 
 
-def validate() -> int:
-    """Every golden step of VALIDATION on both emulated cores; 1 if any word mismatched."""
+def validate(with_float32: bool = True) -> int:
+    """Every golden step of VALIDATION on both emulated cores, then (with_float32) through
+    the float32 kernel; 1 if any word mismatched or any float32 step left its tolerance."""
     missing = qemu.missing_tools()
     if missing is not None:
         print("Cortex-M in QEMU:", missing)
@@ -333,13 +335,17 @@ def validate() -> int:
                           f"{time.perf_counter() - t0:.1f} s, export {export_s:.1f} s)",
                           flush=True)
     print(f"validation: {total_steps} steps replayed, {total_wrong} mismatching words")
-    outside = validate_float32()
+    outside = validate_float32() if with_float32 else 0
     return 0 if total_wrong == 0 and outside == 0 else 1
 
 
 def validate_float32() -> int:
     """Every golden step of VALIDATION through the float32 kernel on the emulated M4's FPU;
     the steps outside the tolerance (missing tools count as one)."""
+    missing = qemu.missing_tools()
+    if missing is not None:
+        print("float32 on the Cortex-M4 FPU:", missing)
+        return 1
     total_steps = total_outside = 0
     worst = 0.0
     for case, fs, drive in VALIDATION:
@@ -368,12 +374,16 @@ def main(argv: list[str] | None = None) -> int:
                    help="also the QEMU Cortex-M4/M3 figures (instructions, cycles, .text)")
     p.add_argument("--trace-steps", type=int, default=200,
                    help="steps traced for the instruction mix and cycle estimate")
-    p.add_argument("--validate", action="store_true",
+    p.add_argument("--validate", nargs="?", const="all", choices=("all", "fixed", "float32"),
                    help="only the full QEMU validation (minutes): every golden step of the "
-                        "seven cases at 1 kHz and of case 1 at 10 kHz")
+                        "seven cases at 1 kHz and of case 1 at 10 kHz; 'fixed' the integer "
+                        "kernel on both cores, 'float32' the float32 kernel on the M4's FPU, "
+                        "'all' (the default) both")
     args = p.parse_args(argv)
+    if args.validate == "float32":
+        return 0 if validate_float32() == 0 else 1
     if args.validate:
-        return validate()
+        return validate(with_float32=args.validate == "all")
     for label, drive in DRIVES:
         print(f"== {label} {' '.join(drive_flags(drive))}".rstrip())
         m = measure(args.steps, drive)
