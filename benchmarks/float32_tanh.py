@@ -80,11 +80,15 @@ def main() -> int:
     print(f"refit, degree {DEGREE}/{DEGREE} in x^2 on [0, {TANH_CLAMP:.6g}]:")
     print("  P =", ", ".join(f"{c:.15g}" for c in numerator))
     print("  Q =", ", ".join(f"{c:.15g}" for c in denominator))
-    print(f"  largest error in float64: {np.max(np.abs(rational(numerator, denominator, x) - np.tanh(x))):.3g}")
-    for name, (n, d) in (("shipped (firmware_model/float32.py)", (TANH_NUMERATOR, TANH_DENOMINATOR)),
-                         ("Eigen's degree-13/6, before", (EIGEN_NUMERATOR, EIGEN_DENOMINATOR))):
+    worst64 = np.max(np.abs(rational(numerator, denominator, x) - np.tanh(x)))
+    print(f"  largest error in float64: {worst64:.3g}")
+    fits = (("shipped (firmware_model/float32.py)", (TANH_NUMERATOR, TANH_DENOMINATOR)),
+            ("Eigen's degree-13/6, before", (EIGEN_NUMERATOR, EIGEN_DENOMINATOR)))
+    for name, (n, d) in fits:
         err, at = float32_error(np.array(n), np.array(d))
-        print(f"{name}: {len(n) + len(d) - (2 if n[0] == 1.0 else 0)} coefficients to load, "
+        # a coefficient of 1 is an immediate (VMOV), every other one a load from the pool
+        loads = sum(c != 1.0 for c in (*n, *d))
+        print(f"{name}: {loads} coefficients to load, "
               f"largest float32 error {err:.3g} at x = {at:.6g}; 1 - tanh(clamp) = "
               f"{1.0 - np.tanh(TANH_CLAMP):.3g}")
     return 0
