@@ -307,13 +307,26 @@ VALIDATION = [(case, fs, drive) for _, drive in DRIVES
               for case, fs in [(c, 1000.0) for c in range(1, 8)] + [(1, 10000.0)]]
 
 
-def validate(with_float32: bool = True) -> int:
-    """Every golden step of VALIDATION on both emulated cores, then (with_float32) through
-    the float32 kernel; 1 if any word mismatched or any float32 step left its tolerance."""
+# what --validate checks: its value -> the kernels validated
+VALIDATED_KERNELS = {"all": ("fixed", "float32"), "fixed": ("fixed",), "float32": ("float32",)}
+
+
+def validate(kernels: tuple[str, ...] = VALIDATED_KERNELS["all"]) -> int:
+    """Every golden step of VALIDATION through each of ``kernels``: "fixed" on both
+    emulated cores, "float32" on the M4's FPU; 1 if any word mismatched or any float32
+    step left its tolerance (or the tools are missing)."""
     missing = qemu.missing_tools()
     if missing is not None:
         print("Cortex-M in QEMU:", missing)
         return 1
+    wrong = validate_fixed() if "fixed" in kernels else 0
+    outside = validate_float32() if "float32" in kernels else 0
+    return 0 if wrong == 0 and outside == 0 else 1
+
+
+def validate_fixed() -> int:
+    """Every golden step of VALIDATION through the integer kernel on both emulated cores;
+    the mismatching words (a run that reports none counts as one)."""
     total_steps = total_wrong = 0
     for case, fs, drive in VALIDATION:
         with tempfile.TemporaryDirectory() as tmp:
@@ -335,17 +348,12 @@ def validate(with_float32: bool = True) -> int:
                           f"{time.perf_counter() - t0:.1f} s, export {export_s:.1f} s)",
                           flush=True)
     print(f"validation: {total_steps} steps replayed, {total_wrong} mismatching words")
-    outside = validate_float32() if with_float32 else 0
-    return 0 if total_wrong == 0 and outside == 0 else 1
+    return total_wrong
 
 
 def validate_float32() -> int:
     """Every golden step of VALIDATION through the float32 kernel on the emulated M4's FPU;
-    the steps outside the tolerance (missing tools count as one)."""
-    missing = qemu.missing_tools()
-    if missing is not None:
-        print("float32 on the Cortex-M4 FPU:", missing)
-        return 1
+    the steps outside the tolerance (a run that reports none counts as one)."""
     total_steps = total_outside = 0
     worst = 0.0
     for case, fs, drive in VALIDATION:
@@ -374,16 +382,14 @@ def main(argv: list[str] | None = None) -> int:
                    help="also the QEMU Cortex-M4/M3 figures (instructions, cycles, .text)")
     p.add_argument("--trace-steps", type=int, default=200,
                    help="steps traced for the instruction mix and cycle estimate")
-    p.add_argument("--validate", nargs="?", const="all", choices=("all", "fixed", "float32"),
+    p.add_argument("--validate", nargs="?", const="all", choices=tuple(VALIDATED_KERNELS),
                    help="only the full QEMU validation (minutes): every golden step of the "
                         "seven cases at 1 kHz and of case 1 at 10 kHz; 'fixed' the integer "
                         "kernel on both cores, 'float32' the float32 kernel on the M4's FPU, "
-                        "'all' (the default) both")
+                        "'all' both (what --validate alone means)")
     args = p.parse_args(argv)
-    if args.validate == "float32":
-        return 0 if validate_float32() == 0 else 1
     if args.validate:
-        return validate(with_float32=args.validate == "all")
+        return validate(VALIDATED_KERNELS[args.validate])
     for label, drive in DRIVES:
         print(f"== {label} {' '.join(drive_flags(drive))}".rstrip())
         m = measure(args.steps, drive)

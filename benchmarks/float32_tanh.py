@@ -9,7 +9,8 @@ then Nelder-Mead on the largest error over a grid.  Prints the refitted
 coefficients, their largest error in float64 and, for the coefficients the
 kernel ships (firmware_model/float32.py) and for Eigen's degree-13/6 fit it
 replaced, the largest error of a float32 evaluation in the kernel's order
-(Horner, then x P / Q, every operation rounded to float32).
+(Horner, then x P / Q, every operation rounded to float32) over every float32
+in [2^-12, TANH_CLAMP].
 ``tests/test_float32.py`` checks the compiled function itself.
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize
 
-from firmware_model.float32 import TANH_CLAMP, TANH_DENOMINATOR, TANH_NUMERATOR
+from firmware_model.float32 import TANH_CLAMP, TANH_DENOMINATOR, TANH_MAX_ERROR, TANH_NUMERATOR
 
 DEGREE = 4
 # Eigen's fast float tanh (the kernel's tanh before): x N(x^2) / D(x^2), clamped at TANH_CLAMP
@@ -56,22 +57,28 @@ def fit(degree: int = DEGREE, clamp: float = TANH_CLAMP) -> tuple[np.ndarray, np
 
 
 def float32_error(numerator, denominator, clamp: float = TANH_CLAMP) -> tuple[float, float]:
-    """(largest |error|, its x) of the kernel's float32 evaluation over the test's grid."""
+    """(largest |error|, its x) of the kernel's float32 evaluation over every float32 in
+    [2^-12, clamp] (tanh is odd, and below 2^-12 it is x to within 3e-11), and at the
+    clamp, beyond which the kernel returns 1 (tests/test_float32.py checks the compiled
+    function the same way)."""
     f = np.float32
-    xs = np.concatenate([np.linspace(-12, 12, 48001), np.geomspace(1e-30, 1e-2, 200)]).astype(f)
-    c2 = xs * xs
+    lo, hi = (int(np.array(v, dtype=f).view(np.uint32)) for v in (2.0 ** -12, clamp))
+    worst, worst_x = 1.0 - float(np.tanh(float(f(clamp)))), float(f(clamp))
+    for start in range(lo, hi, 1 << 24):
+        xs = np.arange(start, min(start + (1 << 24), hi), dtype=np.uint32).view(f)
+        c2 = xs * xs
 
-    def horner(coefficients):
-        acc = np.full_like(xs, f(coefficients[-1]))
-        for c in reversed(coefficients[:-1]):
-            acc = acc * c2 + f(c)
-        return acc
-    with np.errstate(over="ignore", invalid="ignore"):
+        def horner(coefficients):
+            acc = np.full_like(xs, f(coefficients[-1]))
+            for c in reversed(coefficients[:-1]):
+                acc = acc * c2 + f(c)
+            return acc
         got = xs * horner(numerator) / horner(denominator)
-    got = np.where(np.abs(xs) >= f(clamp), np.sign(xs).astype(f), got)
-    err = np.abs(got.astype(np.float64) - np.tanh(xs.astype(np.float64)))
-    i = int(np.argmax(err))
-    return float(err[i]), float(xs[i])
+        err = np.abs(got.astype(np.float64) - np.tanh(xs.astype(np.float64)))
+        i = int(np.argmax(err))
+        if err[i] > worst:
+            worst, worst_x = float(err[i]), float(xs[i])
+    return worst, worst_x
 
 
 def main() -> int:
@@ -88,9 +95,10 @@ def main() -> int:
         err, at = float32_error(np.array(n), np.array(d))
         # a coefficient of 1 is an immediate (VMOV), every other one a load from the pool
         loads = sum(c != 1.0 for c in (*n, *d))
-        print(f"{name}: {loads} coefficients to load, "
-              f"largest float32 error {err:.3g} at x = {at:.6g}; 1 - tanh(clamp) = "
-              f"{1.0 - np.tanh(TANH_CLAMP):.3g}")
+        print(f"{name}: {loads} coefficients to load, largest float32 error {err:.3g} "
+              f"at x = {at:.9g}")
+    print(f"(beyond the clamp {TANH_CLAMP:.6g} the kernel returns 1: 1 - tanh(clamp) = "
+          f"{1.0 - np.tanh(TANH_CLAMP):.3g}; the stated bound is {TANH_MAX_ERROR:.2g})")
     return 0
 
 

@@ -16,7 +16,7 @@ import json
 import math
 from dataclasses import dataclass, field
 
-from ppaftc_discrete.controller import ControllerConfig
+from ppaftc_discrete.controller import ControllerConfig, outer_width_gain
 from ppaftc_discrete.errors import ParameterError
 
 from .layout import DELAY_SLOTS, INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS, names
@@ -173,11 +173,9 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     add("gamma3_sigma3", cfg.gamma3 * cfg.sigma3, "gamma3 sigma3")
     add("h", h, "sample period h = 1/fs, s")
     add("fs", fs, "sample rate fs, Hz")
-    # Both bounds of the D1 term's tanh width are D1 mu^2 times a constant, and both
-    # bounds of the secant gain |v/z2| are constants: each pair folds into one (the max).
-    width_gain = h / cfg.kappa_outer
-    if cfg.outer_slope_max is not None:
-        width_gain = max(width_gain, 1.0 / cfg.outer_slope_max)
+    # Both bounds of the secant gain |v/z2| are constants: they fold into one (the min),
+    # as the two of the D1 term's tanh width do (outer_width_gain).
+    width_gain = outer_width_gain(cfg, h)
     add("width_gain", width_gain,
         "max(h / kappa_outer, 1 / outer_slope_max) of the tanh width bound")
     kappa = cfg.kappa_inner / (h * cfg.input_gain_nominal)

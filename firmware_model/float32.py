@@ -263,12 +263,14 @@ def _as_int(text: str) -> str:
 
 
 # tanh as x P(x^2) / Q(x^2), P and Q of degree 4 with P(0) = Q(0) = 1 (an odd degree-9 /
-# even degree-8 rational, minimax-fitted on [0, TANH_CLAMP] by benchmarks/float32_tanh.py):
-# max error 2.7e-7 over the float32 line, set by the clamp (1 - tanh(7.905)), against 6e-8
-# for one ulp at 1.  It replaced Eigen's degree-13 / degree-6 fit (3.3e-7): eight
-# coefficients to load instead of eleven, and beyond the clamp no polynomial at all
-# (docs/porting.md, "The float32 kernel").
-TANH_CLAMP = 7.90531110763549805      # tanh(x) rounds to +-1 in float32 beyond it
+# even degree-8 rational, minimax-fitted on [0, TANH_CLAMP] by benchmarks/float32_tanh.py;
+# 8.8e-9 in float64).  Over every float32, TANH_MAX_ERROR, about 6 ulps of 1: the float32
+# rounding of its ten operations, not the fit.  It replaced Eigen's degree-13 / degree-6
+# fit (4.1e-7 over every float32): eight coefficients to load instead of eleven, and
+# beyond the clamp no polynomial at all (docs/porting.md, "The float32 kernel").
+TANH_MAX_ERROR = 3.6e-7
+# Eigen's clamp: beyond it the kernel returns +-1, within 1 - tanh(7.905) = 2.7e-7 of tanh
+TANH_CLAMP = 7.90531110763549805
 TANH_NUMERATOR = (1.0, 0.134582070670253, 0.00358815520788458, 2.21834094159991e-05,
                   1.5675834849216e-08)
 TANH_DENOMINATOR = (1.0, 0.467915385025626, 0.0262266688070187, 0.000343899429435824,
@@ -285,7 +287,7 @@ def _horner(coefficients, variable: str) -> str:
 def _tanh_lines() -> list[str]:
     # static inline: four calls a step, each short once the clamp returns early
     return [
-        "/* tanh(x): a rational fit, max error 2.7e-7 (docs/porting.md, \"The float32 kernel\"). */",
+        f"/* tanh(x): a rational fit, max error {TANH_MAX_ERROR:.2g} (docs/porting.md, \"The float32 kernel\"). */",
         "static inline float ppaftc_tanhf(float x)",
         "{",
         "    const float c2 = x * x;",

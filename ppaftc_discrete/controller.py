@@ -503,14 +503,19 @@ def funnel_widening(cfg: ControllerConfig, h: float, mu: float, abs_e, omega_pre
     return omega, ops.where((omega > 0.0) & (omega <= decayed), closing, 0.0)
 
 
-def _outer_width(cfg: ControllerConfig, h: float, D1, mu, ops: Ops):
-    """Width of tanh(s / width) in the D1 term: slope in e at most kappa_outer/h per
-    sample and, if set, outer_slope_max 1/s."""
-    d1_mu2 = D1 * mu * mu
-    width = ops.maximum(cfg.m, d1_mu2 * (h / cfg.kappa_outer))
+def outer_width_gain(cfg: ControllerConfig, h: float) -> float:
+    """The tanh width of the D1 term is at least D1 mu^2 times this: its slope in e stays
+    at most kappa_outer/h per sample and, if set, outer_slope_max 1/s.  Both bounds are
+    D1 mu^2 times a constant, so they fold into one (the fixed kernel's width_gain)."""
+    gain = h / cfg.kappa_outer
     if cfg.outer_slope_max is not None:
-        width = ops.maximum(width, d1_mu2 / cfg.outer_slope_max)
-    return width
+        gain = max(gain, 1.0 / cfg.outer_slope_max)
+    return gain
+
+
+def _outer_width(cfg: ControllerConfig, h: float, D1, mu, ops: Ops):
+    """Width of tanh(s / width) in the D1 term (outer_width_gain)."""
+    return ops.maximum(cfg.m, D1 * mu * mu * outer_width_gain(cfg, h))
 
 
 def _inner_gain_bound(cfg: ControllerConfig, v_smooth, z1, ops: Ops):

@@ -155,23 +155,62 @@ def test_the_literal_law_is_refused_in_one_line():
         f32.trace_step(ControllerConfig(law="literal"))
 
 
+# Every float32 in [2^-12, 12] (bit patterns, in C: about 1.3e8 values, a second or two);
+# below 2^-12 tanh(x) = x to within x^3/3 < 3e-11, checked on a sparse grid.
+TANH_SWEEP = r"""
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+#include "ppaftc_kernel.c"
+float shim_tanhf(float x) { return ppaftc_tanhf(x); }
+double shim_sweep(uint32_t lo, uint32_t hi, uint32_t *worst_bits)
+{
+    double worst = 0.0;
+    for (uint32_t b = lo; b < hi; b++) {
+        float x;
+        memcpy(&x, &b, sizeof x);
+        const double err = fabs((double)ppaftc_tanhf(x) - tanh((double)x));
+        if (err > worst) {
+            worst = err;
+            *worst_bits = b;
+        }
+    }
+    return worst;
+}
+"""
+
+
+def float_bits(x: float) -> int:
+    return int(np.array(x, dtype=np.float32).view(np.uint32))
+
+
 @needs_cc
-def test_the_rational_tanh_is_within_its_stated_error(tmp_path):
+def test_the_rational_tanh_is_within_its_stated_error_on_every_float(tmp_path):
     cfg = ControllerConfig()
     f32.write_float32_files(tmp_path, cfg)
     shim = tmp_path / "shim.c"
-    shim.write_text('#include "ppaftc_kernel.c"\nfloat shim_tanhf(float x) { return ppaftc_tanhf(x); }\n')
+    shim.write_text(TANH_SWEEP)
     lib = tmp_path / "libshim.so"
     subprocess.run([host_compiler(), *f32.HOST_FLAGS, "-o", str(lib), str(shim), "-lm"], check=True)
-    fn = ctypes.CDLL(str(lib)).shim_tanhf
+    so = ctypes.CDLL(str(lib))
+    fn = so.shim_tanhf
     fn.restype, fn.argtypes = ctypes.c_float, [ctypes.c_float]
-    xs = np.concatenate([np.linspace(-12, 12, 48001), np.geomspace(1e-30, 1e-2, 200)])
-    xs = xs.astype(np.float32)
+    sweep = so.shim_sweep
+    sweep.restype = ctypes.c_double
+    sweep.argtypes = [ctypes.c_uint32, ctypes.c_uint32, ctypes.POINTER(ctypes.c_uint32)]
+    worst_bits = ctypes.c_uint32(0)
+    worst = sweep(float_bits(2.0 ** -12), float_bits(12.0) + 1, ctypes.byref(worst_bits))
+    at = float(np.array(worst_bits.value, dtype=np.uint32).view(np.float32))
+    assert worst <= f32.TANH_MAX_ERROR, f"{worst:.3g} at x = {at!r}"
+    # the bound is tight: a tanh 10 % worse would fail it
+    assert worst > 0.9 * f32.TANH_MAX_ERROR
+    tiny = np.geomspace(1e-30, 2.0 ** -12, 400).astype(np.float32)
+    got = np.array([fn(float(x)) for x in tiny])
+    assert np.max(np.abs(got - np.tanh(tiny.astype(np.float64)))) <= f32.TANH_MAX_ERROR
+    xs = np.linspace(-12, 12, 48001).astype(np.float32)
     got = np.array([fn(float(x)) for x in xs])
-    err = np.abs(got - np.tanh(xs.astype(np.float64)))
-    assert err.max() <= 3.5e-7
     assert np.all(np.abs(got) <= 1.0) and fn(20.0) == 1.0 and fn(-20.0) == -1.0
-    assert np.array_equal(got[:48001], -got[:48001][::-1])      # odd
+    assert np.array_equal(got, -got[::-1])      # odd
 
 
 @needs_arm
