@@ -202,7 +202,7 @@ def test_the_rational_tanh_is_within_its_stated_error_on_every_float(tmp_path):
     worst = sweep(float_bits(2.0 ** -12), float_bits(12.0) + 1, ctypes.byref(worst_bits))
     at = float(np.array(worst_bits.value, dtype=np.uint32).view(np.float32))
     assert worst <= f32.TANH_MAX_ERROR, f"{worst:.3g} at x = {at!r}"
-    # the bound is tight: a tanh 10 % worse would fail it
+    # and the stated bound is no looser than 10 % above what the sweep measures
     assert worst > 0.9 * f32.TANH_MAX_ERROR
     tiny = np.geomspace(1e-30, 2.0 ** -12, 400).astype(np.float32)
     got = np.array([fn(float(x)) for x in tiny])
