@@ -31,6 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import tomli_w
+
 from .controller import ControllerConfig
 from .drive import DRIVE_FACTS, DriveConfig, controller_fields
 from .errors import ParameterError, ScenarioError
@@ -254,3 +256,30 @@ def parse_pair(value: Any, where: str) -> tuple[float, float]:
         except ValueError:
             raise ScenarioError(f"{where}: expected two numbers, got {value!r}") from None
     return _checked(require_pair, value, where)
+
+
+# ------------------------------------------------------- writing scenario files
+
+
+def plant_tables(plant: PlantConfig, drive: DriveConfig = DriveConfig()) -> dict[str, Any]:
+    """The ``motor``, ``dead_zone``, ``fault``, ``disturbance`` (and, unless ideal,
+    ``drive``) tables of a run, as ``parse_scenario`` reads them back."""
+    tables: dict[str, Any] = {}
+    for table, cfg in (("motor", plant.motor), ("dead_zone", plant.dead_zone),
+                       ("fault", plant.fault), ("disturbance", plant.disturbance)):
+        tables[table] = {name: [list(step) for step in value] if name == "bias_steps" else value
+                         for name, value in dataclasses.asdict(cfg).items()}
+    if not drive.is_ideal:       # TOML has no null: an unset field is left out
+        tables["drive"] = {name: value for name, value in dataclasses.asdict(drive).items()
+                           if value is not None}
+    return tables
+
+
+def scenario_text(name: str, title: str, duration_s: float, runs: list[dict[str, Any]],
+                  header: str = "") -> str:
+    """A scenario file of this module's schema (written by tomli-w, whose float output
+    round-trips exactly); ``header`` lines become comments at the top."""
+    data = {"name": name, "title": title, "duration_s": float(duration_s), "run": runs}
+    comments = "".join(f"# {line}\n" for line in header.splitlines())
+    return comments + tomli_w.dumps(data)
+

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import tomli_w
 
 from .arithmetic import FLOAT, Arithmetic
 from .controller import ControllerConfig
@@ -30,7 +29,7 @@ from .drive import DriveConfig, controller_fields
 from .errors import ParameterError
 from .plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig, PlantConfig
 from .runner import run_scenario
-from .scenario import Scenario, parse_scenario
+from .scenario import Scenario, parse_scenario, plant_tables, scenario_text
 from .vectorized import simulate as simulate_vectorized
 
 
@@ -118,22 +117,13 @@ def draw_scenarios(n: int, seed: int, bounds: SweepBounds = SweepBounds(),
 
 
 def scenario_toml(s: SweepScenario, duration_s: float, fs_hz: float, note: str = "") -> str:
-    """The scenario as a TOML file of the ``scenario.py`` schema (written by tomli-w, whose
-    float output round-trips exactly)."""
-    run = {"label": f"sweep {s.seed}/{s.index}", "x0": list(s.x0)}
-    for table, cfg in (("motor", s.plant.motor), ("dead_zone", s.plant.dead_zone),
-                       ("fault", s.plant.fault), ("disturbance", s.plant.disturbance)):
-        run[table] = {name: [list(step) for step in value] if name == "bias_steps" else value
-                      for name, value in dataclasses.asdict(cfg).items()}
-    if not s.drive.is_ideal:       # TOML has no null: an unset field is left out
-        run["drive"] = {name: value for name, value in dataclasses.asdict(s.drive).items()
-                        if value is not None}
-    data = {"name": f"sweep-{s.seed}-{s.index}",
-            "title": f"Random scenario {s.index} of the robustness sweep (seed {s.seed})",
-            "duration_s": float(duration_s), "run": [run]}
-    header = (f"# Sweep scenario {s.index} of seed {s.seed}.{(' ' + note) if note else ''}\n"
-              f"# Replay: ppaftc simulate --scenario THIS_FILE --fs {fs_hz:g}\n")
-    return header + tomli_w.dumps(data)
+    """The scenario as a TOML file of the ``scenario.py`` schema."""
+    run = {"label": f"sweep {s.seed}/{s.index}", "x0": list(s.x0), **plant_tables(s.plant, s.drive)}
+    header = (f"Sweep scenario {s.index} of seed {s.seed}.{(' ' + note) if note else ''}\n"
+              f"Replay: ppaftc simulate --scenario THIS_FILE --fs {fs_hz:g}")
+    return scenario_text(f"sweep-{s.seed}-{s.index}",
+                         f"Random scenario {s.index} of the robustness sweep (seed {s.seed})",
+                         duration_s, [run], header)
 
 
 def scenario_of(s: SweepScenario, duration_s: float, fs_hz: float) -> Scenario:
