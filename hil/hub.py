@@ -13,17 +13,19 @@ threads and a ``virtual`` bus, and turns each frame into a ``can.Message``,
 deep-copies it once per receiver and queues it between threads; on these
 2-core machines that relayed about 7,500 frames/s, so a flood of foreign
 frames delayed the nodes' own frames by seconds (docs/benchmarks.md).  This
-relay is one thread over ``selectors``: a frame is unmasked, its ID read, and
-its bytes appended to the send buffer of each client whose filters accept
-it.  A client that does not read (its buffer past ``OUT_LIMIT_BYTES``) loses
-frames, as a CAN controller whose receive FIFO overruns; the hub counts them
-and says so once per client.
+relay is one thread over ``selectors``: the WebSocket protocol (handshake,
+masking, framing, ping and close) is that of websockets' sans-I/O core
+(``ServerProtocol``), so the hub keeps its own loop and buffers (wsproto, the
+other sans-I/O layer, parses a frame in 28 us against 8 us here, and a flood of
+20,000 frames/s took most of a core, docs/benchmarks.md); a frame's ID is read and its bytes go
+to the send buffer of each client whose filters accept it.  A client that
+does not read (its buffer past ``OUT_LIMIT_BYTES``) loses frames, as a CAN
+controller whose receive FIFO overruns; the hub counts them and says so once
+per client.
 """
 from __future__ import annotations
 
 import argparse
-import base64
-import hashlib
 import json
 import logging
 import os
@@ -35,52 +37,28 @@ import sys
 import threading
 import time
 
+from websockets.frames import Frame, Opcode
+from websockets.http11 import Request
+from websockets.server import ServerProtocol
+
 from .bus import HUB_DEFAULT_PORT, HUB_HOST
 
 log = logging.getLogger("hil.hub")
 
 PROTOCOL_BINARY, PROTOCOL_JSON = "can.binary+json.v1", "can.json.v1"
-_WS_GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
-OP_TEXT, OP_BINARY, OP_CLOSE, OP_PING, OP_PONG = 0x1, 0x2, 0x8, 0x9, 0xA
 BINARY_MESSAGE_TYPE = 1
 # can_remote's binary message: type, then timestamp, arbitration ID, DLC, flags, data
 _HEAD = struct.Struct(">dIBB")
 _ID_AT, _FLAGS_AT, _DATA_AT = 9, 14, 15
 _STAMP = struct.Struct(">Bd")      # the type byte and the hub's receive time
-_NO_MASK = bytes(4)
-MAX_CAN_MESSAGE_BYTES = _DATA_AT + 64   # a CAN FD frame: a WebSocket length < 126
+MAX_CAN_MESSAGE_BYTES = _DATA_AT + 64   # a CAN FD frame
 MAX_ROUTES = 1 << 14               # cached (sender, ID) -> receivers
 IS_EXTENDED_ID, IS_REMOTE_FRAME, IS_ERROR_FRAME, IS_FD, IS_BRS, IS_ESI = 1, 2, 4, 8, 16, 32
-MAX_REQUEST_BYTES = 16 << 10       # an HTTP upgrade request
 MAX_FRAME_BYTES = 1 << 20          # a WebSocket message from a client
 # What a client that reads nothing may have queued before its frames are
 # dropped: at 20,000 frames/s of 31 bytes, about 50 s of a flood.
 OUT_LIMIT_BYTES = 32 << 20
 RECV_BYTES = 1 << 16
-
-
-def accept_key(key: str) -> str:
-    return base64.b64encode(hashlib.sha1(key.encode("ascii") + _WS_GUID).digest()).decode()
-
-
-def ws_frame(opcode: int, payload: bytes) -> bytes:
-    """A server's WebSocket frame (unmasked, final)."""
-    n = len(payload)
-    if n < 126:
-        head = bytes((0x80 | opcode, n))
-    elif n < 1 << 16:
-        head = bytes((0x80 | opcode, 126)) + n.to_bytes(2, "big")
-    else:
-        head = bytes((0x80 | opcode, 127)) + n.to_bytes(8, "big")
-    return head + payload
-
-
-def unmask(data: bytes, mask: bytes) -> bytes:
-    n = len(data)
-    if n == 0:
-        return b""
-    key = (mask * (n // 4 + 1))[:n]
-    return (int.from_bytes(data, "big") ^ int.from_bytes(key, "big")).to_bytes(n, "big")
 
 
 class Filters:
@@ -136,24 +114,40 @@ def json_from_binary(body: bytes) -> bytes:
     if flags & IS_FD:
         payload |= {"is_fd": True, "bitrate_switch": bool(flags & IS_BRS),
                     "error_state_indicator": bool(flags & IS_ESI)}
-    return ws_frame(OP_TEXT, json.dumps({"type": "message", "payload": payload}).encode())
+    return json.dumps({"type": "message", "payload": payload})
+
+
+def _select_protocol(_connection: ServerProtocol, offered) -> str:
+    """Binary when the client offers it, else JSON (python-can-remote's own choice;
+    a client that offers nothing is served in JSON, as its server does)."""
+    return PROTOCOL_BINARY if PROTOCOL_BINARY in offered else PROTOCOL_JSON
 
 
 class Client:
     def __init__(self, sock: socket.socket, address):
         self.sock, self.address = sock, address
-        self.inbuf = bytearray()
+        self.ws = ServerProtocol(subprotocols=[PROTOCOL_BINARY, PROTOCOL_JSON],
+                                 select_subprotocol=_select_protocol, max_size=MAX_FRAME_BYTES)
         self.outbuf = bytearray()
         self.state = "http"           # http -> bus_request -> active
         self.protocol = PROTOCOL_BINARY
         self.filters = Filters(None)
         self.receive_own = False
         self.dropped = 0
-        self.closing = False
+        self.partial: list[Frame] = []   # a message that arrives in pieces
+        self.closing = False          # the WebSocket has ended: close once its bytes are out
         self.want_write = False       # registered for EVENT_WRITE (a send buffer left over)
 
     def name(self) -> str:
         return f"{self.address[0]}:{self.address[1]}"
+
+    def take_output(self) -> None:
+        """Move what the protocol wants sent into the send buffer (b"": close after it)."""
+        for data in self.ws.data_to_send():
+            if data:
+                self.outbuf += data
+            else:
+                self.closing = True
 
 
 class Hub:
@@ -250,12 +244,9 @@ class Hub:
         if not data:
             self._drop(client, None if client.closing else "connection closed")
             return
-        client.inbuf += data
+        client.ws.receive_data(data)
         try:
-            if client.state == "http":
-                self._handshake(client)
-            if client.state != "http":
-                self._frames(client)
+            self._events(client)
         except ProtocolError as exc:
             self._drop(client, str(exc))
         # one send per receiver for everything this read relayed
@@ -264,84 +255,51 @@ class Hub:
             if receiver in self.clients:
                 self._flush(receiver)
 
-    def _handshake(self, client: Client) -> None:
-        end = client.inbuf.find(b"\r\n\r\n")
-        if end < 0:
-            if len(client.inbuf) > MAX_REQUEST_BYTES:
-                raise ProtocolError("HTTP request too large")
-            return
-        lines = bytes(client.inbuf[:end]).decode("latin-1").split("\r\n")
-        del client.inbuf[:end + 4]
-        headers = {}
-        for line in lines[1:]:
-            name, _, value = line.partition(":")
-            headers[name.strip().lower()] = value.strip()
-        if headers.get("upgrade", "").lower() != "websocket" or "sec-websocket-key" not in headers:
-            client.sock.sendall(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\n"
-                                b"Connection: close\r\n\r\n")
-            raise ProtocolError("not a WebSocket request")
-        offered = [p.strip() for p in headers.get("sec-websocket-protocol", PROTOCOL_JSON).split(",")]
-        client.protocol = PROTOCOL_BINARY if PROTOCOL_BINARY in offered else PROTOCOL_JSON
-        response = ("HTTP/1.1 101 Switching Protocols\r\nUpgrade: WebSocket\r\n"
-                    "Connection: Upgrade\r\n"
-                    f"Sec-WebSocket-Accept: {accept_key(headers['sec-websocket-key'])}\r\n"
-                    f"Sec-WebSocket-Protocol: {client.protocol}\r\n\r\n")
-        self._queue(client, response.encode())
-        client.state = "bus_request"
+    def _events(self, client: Client) -> None:
+        """Every event of the client's input; the frames of one read share the hub's
+        receive time."""
+        stamp = None
+        for event in client.ws.events_received():
+            if isinstance(event, Request):
+                self._accept_upgrade(client, event)
+                continue
+            message = self._whole(client, event)
+            if message is None:
+                continue        # a control frame (answered by the protocol), or not yet whole
+            opcode, body = message
+            if opcode is Opcode.TEXT:
+                self._event(client, body)
+            elif (client.state == "active" and _DATA_AT <= len(body) <= MAX_CAN_MESSAGE_BYTES
+                    and body[0] == BINARY_MESSAGE_TYPE):
+                stamp = stamp or _STAMP.pack(BINARY_MESSAGE_TYPE, time.time())
+                self._relay(client, body, stamp)
+            # else: not a frame of can_remote's binary protocol, or before the bus request
+        self._dirty[client] = None      # the protocol's own answers (handshake, pong, close)
 
-    def _frames(self, client: Client) -> None:
-        """Every complete WebSocket message in the client's input; the frames of
-        one read share the hub's receive time."""
-        buf = client.inbuf
-        pos, n = 0, len(buf)
-        stamp = _STAMP.pack(BINARY_MESSAGE_TYPE, time.time())
-        while n - pos >= 2:
-            b1, b2 = buf[pos], buf[pos + 1]
-            length, at = b2 & 0x7F, pos + 2
-            if length == 126:
-                if n - at < 2:
-                    break
-                length, at = int.from_bytes(buf[at:at + 2], "big"), at + 2
-            elif length == 127:
-                if n - at < 8:
-                    break
-                length, at = int.from_bytes(buf[at:at + 8], "big"), at + 8
-            if length > MAX_FRAME_BYTES:
-                raise ProtocolError(f"WebSocket message of {length} bytes")
-            masked = b2 & 0x80
-            end = at + (4 if masked else 0) + length
-            if end > n:
-                break
-            if masked:
-                mask = bytes(buf[at:at + 4])
-                payload = bytes(buf[at + 4:end])
-                if mask != _NO_MASK:
-                    payload = unmask(payload, mask)
-            else:
-                payload = bytes(buf[at:end])
-            pos = end
-            if (b1 & 0x0F == OP_BINARY and client.state == "active"
-                    and _DATA_AT <= length <= MAX_CAN_MESSAGE_BYTES
-                    and payload[0] == BINARY_MESSAGE_TYPE):
-                self._relay(client, payload, stamp)          # the common case, inline
-            else:
-                self._message(client, b1 & 0x0F, payload)
-                if client not in self.clients:
-                    return
-        del buf[:pos]
+    @staticmethod
+    def _whole(client: Client, frame: Frame) -> tuple[Opcode, bytes] | None:
+        """(opcode, payload) of a data message once its last frame is in, else None.
+        The protocol bounds a message's size (``max_size``)."""
+        if frame.opcode not in (Opcode.TEXT, Opcode.BINARY, Opcode.CONT):
+            return None
+        if frame.fin and not client.partial:
+            return frame.opcode, frame.data
+        client.partial.append(frame)
+        if not frame.fin:
+            return None
+        pieces, client.partial = client.partial, []
+        return pieces[0].opcode, b"".join(p.data for p in pieces)
 
-    def _message(self, client: Client, opcode: int, payload: bytes) -> None:
-        if opcode == OP_BINARY:
-            pass            # not a frame of can_remote's binary protocol, or before the bus request
-        elif opcode == OP_TEXT:
-            self._event(client, payload)
-        elif opcode == OP_PING:
-            self._queue(client, ws_frame(OP_PONG, payload))
-        elif opcode == OP_CLOSE:
-            client.closing = True
-            self._queue(client, ws_frame(OP_CLOSE, payload[:2]))
-            self._flush(client)
-            self._drop(client, None)
+    def _accept_upgrade(self, client: Client, request: Request) -> None:
+        response = client.ws.accept(request)     # an HTTP error for a request that is not one
+        client.ws.send_response(response)
+        if response.status_code == 101:
+            client.protocol = client.ws.subprotocol or PROTOCOL_JSON
+            client.state = "bus_request"
+
+    def _send_text(self, client: Client, text: str) -> None:
+        client.ws.send_text(text.encode())
+        self._dirty[client] = None
 
     def _event(self, client: Client, payload: bytes) -> None:
         try:
@@ -359,7 +317,7 @@ class Hub:
                 raise ProtocolError(f"bad can_filters {config.get('can_filters')!r}") from None
             client.receive_own = bool(config.get("receive_own_messages", False))
             reply = {"type": "bus_response", "payload": {"channel_info": "Virtual bus channel hub"}}
-            self._queue(client, ws_frame(OP_TEXT, json.dumps(reply).encode()))
+            self._send_text(client, json.dumps(reply))
             client.state = "active"
             self.active.append(client)
             self._routes.clear()
@@ -371,7 +329,7 @@ class Hub:
                 raise ProtocolError("a message event without a valid frame") from None
         else:   # periodic_start / periodic_stop: python-can-remote's server-side cyclic sends
             error = {"type": "error", "payload": f"the hub does not support {kind!r}"}
-            self._queue(client, ws_frame(OP_TEXT, json.dumps(error).encode()))
+            self._send_text(client, json.dumps(error))
 
     # --- the relay ------------------------------------------------------------
 
@@ -395,31 +353,24 @@ class Hub:
         if not receivers:
             return
         body = stamp + body[_ID_AT:]
-        binary = text = None
+        text = None
         for client in receivers:
-            if client.protocol == PROTOCOL_BINARY:
-                if binary is None:
-                    binary = bytes((0x80 | OP_BINARY, len(body))) + body   # len < 126
-                frame = binary
-            else:
-                frame = text = text or json_from_binary(body)
             if len(client.outbuf) > OUT_LIMIT_BYTES:
                 if not client.dropped:
                     log.warning("client %s reads too slowly: frames for it are dropped "
                                 "(counted)", client.name())
                 client.dropped += 1
                 continue
-            client.outbuf += frame
+            if client.protocol == PROTOCOL_BINARY:
+                client.ws.send_binary(body)
+            else:
+                text = text or json_from_binary(body).encode()
+                client.ws.send_text(text)
             if not client.want_write:
                 self._dirty[client] = None
 
-    def _queue(self, client: Client, data: bytes) -> None:
-        """Bytes for ``client``, sent at the end of the current read (``_read``)."""
-        client.outbuf += data
-        if not client.want_write:
-            self._dirty[client] = None
-
     def _flush(self, client: Client) -> None:
+        client.take_output()
         if client.outbuf:
             try:
                 sent = client.sock.send(client.outbuf)
@@ -429,6 +380,10 @@ class Hub:
                 self._drop(client, exc.strerror)
                 return
             del client.outbuf[:sent]
+        if client.closing and not client.outbuf:   # closed in order, or turned away
+            self._drop(client, None if client.ws.handshake_exc is None
+                       else f"not a WebSocket client: {client.ws.handshake_exc}")
+            return
         want = bool(client.outbuf)
         if want != client.want_write:     # the kernel's buffer is full: wait until it drains
             client.want_write = want
