@@ -13,33 +13,29 @@ threads and a ``virtual`` bus, and turns each frame into a ``can.Message``,
 deep-copies it once per receiver and queues it between threads; on these
 2-core machines that relayed about 7,500 frames/s, so a flood of foreign
 frames delayed the nodes' own frames by seconds (docs/benchmarks.md).  This
-relay is one thread over ``selectors``: the WebSocket protocol (handshake,
-masking, framing, ping and close) is that of websockets' sans-I/O core
-(``ServerProtocol``), so the hub keeps its own loop and buffers (wsproto, the
-other sans-I/O layer, parses a frame in 28 us against 8 us here, and a flood of
-20,000 frames/s took most of a core, docs/benchmarks.md); a frame's ID is read and its bytes go
-to the send buffer of each client whose filters accept it.  A client that
-does not read (its buffer past ``OUT_LIMIT_BYTES``) loses frames, as a CAN
-controller whose receive FIFO overruns; the hub counts them and says so once
-per client.
+relay is one asyncio loop over picows, whose WebSocket layer (handshake,
+framing, masking, ping, close) is compiled: a frame's ID is read and its bytes
+go to each client whose filters accept it.  (websockets' and wsproto's layers,
+in Python, cost 2-6x the CPU per relayed frame, docs/benchmarks.md.)  A client
+that does not read (its send buffer past ``OUT_LIMIT_BYTES``) loses frames, as
+a CAN controller whose receive FIFO overruns; the hub counts them and says so
+once per client.
 """
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import logging
 import os
-import selectors
 import signal
-import socket
 import struct
 import sys
 import threading
 import time
 
-from websockets.frames import Frame, Opcode
-from websockets.http11 import Request
-from websockets.server import ServerProtocol
+from picows import (WSListener, WSMsgType, WSUpgradeResponse, WSUpgradeResponseWithListener,
+                    ws_create_server)
 
 from .bus import HUB_DEFAULT_PORT, HUB_HOST
 
@@ -58,7 +54,6 @@ MAX_FRAME_BYTES = 1 << 20          # a WebSocket message from a client
 # What a client that reads nothing may have queued before its frames are
 # dropped: at 20,000 frames/s of 31 bytes, about 50 s of a flood.
 OUT_LIMIT_BYTES = 32 << 20
-RECV_BYTES = 1 << 16
 
 
 class Filters:
@@ -117,221 +112,167 @@ def json_from_binary(body: bytes) -> bytes:
     return json.dumps({"type": "message", "payload": payload})
 
 
-def _select_protocol(_connection: ServerProtocol, offered) -> str:
-    """Binary when the client offers it, else JSON (python-can-remote's own choice;
-    a client that offers nothing is served in JSON, as its server does)."""
-    return PROTOCOL_BINARY if PROTOCOL_BINARY in offered else PROTOCOL_JSON
+class ProtocolError(Exception):
+    """A client that does not speak python-can-remote's protocol."""
 
 
-class Client:
-    def __init__(self, sock: socket.socket, address):
-        self.sock, self.address = sock, address
-        self.ws = ServerProtocol(subprotocols=[PROTOCOL_BINARY, PROTOCOL_JSON],
-                                 select_subprotocol=_select_protocol, max_size=MAX_FRAME_BYTES)
-        self.outbuf = bytearray()
-        self.state = "http"           # http -> bus_request -> active
-        self.protocol = PROTOCOL_BINARY
+class Client(WSListener):
+    """One WebSocket client of the hub (picows calls ``on_ws_*`` from the loop)."""
+
+    def __init__(self, hub: Hub, protocol: str, name: str):
+        self.hub, self.protocol, self._name = hub, protocol, name
+        self.transport = None
+        self.state = "bus_request"    # bus_request -> active
         self.filters = Filters(None)
         self.receive_own = False
         self.dropped = 0
-        self.partial: list[Frame] = []   # a message that arrives in pieces
-        self.closing = False          # the WebSocket has ended: close once its bytes are out
-        self.want_write = False       # registered for EVENT_WRITE (a send buffer left over)
+        self.partial: list[bytes] = []   # a message that arrives in pieces
+        self.partial_type = None
+        self.stamp = None             # the receive time of the frames of one read
 
     def name(self) -> str:
-        return f"{self.address[0]}:{self.address[1]}"
+        return self._name
 
-    def take_output(self) -> None:
-        """Move what the protocol wants sent into the send buffer (b"": close after it)."""
-        for data in self.ws.data_to_send():
-            if data:
-                self.outbuf += data
-            else:
-                self.closing = True
+    def on_ws_connected(self, transport) -> None:
+        self.transport = transport
+        peer = transport.underlying_transport.get_extra_info("peername")
+        if peer:
+            self._name = f"{peer[0]}:{peer[1]}"
+
+    def on_ws_disconnected(self, transport) -> None:
+        self.hub.remove(self)
+
+    def on_ws_frame(self, transport, frame) -> None:
+        try:
+            self._frame(frame)
+        except ProtocolError as exc:
+            log.warning("client %s gone: %s", self.name(), exc)
+            transport.disconnect()
+        finally:
+            if frame.last_in_buffer:      # the next read gets a new receive time
+                self.stamp = None
+
+    def _frame(self, frame) -> None:
+        kind = frame.msg_type
+        if kind == WSMsgType.BINARY and frame.fin:            # the common case, inline
+            if self.state == "active" and _DATA_AT <= frame.payload_size <= MAX_CAN_MESSAGE_BYTES:
+                body = frame.get_payload_as_bytes()
+                if body[0] == BINARY_MESSAGE_TYPE:
+                    self.stamp = self.stamp or _STAMP.pack(BINARY_MESSAGE_TYPE, time.time())
+                    self.hub.relay(self, body, self.stamp)
+            # else: not a frame of can_remote's binary protocol, or before the bus request
+        elif kind in (WSMsgType.TEXT, WSMsgType.BINARY, WSMsgType.CONTINUATION):
+            message = self._whole(kind, frame)
+            if message is not None and message[0] == WSMsgType.TEXT:
+                self._event(message[1])
+        elif kind == WSMsgType.CLOSE:
+            self.transport.send_close(frame.get_close_code())
+            self.transport.disconnect()
+        # PING is answered by picows (auto pong); PONG needs nothing
+
+    def _whole(self, kind, frame):
+        """(type, payload) of a message once its last frame is in, else None."""
+        if kind != WSMsgType.CONTINUATION:
+            self.partial, self.partial_type = [], kind
+        elif self.partial_type is None:
+            raise ProtocolError("a continuation frame without a message")
+        self.partial.append(frame.get_payload_as_bytes())
+        if sum(map(len, self.partial)) > MAX_FRAME_BYTES:
+            raise ProtocolError(f"a WebSocket message of more than {MAX_FRAME_BYTES} bytes")
+        if not frame.fin:
+            return None
+        kind, self.partial_type = self.partial_type, None
+        pieces, self.partial = self.partial, []
+        return kind, b"".join(pieces)
+
+    def send(self, kind, payload: bytes) -> None:
+        self.transport.send(kind, payload)
+
+    def _event(self, payload: bytes) -> None:
+        try:
+            event = json.loads(payload)
+            kind = event["type"]
+        except (ValueError, KeyError, TypeError):
+            raise ProtocolError("not a python-can-remote event") from None
+        if self.state == "bus_request":
+            if kind != "bus_request":
+                raise ProtocolError("the client sent no bus request")
+            config = event.get("payload", {}).get("config", {}) or {}
+            try:
+                self.filters = Filters(config.get("can_filters"))
+            except (KeyError, TypeError, ValueError):
+                raise ProtocolError(f"bad can_filters {config.get('can_filters')!r}") from None
+            self.receive_own = bool(config.get("receive_own_messages", False))
+            reply = {"type": "bus_response", "payload": {"channel_info": "Virtual bus channel hub"}}
+            self.send(WSMsgType.TEXT, json.dumps(reply).encode())
+            self.state = "active"
+            self.hub.add(self)
+        elif kind == "message":
+            try:
+                self.hub.relay(self, binary_from_json(event["payload"]),
+                               _STAMP.pack(BINARY_MESSAGE_TYPE, time.time()))
+            except (KeyError, TypeError, ValueError, struct.error):
+                raise ProtocolError("a message event without a valid frame") from None
+        else:   # periodic_start / periodic_stop: python-can-remote's server-side cyclic sends
+            error = {"type": "error", "payload": f"the hub does not support {kind!r}"}
+            self.send(WSMsgType.TEXT, json.dumps(error).encode())
 
 
 class Hub:
     """The relay: ``serve_forever`` until ``stop``; ``port`` is the bound port."""
 
     def __init__(self, host: str = HUB_HOST, port: int = 0):
-        self.listener = socket.create_server((host, port), reuse_port=False)
-        self.listener.setblocking(False)
-        self.port = self.listener.getsockname()[1]
-        self.sel = selectors.DefaultSelector()
-        self.sel.register(self.listener, selectors.EVENT_READ, None)
-        self.clients: list[Client] = []
+        self.host, self.port = host, port
         self.active: list[Client] = []
         self.frames = 0
-        self._dirty: dict[Client, None] = {}    # clients with new bytes to send, in order
         self._routes: dict[tuple, list[Client]] = {}
-        self._stop_r, self._stop_w = os.pipe()
-        os.set_blocking(self._stop_w, False)
-        self.sel.register(self._stop_r, selectors.EVENT_READ, "stop")
+        self._loop = asyncio.new_event_loop()
+        self._stopped = asyncio.Event()
+        self._server = self._loop.run_until_complete(ws_create_server(
+            self._client_for, host, port, max_frame_size=MAX_FRAME_BYTES))
+        self.port = self._server.sockets[0].getsockname()[1]
+
+    def _client_for(self, request) -> WSUpgradeResponseWithListener:
+        """Binary when the client offers it, else JSON (python-can-remote's choice;
+        a client that offers nothing is served in JSON, as its server does)."""
+        offered = [p.strip() for p in
+                   (request.headers.get("sec-websocket-protocol") or PROTOCOL_JSON).split(",")]
+        protocol = PROTOCOL_BINARY if PROTOCOL_BINARY in offered else PROTOCOL_JSON
+        response = WSUpgradeResponse.create_101_response(
+            extra_headers={"Sec-WebSocket-Protocol": protocol})
+        return WSUpgradeResponseWithListener(response, Client(self, protocol, "client"))
 
     def stop(self) -> None:
+        """From any thread or a signal handler."""
         try:
-            os.write(self._stop_w, b"x")
-        except OSError:
+            self._loop.call_soon_threadsafe(self._stopped.set)
+        except RuntimeError:      # the loop is already closed
             pass
 
     def serve_forever(self) -> None:
         try:
-            while True:
-                for key, events in self.sel.select():
-                    if key.data is None:
-                        self._accept()
-                    elif key.data == "stop":
-                        return
-                    else:
-                        client = key.data
-                        if events & selectors.EVENT_READ:
-                            self._read(client)
-                        if events & selectors.EVENT_WRITE and client.sock.fileno() >= 0:
-                            self._flush(client)
+            self._loop.run_until_complete(self._stopped.wait())
         finally:
             self.close()
 
     def close(self) -> None:
-        for client in list(self.clients):
-            self._drop(client, None)
-        self.sel.close()
-        self.listener.close()
-        for fd in (self._stop_r, self._stop_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        for client in list(self.active):
+            client.transport.disconnect()
+        self._server.close()
+        self._loop.run_until_complete(self._server.wait_closed())
+        self._loop.close()
 
-    # --- connections --------------------------------------------------------
+    def add(self, client: Client) -> None:
+        self.active.append(client)
+        self._routes.clear()
 
-    def _accept(self) -> None:
-        try:
-            sock, address = self.listener.accept()
-        except (BlockingIOError, InterruptedError):
-            return
-        sock.setblocking(False)
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        client = Client(sock, address)
-        self.clients.append(client)
-        self.sel.register(sock, selectors.EVENT_READ, client)
-
-    def _drop(self, client: Client, reason: str | None) -> None:
-        if client not in self.clients:
-            return
-        if reason:
-            log.warning("client %s gone: %s", client.name(), reason)
+    def remove(self, client: Client) -> None:
         if client.dropped:
             log.warning("client %s: %d frame(s) dropped, it did not read them", client.name(),
                         client.dropped)
-        self.clients.remove(client)
         if client in self.active:
             self.active.remove(client)
-        self._routes.clear()
-        try:
-            self.sel.unregister(client.sock)
-        except (KeyError, ValueError):
-            pass
-        client.sock.close()
-
-    def _read(self, client: Client) -> None:
-        try:
-            data = client.sock.recv(RECV_BYTES)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError as exc:
-            self._drop(client, exc.strerror)
-            return
-        if not data:
-            self._drop(client, None if client.closing else "connection closed")
-            return
-        client.ws.receive_data(data)
-        try:
-            self._events(client)
-        except ProtocolError as exc:
-            self._drop(client, str(exc))
-        # one send per receiver for everything this read relayed
-        dirty, self._dirty = self._dirty, {}
-        for receiver in dirty:
-            if receiver in self.clients:
-                self._flush(receiver)
-
-    def _events(self, client: Client) -> None:
-        """Every event of the client's input; the frames of one read share the hub's
-        receive time."""
-        stamp = None
-        for event in client.ws.events_received():
-            if isinstance(event, Request):
-                self._accept_upgrade(client, event)
-                continue
-            message = self._whole(client, event)
-            if message is None:
-                continue        # a control frame (answered by the protocol), or not yet whole
-            opcode, body = message
-            if opcode is Opcode.TEXT:
-                self._event(client, body)
-            elif (client.state == "active" and _DATA_AT <= len(body) <= MAX_CAN_MESSAGE_BYTES
-                    and body[0] == BINARY_MESSAGE_TYPE):
-                stamp = stamp or _STAMP.pack(BINARY_MESSAGE_TYPE, time.time())
-                self._relay(client, body, stamp)
-            # else: not a frame of can_remote's binary protocol, or before the bus request
-        self._dirty[client] = None      # the protocol's own answers (handshake, pong, close)
-
-    @staticmethod
-    def _whole(client: Client, frame: Frame) -> tuple[Opcode, bytes] | None:
-        """(opcode, payload) of a data message once its last frame is in, else None.
-        The protocol bounds a message's size (``max_size``)."""
-        if frame.opcode not in (Opcode.TEXT, Opcode.BINARY, Opcode.CONT):
-            return None
-        if frame.fin and not client.partial:
-            return frame.opcode, frame.data
-        client.partial.append(frame)
-        if not frame.fin:
-            return None
-        pieces, client.partial = client.partial, []
-        return pieces[0].opcode, b"".join(p.data for p in pieces)
-
-    def _accept_upgrade(self, client: Client, request: Request) -> None:
-        response = client.ws.accept(request)     # an HTTP error for a request that is not one
-        client.ws.send_response(response)
-        if response.status_code == 101:
-            client.protocol = client.ws.subprotocol or PROTOCOL_JSON
-            client.state = "bus_request"
-
-    def _send_text(self, client: Client, text: str) -> None:
-        client.ws.send_text(text.encode())
-        self._dirty[client] = None
-
-    def _event(self, client: Client, payload: bytes) -> None:
-        try:
-            event = json.loads(payload)
-            kind = event["type"]
-        except (ValueError, KeyError, TypeError):
-            raise ProtocolError("not a python-can-remote event") from None
-        if client.state == "bus_request":
-            if kind != "bus_request":
-                raise ProtocolError("the client sent no bus request")
-            config = event.get("payload", {}).get("config", {}) or {}
-            try:
-                client.filters = Filters(config.get("can_filters"))
-            except (KeyError, TypeError, ValueError):
-                raise ProtocolError(f"bad can_filters {config.get('can_filters')!r}") from None
-            client.receive_own = bool(config.get("receive_own_messages", False))
-            reply = {"type": "bus_response", "payload": {"channel_info": "Virtual bus channel hub"}}
-            self._send_text(client, json.dumps(reply))
-            client.state = "active"
-            self.active.append(client)
             self._routes.clear()
-        elif kind == "message" and client.state == "active":
-            try:
-                self._relay(client, binary_from_json(event["payload"]),
-                            _STAMP.pack(BINARY_MESSAGE_TYPE, time.time()))
-            except (KeyError, TypeError, ValueError, struct.error):
-                raise ProtocolError("a message event without a valid frame") from None
-        else:   # periodic_start / periodic_stop: python-can-remote's server-side cyclic sends
-            error = {"type": "error", "payload": f"the hub does not support {kind!r}"}
-            self._send_text(client, json.dumps(error))
-
-    # --- the relay ------------------------------------------------------------
 
     def _receivers(self, sender: Client, arb_id: int, extended: bool) -> list[Client]:
         """The clients a frame of ``sender`` with this ID goes to (cached per
@@ -346,7 +287,7 @@ class Hub:
                 and c.filters.match(arb_id, extended)]
         return found
 
-    def _relay(self, sender: Client, body: bytes, stamp: bytes) -> None:
+    def relay(self, sender: Client, body: bytes, stamp: bytes) -> None:
         self.frames += 1
         receivers = self._receivers(sender, int.from_bytes(body[_ID_AT:_ID_AT + 4], "big"),
                                     bool(body[_FLAGS_AT] & IS_EXTENDED_ID))
@@ -355,47 +296,17 @@ class Hub:
         body = stamp + body[_ID_AT:]
         text = None
         for client in receivers:
-            if len(client.outbuf) > OUT_LIMIT_BYTES:
+            if client.transport.underlying_transport.get_write_buffer_size() > OUT_LIMIT_BYTES:
                 if not client.dropped:
                     log.warning("client %s reads too slowly: frames for it are dropped "
                                 "(counted)", client.name())
                 client.dropped += 1
                 continue
             if client.protocol == PROTOCOL_BINARY:
-                client.ws.send_binary(body)
+                client.send(WSMsgType.BINARY, body)
             else:
                 text = text or json_from_binary(body).encode()
-                client.ws.send_text(text)
-            if not client.want_write:
-                self._dirty[client] = None
-
-    def _flush(self, client: Client) -> None:
-        client.take_output()
-        if client.outbuf:
-            try:
-                sent = client.sock.send(client.outbuf)
-            except (BlockingIOError, InterruptedError):
-                sent = 0
-            except OSError as exc:
-                self._drop(client, exc.strerror)
-                return
-            del client.outbuf[:sent]
-        if client.closing and not client.outbuf:   # closed in order, or turned away
-            self._drop(client, None if client.ws.handshake_exc is None
-                       else f"not a WebSocket client: {client.ws.handshake_exc}")
-            return
-        want = bool(client.outbuf)
-        if want != client.want_write:     # the kernel's buffer is full: wait until it drains
-            client.want_write = want
-            try:
-                self.sel.modify(client.sock, selectors.EVENT_READ
-                                | (selectors.EVENT_WRITE if want else 0), client)
-            except (KeyError, ValueError):
-                pass
-
-
-class ProtocolError(Exception):
-    """A client that does not speak python-can-remote's protocol."""
+                client.send(WSMsgType.TEXT, text)
 
 
 def _exit_with_parent(parent: int, hub: Hub) -> None:

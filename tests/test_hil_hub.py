@@ -83,10 +83,10 @@ def test_a_batch_written_straight_to_the_socket_arrives_whole_and_in_order(hub):
 def test_a_client_that_is_not_a_websocket_is_turned_away_and_the_hub_stays_up(hub):
     with socket.create_connection(("127.0.0.1", hub.port), timeout=5) as s:
         s.sendall(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n")
-        assert s.recv(100).startswith(b"HTTP/1.1 426 Upgrade Required")
+        assert s.recv(100).startswith(b"HTTP/1.1 400 Bad Request")
     with socket.create_connection(("127.0.0.1", hub.port), timeout=5) as s:
         s.sendall(b"\x00" * 100 + b"\r\n\r\n")       # garbage
-        assert s.recv(100) == b""                       # closed: not even an HTTP request
+        assert s.recv(100).startswith(b"HTTP/1.1 400 Bad Request")
     a, b = hub(), hub()
     a.send(can.Message(arbitration_id=0x7, is_extended_id=False, data=b"x"))
     assert [m.arbitration_id for m in _drain(b)] == [0x7]
