@@ -44,8 +44,8 @@ import time
 from pathlib import Path
 
 from firmware_model import qemu
-from firmware_model.ckernel import ARM_FLAGS, CFLAGS, host_compiler
-from firmware_model.export import golden_rows, write_controller_files
+from firmware_model.ckernel import ARM_FLAGS, CFLAGS, golden_rows, host_compiler
+from firmware_model.export import write_controller_files
 from firmware_model.ckernel import fixed_init, fixed_step
 from ppaftc_discrete.controller import controller_init, controller_step
 from ppaftc_discrete.scenario import load_case

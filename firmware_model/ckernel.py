@@ -32,7 +32,7 @@ from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.errors import ParameterError
 
 from .coefficients import F, to_q
-from .export import TABLES_SOURCE_NAME, kernel_source, write_controller_files
+from .export import TABLES_SOURCE_NAME, kernel_source, run_recording, write_controller_files
 from .layout import DIAGNOSTIC_FIELDS, INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS, names
 from .qmath import INT32_MAX
 
@@ -256,3 +256,13 @@ def recording_fixed() -> tuple[Arithmetic, list[tuple[int, ...]]]:
         return out.v / V_SCALE, FixedState(st.kernel, nxt)
 
     return Arithmetic("fixed", fixed_init, step, fixed_telemetry), rows
+
+
+def golden_rows(cfg: ControllerConfig, spec, duration_s: float, progress=None):
+    """Golden rows of one run of a scenario: (step, inputs, v, next state) of every
+    step of the compiled kernel in the closed loop (with the run's drive), in integers.
+    ``cfg`` is the controller of ``spec`` including its drive (drive.controller_fields)."""
+    recorder, rows = recording_fixed()
+    run_recording(cfg, spec, duration_s, recorder, progress)
+    return rows
+

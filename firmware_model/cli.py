@@ -86,7 +86,8 @@ def write_golden_files(run_dir: Path, cfg: ControllerConfig, spec, duration: flo
     run.txt adds for them)."""
     from . import export
     if arith == "fixed":
-        rows = export.golden_rows(cfg, spec, duration, progress=progress)
+        from .ckernel import golden_rows
+        rows = golden_rows(cfg, spec, duration, progress=progress)
         export.write_golden(run_dir / export.GOLDEN_NAME, rows)
         print(run_dir / export.GOLDEN_NAME)
         return len(rows), ""

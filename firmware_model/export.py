@@ -189,16 +189,6 @@ def write_controller_files(out: Path, cfg: ControllerConfig) -> list[Path]:
     return written
 
 
-def golden_rows(cfg: ControllerConfig, spec: RunSpec, duration_s: float, progress=None):
-    """Golden rows of one run of a scenario: (step, inputs, v, next state) of every
-    step of the compiled kernel in the closed loop (with the run's drive), in integers.
-    ``cfg`` is the controller of ``spec`` including its drive (drive.controller_fields)."""
-    from .ckernel import recording_fixed
-    recorder, rows = recording_fixed()
-    run_recording(cfg, spec, duration_s, recorder, progress)
-    return rows
-
-
 def run_recording(cfg: ControllerConfig, spec: RunSpec, duration_s: float, recorder,
                   progress=None) -> None:
     """One run of a scenario in the closed loop, with its drive, stepping ``recorder``

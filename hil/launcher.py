@@ -34,7 +34,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from ppaftc_discrete.cliargs import EXIT_OK, EXIT_USAGE, EXIT_VIOLATION, progress_bar
+from ppaftc_discrete.cliargs import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, EXIT_VIOLATION, progress_bar
 from ppaftc_discrete.arithmetic import get_arithmetic
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.metrics import run_metrics
@@ -44,7 +44,6 @@ from ppaftc_discrete.loop import check_run_size, default_substeps, sample_count
 from . import protocol as P
 from .bus import (BusSpec, close_bus, hub_channel, open_bus, python_module, resolve_bus,
                   socket_drops, spawn_child, start_hub, stop_process)
-from .cli import EXIT_RUNTIME
 from .faults import faults_from_args
 from .nodes import emulator_trace, empty_telemetry, load_emulator_result, node_link
 from .runconfig import RunConfig, run_config_from_args, write_run_config

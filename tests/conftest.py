@@ -1,9 +1,11 @@
 """Hypothesis profiles: 'ci' (default, quick) and 'thorough' (many more examples),
-selected with PPAFTC_HYPOTHESIS_PROFILE=thorough; and the `vcan` marker's skip.
+selected with PPAFTC_HYPOTHESIS_PROFILE=thorough; the `vcan` marker's skip; and the
+tools a test needs (tests/tools.py: skipped here without them, a failure in CI).
 """
 import os
 
 import pytest
+import tools
 
 from hypothesis import HealthCheck, settings
 
@@ -19,8 +21,15 @@ def vcan_required() -> bool:
     return os.environ.get("PPAFTC_VCAN_REQUIRED") == "1"
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "needs_tools(*names): the outside tools a test needs "
+                                       "(tests/tools.py)")
+
+
 def pytest_runtest_setup(item):
-    """Tests marked `vcan` need a SocketCAN vcan0 (scripts/test-vcan.sh makes one)."""
+    """Tests marked `needs_tools` need those tools (tests/tools.py); tests marked `vcan`
+    need a SocketCAN vcan0 (scripts/test-vcan.sh makes one)."""
+    tools.check_item(item)
     if item.get_closest_marker("vcan") is None:
         return
     from hil.bus import vcan_exists

@@ -26,6 +26,7 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import firmware_model.ckernel
 import firmware_model.export
 import hil.cli
 import hil.nodes
@@ -47,7 +48,7 @@ class WorkStarted(Exception):
 
 WORK = [(ppaftc_discrete.runner, "run_scenario"), (ppaftc_discrete.compare, "compare_controllers"),
         (ppaftc_discrete.sweep, "sweep"), (ppaftc_discrete.figures, "make_figures"),
-        (firmware_model.export, "write_controller_files"), (firmware_model.export, "golden_rows"),
+        (firmware_model.export, "write_controller_files"), (firmware_model.ckernel, "golden_rows"),
         (hil.launcher, "run_launcher"), (hil.nodes, "node_bus")]
 
 

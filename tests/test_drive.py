@@ -7,7 +7,6 @@ import tomllib
 import numpy as np
 import pytest
 
-from firmware_model.ckernel import host_compiler
 from ppaftc_discrete.arithmetic import get_arithmetic
 from ppaftc_discrete.cli import main
 from ppaftc_discrete.controller import (ControllerConfig, controller_init, controller_step,
@@ -21,6 +20,7 @@ from ppaftc_discrete.errors import ScenarioError
 from ppaftc_discrete.runner import run_scenario
 from ppaftc_discrete.scenario import load_case, parse_scenario
 from ppaftc_discrete.simulate import simulate
+from tools import needs
 
 
 @pytest.mark.parametrize("kwargs, name", [
@@ -204,7 +204,8 @@ label = "a bias no 24 V command can hold, from 4.0 to 4.3 s"
 
 
 @pytest.mark.parametrize("arith, braking, back_within_s", [
-    ("float", True, 1.0), ("float", None, None), ("fixed", True, 1.0)])
+    ("float", True, 1.0), ("float", None, None),
+    pytest.param("fixed", True, 1.0, marks=needs("cc"))])
 def test_after_an_overload_the_error_is_back_inside_within_one_second(arith, braking,
                                                                       back_within_s):
     """docs/drive.md 8: once the drive can hold the plant again (4.3 s) the error is back
@@ -213,11 +214,6 @@ def test_after_an_overload_the_error_is_back_inside_within_one_second(arith, bra
     funnel they enforce."""
     from ppaftc_discrete.arithmetic import get_arithmetic
     from ppaftc_discrete.runner import run_scenario
-    if arith == "fixed":
-        ckernel = pytest.importorskip("firmware_model.ckernel",
-                                      reason="the fixed-point kernel is not installed")
-        if ckernel.host_compiler() is None:
-            pytest.skip("no C compiler for the fixed-point kernel")
     extra = {} if braking else {"braking_fraction": None}
     (run,) = run_scenario(parse_scenario(tomllib.loads(OVERLOAD), "overload.toml"), 1000.0,
                           controller_extra=extra, arithmetic=get_arithmetic(arith))
@@ -233,10 +229,9 @@ def test_after_an_overload_the_error_is_back_inside_within_one_second(arith, bra
 README_DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 
 
-@pytest.mark.parametrize("arith", ["float", "fixed", "float32"])
+@pytest.mark.parametrize("arith", ["float", pytest.param("fixed", marks=needs("cc")),
+                                   pytest.param("float32", marks=needs("cc"))])
 def test_with_an_encoder_the_command_moves_at_most_one_slew_step_per_sample(arith):
-    if arith != "float" and host_compiler() is None:
-        pytest.skip("no C compiler")
     run = run_scenario(load_case(1), 1000.0, duration_s=1.5, drive_overrides=README_DRIVE,
                        arithmetic=get_arithmetic(arith))[1]
     cfg = run.spec.drive_controller(1000.0)

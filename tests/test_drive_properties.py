@@ -8,13 +8,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_model.ckernel import FIXED, host_compiler
+from firmware_model.ckernel import FIXED
 from ppaftc_discrete.arithmetic import FLOAT
 from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.drive import DriveConfig, controller_fields
 from ppaftc_discrete.plant import PlantConfig
 from ppaftc_discrete.reference import ReferenceConfig
 from ppaftc_discrete.simulate import simulate
+from tools import needs
 
 drives = st.builds(DriveConfig, voltage_limit=st.floats(12.0, 48.0),
                    encoder_cpr=st.integers(1024, 65536), delay_samples=st.integers(0, 1))
@@ -71,7 +72,7 @@ def test_bounded_command_and_effective_funnel_at_10khz(drive, x0):
     check(ctrl, drive, tr)
 
 
-@pytest.mark.skipif(host_compiler() is None, reason="no C compiler for the fixed-point kernel")
+@needs("cc")
 @settings(max_examples=6, deadline=None)
 @given(drive=drives, x0=starts)
 def test_bounded_command_and_effective_funnel_in_fixed_point_at_1khz(drive, x0):

@@ -7,11 +7,11 @@ import json
 
 import pytest
 
-from firmware_model.ckernel import host_compiler
 from ppaftc_discrete.cli import main
+from tools import needs
 
 pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(host_compiler() is None, reason="no C compiler")]
+              needs("cc")]
 
 
 def test_cli_arith_fixed_case1_meets_the_bars(capsys):

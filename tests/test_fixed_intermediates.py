@@ -15,13 +15,14 @@ import math
 
 import pytest
 
-from firmware_model.ckernel import host_compiler, kernel_for, recording_fixed
+from firmware_model.ckernel import kernel_for, recording_fixed
 from firmware_model.coefficients import F
 from ppaftc_discrete.controller import ControllerState, controller_update
 from ppaftc_discrete.runner import run_scenario
 from ppaftc_discrete.scenario import load_case
+from tools import needs
 
-pytestmark = pytest.mark.skipif(host_compiler() is None, reason="no C compiler")
+pytestmark = needs("cc")
 FS = 1000.0
 TANH_ERR = 6e-6
 

@@ -18,8 +18,9 @@ from ppaftc_discrete.cli import main
 from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.funnel import FunnelConfig
 from ppaftc_discrete.scenario import load_case
+from tools import needs
 
-needs_cc = pytest.mark.skipif(host_compiler() is None, reason="no C compiler")
+needs_cc = needs("cc")
 
 
 def hostile_inputs(n: int, seed: int = 7) -> list[tuple[int, int, int, int]]:
@@ -219,7 +220,7 @@ def test_a_missing_compiler_is_one_clear_error(monkeypatch, tmp_path):
 ARM_CC = shutil.which("arm-none-eabi-gcc")
 
 
-@pytest.mark.skipif(ARM_CC is None, reason="arm-none-eabi-gcc not installed")
+@needs("arm-gcc")
 @pytest.mark.parametrize("extra", [{}, DRIVE_CONFIGS["pwm-deadbands-delay3"],
                                    DRIVE_CONFIGS["interpolation-delay4"]],
                          ids=["ideal", "pwm-deadbands-delay3", "interpolation-delay4"])

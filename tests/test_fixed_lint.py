@@ -16,6 +16,7 @@ from firmware_model.export import write_controller_files
 from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.drive import DriveConfig, controller_fields
 from ppaftc_discrete.funnel import FunnelConfig
+from tools import needs
 
 CLANG = shutil.which("clang")
 CPPCHECK = shutil.which("cppcheck")
@@ -51,7 +52,7 @@ def compile_warnings(argv: list[str]) -> str:
     return done.stderr
 
 
-@pytest.mark.skipif(CLANG is None, reason="clang not installed")
+@needs("clang")
 @configs
 @pytest.mark.parametrize("target", [[], ["--target=arm-none-eabi", "-mcpu=cortex-m4", "-mthumb"]],
                          ids=["host", "cortex-m4"])
@@ -62,7 +63,7 @@ def test_kernel_compiles_under_clang_weverything(tmp_path, cfg, target):
                                  "-c", "-o", str(tmp_path / "k.o"), str(tmp_path / name)]) == ""
 
 
-@pytest.mark.skipif(GCC is None, reason="gcc not installed")
+@needs("gcc")
 @configs
 def test_kernel_compiles_under_gcc_conversion_warnings(tmp_path, cfg):
     write_controller_files(tmp_path, cfg)
@@ -72,7 +73,7 @@ def test_kernel_compiles_under_gcc_conversion_warnings(tmp_path, cfg):
                                  str(tmp_path / "k.o"), str(tmp_path / name)]) == ""
 
 
-@pytest.mark.skipif(GCC is None, reason="gcc not installed")
+@needs("gcc")
 def test_a_shift_count_out_of_range_stops_the_build(tmp_path):
     """PPAFTC_SHIFT is a build-time check: a count the formats cannot have is an error."""
     write_controller_files(tmp_path, ControllerConfig())
@@ -94,7 +95,7 @@ def misra_rules(directory: Path, names) -> list[str]:
     return re.findall(r"\[misra-c2012-(\d+\.\d+)\]", done.stderr)
 
 
-@pytest.mark.skipif(CPPCHECK is None, reason="cppcheck not installed")
+@needs("cppcheck")
 def test_the_misra_addon_reports_a_violation(tmp_path):
     """The check below is live: a goto (rule 15.1) is reported."""
     (tmp_path / "bad.c").write_text("int f(int x);\nint f(int x)\n{\n    if (x > 0) {\n"
@@ -102,7 +103,7 @@ def test_the_misra_addon_reports_a_violation(tmp_path):
     assert "15.1" in misra_rules(tmp_path, ["bad.c"])
 
 
-@pytest.mark.skipif(CPPCHECK is None, reason="cppcheck not installed")
+@needs("cppcheck")
 @configs
 def test_misra_findings_are_the_documented_deviations(tmp_path, cfg):
     write_controller_files(tmp_path, cfg)
@@ -112,7 +113,7 @@ def test_misra_findings_are_the_documented_deviations(tmp_path, cfg):
     assert found <= deviations, f"undocumented MISRA rules: {sorted(found - deviations)}"
 
 
-@pytest.mark.skipif(CLANG is None or GCC is None, reason="clang or gcc not installed")
+@needs("clang", "gcc")
 @configs
 def test_float32_kernel_compiles_under_the_strict_compilers(tmp_path, cfg):
     """The generated float32 kernel of the same configurations: clang -Weverything for the

@@ -8,13 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_model.ckernel import host_compiler, kernel_for
-from firmware_model.qmath import INT32_MAX, INT32_MIN
-from ppaftc_discrete.controller import ControllerConfig
+import apytypes as apy
+from tools import require_at_import
 
-apy = pytest.importorskip("apytypes")
-if host_compiler() is None:
-    pytest.skip("no C compiler", allow_module_level=True)
+require_at_import("cc")        # the kernel is built below, at import
+from firmware_model.ckernel import kernel_for  # noqa: E402
+from firmware_model.qmath import INT32_MAX, INT32_MIN  # noqa: E402
+from ppaftc_discrete.controller import ControllerConfig  # noqa: E402
 
 _K = kernel_for(ControllerConfig())
 _i64, _i32, _int = ctypes.c_int64, ctypes.c_int32, ctypes.c_int

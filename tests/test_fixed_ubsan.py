@@ -8,20 +8,19 @@ more from a sample counter just below INT32_MAX, where it stops.  The law is
 compiled with and without the diagnostics, as the host and a port build it.
 """
 import random
-import shutil
 import struct
 import subprocess
 from dataclasses import replace
 
 import pytest
 
-from firmware_model.ckernel import host_compiler
 from firmware_model.coefficients import derive_coefficients
 from firmware_model.export import write_controller_files
 from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.drive import DriveConfig, controller_fields
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.funnel import FunnelConfig
+from tools import needs
 
 DRIVER = r"""
 #include <stdio.h>
@@ -58,21 +57,10 @@ int main(int argc, char **argv)
 UBSAN = ("-fsanitize=undefined", "-fno-sanitize-recover=all")
 
 
-def _sanitizer_works(cc: str | None) -> bool:
-    if cc is None:
-        return False
-    probe = subprocess.run([cc, *UBSAN, "-x", "c", "-o", "/dev/null", "-"],
-                           input="int main(void) { return 0; }\n", capture_output=True, text=True)
-    return probe.returncode == 0
-
-
-# Both where both are installed: GCC folds x * 2^n into a shift before it instruments
-# the multiplication, so only clang reports an overflow there.
-COMPILERS = [cc for cc in dict.fromkeys((host_compiler(), shutil.which("clang")))
-             if _sanitizer_works(cc)]
-pytestmark = pytest.mark.skipif(not COMPILERS,
-                                reason="no C compiler with -fsanitize=undefined (libubsan)")
-compilers = pytest.mark.parametrize("cc", COMPILERS, ids=lambda cc: cc.rsplit("/", 1)[-1])
+# Both compilers: GCC folds x * 2^n into a shift before it instruments the
+# multiplication, so only clang reports an overflow there.
+compilers = pytest.mark.parametrize("cc", [pytest.param(cc, marks=needs(f"ubsan-{cc}"))
+                                           for cc in ("gcc", "clang")])
 
 
 def hostile_rows(rng: random.Random, n: int) -> bytes:

@@ -20,11 +20,11 @@ from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.funnel import FunnelConfig
 from ppaftc_discrete.scenario import load_case
+from tools import needs
 
 DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
-needs_cc = pytest.mark.skipif(host_compiler() is None, reason="no host C compiler")
-MISSING = qemu.missing_tools()
-needs_arm = pytest.mark.skipif(MISSING is not None, reason=f"Cortex-M4 harness: {MISSING}")
+needs_cc = needs("cc")
+needs_arm = needs("arm-qemu")
 
 
 def replay_case(case: int, run: int, duration_s: float, drive=None, fs: float = 1000.0,

@@ -11,10 +11,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from benchmarks.security import raw_frames
-from hil.bus import hub_available, hub_channel, start_hub, stop_process
+from hil.bus import hub_channel, start_hub, stop_process
 from hil.hub import Filters
+from tools import needs
 
-pytestmark = pytest.mark.skipif(not hub_available(), reason="python-can-remote is not installed")
+pytestmark = needs("hub")
 
 
 @pytest.fixture

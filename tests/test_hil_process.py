@@ -2,7 +2,6 @@
 bit-exact, frame loss, a killed and a restarted controller, Ctrl-C, outside
 loggers.  Skipped when python-can-remote is not installed."""
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -14,17 +13,16 @@ import can
 import numpy as np
 import pytest
 
-from firmware_model import qemu
 from hil import protocol as P
-from hil.bus import hub_available, hub_channel, start_hub, stop_process
+from hil.bus import hub_channel, start_hub, stop_process
 from hil.nodes import load_emulator_result
 from ppaftc_discrete.arithmetic import FLOAT
 from ppaftc_discrete.scenario import load_case
 from ppaftc_discrete.simulate import simulate
+from tools import NAMESPACE_SETUP, needs
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow,
-              pytest.mark.skipif(not hub_available(),
-                                 reason="python-can-remote (the loopback hub) is not installed")]
+              needs("hub")]
 PROTO = P.load_protocol()
 CLI = [sys.executable, "-m", "ppaftc_discrete.cli", "hil"]
 ONE_RUN = """name = "one"
@@ -183,8 +181,7 @@ def test_killed_controller_makes_the_emulator_drive_zero(hub, tmp_path, one_run)
     assert done, "the log ends with the emulator's Done status"
 
 
-@pytest.mark.parametrize("arith", ["float", pytest.param("qemu-m4", marks=pytest.mark.skipif(
-    qemu.missing_tools() is not None, reason=f"processor in the loop: {qemu.missing_tools()}"))])
+@pytest.mark.parametrize("arith", ["float", pytest.param("qemu-m4", marks=needs("arm-qemu"))])
 def test_restarted_controller_resynchronises(hub, tmp_path, one_run, arith):
     """qemu-m4: the killed node's emulated processor ends with it, the new node starts
     a fresh one from ppaftc_init."""
@@ -290,26 +287,13 @@ def test_bad_input_exits_2_with_one_line(argv, fragment, tmp_path):
     assert fragment in r.stderr and "Traceback" not in r.stderr
 
 
-NAMESPACE = ("ip link set lo up && ip link set lo multicast on && "
-             "ip route add 224.0.0.0/4 dev lo")
-
-
-def _namespace_available():
-    import shutil
-    if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("ip"):
-        return False
-    return subprocess.run(["unshare", "-n", "sh", "-c", NAMESPACE],
-                          capture_output=True).returncode == 0
-
-
-@pytest.mark.skipif(not _namespace_available(),
-                    reason="needs root, unshare and ip (iproute2) for a private network namespace")
+@needs("netns")
 def test_udp_multicast_in_a_private_namespace_is_bit_exact(tmp_path, key):
     """udp_multicast may reorder or lose frames; lockstep retries keep it exact."""
     trace = tmp_path / "emu.npz"
     bus = "-i udp_multicast -c 239.74.163.2 " + " ".join(key)
     node = " ".join(CLI)
-    script = (f"{NAMESPACE} && ({node} controller --case 1 --run 1 {bus} & "
+    script = (f"{NAMESPACE_SETUP} && ({node} controller --case 1 --run 1 {bus} & "
               f"{node} emulator --case 1 --run 1 {bus} --duration 2 --trace {trace}; wait)")
     r = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True,
                        timeout=120)

@@ -13,10 +13,11 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.bus import hub_available, hub_channel, start_hub, stop_process
+from hil.bus import hub_channel, start_hub, stop_process
+from tools import needs
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow,   # HIL processes
-              pytest.mark.skipif(not hub_available(), reason="python-can-remote is not installed")]
+              needs("hub")]
 CLI = [sys.executable, "-m", "ppaftc_discrete.cli", "hil"]
 ONE_RUN = 'name = "one"\nduration_s = 20.0\n[[run]]\nlabel = "a"\nx0 = [0.5, 0.1]\n'
 

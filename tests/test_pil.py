@@ -13,21 +13,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from firmware_model import qemu
 from firmware_model.ckernel import FIXED
 from firmware_model.pil import QEMU_M3, QEMU_M4
 from hil import protocol as P
-from hil.bus import hub_available
 from ppaftc_discrete.cli import main
 from ppaftc_discrete.scenario import load_case
 from ppaftc_discrete.simulate import simulate
 from test_hil_process import (CLI, PROTO, assert_reproduces_simulate, child_pids,  # noqa: F401
                               hub, key, lockstep_record)
+from tools import needs
 
-MISSING = qemu.missing_tools()
-needs_tools = pytest.mark.skipif(MISSING is not None, reason=f"processor in the loop: {MISSING}")
-needs_hub = pytest.mark.skipif(not hub_available(),
-                               reason="python-can-remote (the loopback hub) is not installed")
+needs_tools = needs("arm-qemu")
+needs_hub = needs("hub")
 DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 DRIVE_FLAGS = ["--voltage-limit", "24", "--encoder-cpr", "4096", "--delay-samples", "1"]
 PPAFTC = [sys.executable, "-m", "ppaftc_discrete.cli"]

@@ -12,10 +12,10 @@ import pytest
 from firmware_model import qemu
 from firmware_model.targets.cortex_m import golden_to_bin
 from ppaftc_discrete.cli import main
+from tools import needs
 
 GOLDEN_S = 2.0          # seconds of golden vectors at 1 kHz: 2001 steps
-MISSING = qemu.missing_tools()
-needs_tools = pytest.mark.skipif(MISSING is not None, reason=f"Cortex-M harness: {MISSING}")
+needs_tools = needs("arm-qemu")
 TARGETS = sorted(qemu.TARGETS)
 
 
