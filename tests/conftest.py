@@ -1,19 +1,15 @@
-"""Hypothesis profiles: 'ci' (default, quick) and 'thorough' (many more examples),
-selected with PPAFTC_HYPOTHESIS_PROFILE=thorough; the `vcan` marker's skip; and the
-tools a test needs (tests/tools.py: skipped here without them, a failure in CI).
+"""The hypothesis profile (tests/profiles.py), the tools a test needs (tests/tools.py:
+skipped here without them, a failure in CI), the `vcan` marker's skip, and the shared
+cache of the case runs.
 """
 import os
 
 import pytest
+
+import profiles
 import tools
 
-from hypothesis import HealthCheck, settings
-
-settings.register_profile("ci", max_examples=12, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow])
-settings.register_profile("thorough", max_examples=200, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow])
-settings.load_profile(os.environ.get("PPAFTC_HYPOTHESIS_PROFILE", "ci"))
+profiles.load()
 
 
 def vcan_required() -> bool:

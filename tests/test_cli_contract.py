@@ -40,6 +40,7 @@ from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.funnel import FunnelConfig
 from ppaftc_discrete.plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig
 from ppaftc_discrete.reference import ReferenceConfig
+from profiles import examples
 
 
 class WorkStarted(Exception):
@@ -331,7 +332,7 @@ def test_help_lists_the_exit_codes():
 
 CHEAP_SAMPLES = 400
 # Eight times the profile's examples (tests/conftest.py): each is a few milliseconds.
-EXAMPLES = 8 * settings().max_examples
+EXAMPLES = examples(8)
 
 
 def _cheap_runs_only(real):

@@ -16,6 +16,7 @@ from ppaftc_discrete.plant import PlantConfig
 from ppaftc_discrete.reference import ReferenceConfig
 from ppaftc_discrete.simulate import simulate
 from tools import needs
+from profiles import examples
 
 drives = st.builds(DriveConfig, voltage_limit=st.floats(12.0, 48.0),
                    encoder_cpr=st.integers(1024, 65536), delay_samples=st.integers(0, 1))
@@ -57,7 +58,7 @@ def check(ctrl, drive, tr):
         assert np.array_equal(tr.mu_eff[late], tr.mu[late])
 
 
-@settings(max_examples=6)
+@settings(max_examples=examples(0.5))
 @given(drive=drives, x0=starts)
 def test_bounded_command_and_effective_funnel_at_1khz(drive, x0):
     ctrl, tr = run(drive, x0, 1000.0, 3.0)
@@ -65,7 +66,7 @@ def test_bounded_command_and_effective_funnel_at_1khz(drive, x0):
 
 
 @pytest.mark.slow
-@settings(max_examples=3)
+@settings(max_examples=examples(0.25))
 @given(drive=drives, x0=starts)
 def test_bounded_command_and_effective_funnel_at_10khz(drive, x0):
     ctrl, tr = run(drive, x0, 10000.0, 1.5)
@@ -73,7 +74,7 @@ def test_bounded_command_and_effective_funnel_at_10khz(drive, x0):
 
 
 @needs("cc")
-@settings(max_examples=6, deadline=None)
+@settings(max_examples=examples(0.5))
 @given(drive=drives, x0=starts)
 def test_bounded_command_and_effective_funnel_in_fixed_point_at_1khz(drive, x0):
     ctrl, tr = run(drive, x0, 1000.0, 3.0, FIXED)

@@ -12,10 +12,11 @@ from ppaftc_discrete.metrics import run_metrics
 from ppaftc_discrete.reference import ReferenceConfig
 from ppaftc_discrete.simulate import simulate
 from test_closed_loop_properties import envelope_controller, plants, unit
+from profiles import examples
 
 
 @pytest.mark.slow
-@settings(max_examples=max(4, settings.default.max_examples // 3))
+@settings(max_examples=examples(1 / 3))
 @given(x1=unit, x2=unit, plant=plants(), fs=st.sampled_from([1000.0, 10000.0]))
 def test_fixed_point_closed_loop_stays_inside_the_funnel(x1, x2, plant, fs):
     ctrl = envelope_controller(fs)

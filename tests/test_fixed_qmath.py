@@ -15,6 +15,7 @@ require_at_import("cc")        # the kernel is built below, at import
 from firmware_model.ckernel import kernel_for  # noqa: E402
 from firmware_model.qmath import INT32_MAX, INT32_MIN  # noqa: E402
 from ppaftc_discrete.controller import ControllerConfig  # noqa: E402
+from profiles import examples
 
 _K = kernel_for(ControllerConfig())
 _i64, _i32, _int = ctypes.c_int64, ctypes.c_int32, ctypes.c_int
@@ -213,13 +214,13 @@ def test_isqrt64_is_exact_below_2_to_the_18():
     assert not wrong, wrong[:10]
 
 
-@settings(max_examples=5000)
+@settings(max_examples=examples(400))   # microseconds each
 @given(st.integers(min_value=0, max_value=ISQRT_MAX))
 def test_isqrt64_is_exact(x):
     assert _isqrt64(x) == math.isqrt(x)
 
 
-@settings(max_examples=5000)
+@settings(max_examples=examples(400))
 @given(st.integers(min_value=1, max_value=1 << 31), st.integers(min_value=-2, max_value=2))
 def test_isqrt64_is_exact_next_to_a_square(k, d):
     x = min(max(k * k + d, 0), ISQRT_MAX)

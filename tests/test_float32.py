@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from firmware_model import float32 as f32
 from firmware_model import qemu
@@ -21,6 +21,7 @@ from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.funnel import FunnelConfig
 from ppaftc_discrete.scenario import load_case
 from tools import needs
+from profiles import examples
 
 DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 needs_cc = needs("cc")
@@ -83,7 +84,7 @@ def test_golden_steps_of_every_case_replay_within_the_tolerance():
 
 
 @needs_cc
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(1))
 @given(limit=st.floats(12.0, 48.0), cpr=st.integers(1024, 65536), delay=st.integers(0, 1),
        fs=st.sampled_from([1000.0, 4000.0]), case=st.sampled_from([1, 3, 5]),
        integral=st.booleans())

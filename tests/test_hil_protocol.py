@@ -10,6 +10,7 @@ from hypothesis import assume, given, settings, strategies as st
 from hil import protocol as P
 from hil.e2e import CounterState, CounterStatus, check_counter, crc8, e2e_crc, next_counter
 from ppaftc_discrete.simulate import quantise
+from profiles import examples
 
 PROTO = P.load_protocol()
 
@@ -120,8 +121,8 @@ frames = st.one_of(
               on_grid(PROTO.voltage)))
 
 
-# each example takes microseconds: many more than the profile's default
-MANY = settings(max_examples=max(300, settings.default.max_examples))
+# each example takes microseconds: many more than the profile's count
+MANY = settings(max_examples=examples(25))
 
 
 @MANY
