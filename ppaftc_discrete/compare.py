@@ -138,12 +138,18 @@ def worst_run(row: Comparison) -> RunResult:
 def plot_comparison(rows: list[Comparison], path: str | Path, title: str) -> Path:
     """Output, error in the funnel (linear and log |e|) and command of each
     controller, each in its worst run when the scenario has several."""
+    from .plotting import save_figure
+    return save_figure(build_comparison_figure(rows), path, title)
+
+
+def build_comparison_figure(rows: list[Comparison]):
+    """The figure of ``plot_comparison``, not yet saved."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from .plotting import funnel_bound, save_figure
+    from .plotting import funnel_bound, scale_command_axis
 
     fig, axes = plt.subplots(4, 1, figsize=(9, 11), sharex=True)
     several = len(rows[0].results) > 1
@@ -158,7 +164,12 @@ def plot_comparison(rows: list[Comparison], path: str | Path, title: str) -> Pat
         tr = run.trace
         label = f"{row.controller} ({run.spec.label})" if several else row.controller
         axes[0].plot(tr.t, tr.y, lw=1.0, label=label)
-        axes[1].plot(tr.t, tr.error, lw=0.9, label=label)
+        line, = axes[1].plot(tr.t, tr.error, lw=0.9, label=label)
+        if not np.array_equal(tr.enforced_mu, tr.mu):     # a voltage limit widened it
+            wide = funnel_bound(tr.enforced_mu, 1.0)
+            axes[1].plot(tr.t, wide, ":", color=line.get_color(), lw=0.8,
+                         label=f"{label}: effective funnel")
+            axes[1].plot(tr.t, -wide, ":", color=line.get_color(), lw=0.8)
         axes[2].semilogy(tr.t, np.maximum(np.abs(tr.error), 1e-7), lw=0.8, label=label)
         axes[3].plot(tr.t, tr.v, lw=0.7, label=label)
     axes[0].set_ylabel("y [rad]")
@@ -167,14 +178,9 @@ def plot_comparison(rows: list[Comparison], path: str | Path, title: str) -> Pat
     axes[2].set_ylabel("|e| [rad]")
     axes[2].set_ylim(1e-6, 2.0)
     axes[3].set_ylabel("v [V]")
-    late = trace0.t >= 0.1
-    peak = max(float(np.nanmax(np.abs(run.trace.v[run.trace.t >= 0.1])))
-               for _, run in shown) if late.any() else 1.0
-    axes[3].set_ylim(-1.1 * peak, 1.1 * peak)
-    axes[3].text(0.01, 0.95, "axis scaled to t >= 0.1 s; PPAFTC's start-up transient is larger",
-                 transform=axes[3].transAxes, fontsize=7, va="top")
+    scale_command_axis(axes[3], [run.trace for _, run in shown])
     axes[3].set_xlabel("t [s]")
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right", ncol=3)
-    return save_figure(fig, path, title)
+    return fig

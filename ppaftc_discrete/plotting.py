@@ -29,19 +29,32 @@ def funnel_bound(mu: np.ndarray, cap: float) -> np.ndarray:
 
 
 def plot_error_panel(ax, results, cap: float = 1.0, zoom: float | None = None) -> None:
-    """Tracking error of each run inside its funnel +-1/mu."""
+    """Tracking error of each run inside its prescribed funnel +-1/mu (dashed) and, where
+    the run had a voltage limit and the controller widened it, the effective funnel
+    +-1/mu_eff that it enforced (dotted, docs/drive.md)."""
     for r in results:
         line, = ax.plot(r.trace.t, r.trace.error, lw=1.0, label=r.spec.label)
-        bound = funnel_bound(r.trace.mu, cap)
-        ax.plot(r.trace.t, bound, ls="--", lw=0.8, color=line.get_color(), alpha=0.6)
-        ax.plot(r.trace.t, -bound, ls="--", lw=0.8, color=line.get_color(), alpha=0.6)
+        for mu, style, name in ((r.trace.mu, "--", "prescribed funnel"),
+                                (r.trace.enforced_mu, ":", "effective funnel")):
+            if name == "effective funnel" and np.array_equal(mu, r.trace.mu):
+                continue        # no limit, or never widened: the prescribed funnel is the one
+            bound = funnel_bound(mu, cap)
+            ax.plot(r.trace.t, bound, ls=style, lw=0.8, color=line.get_color(), alpha=0.7,
+                    label=f"{name} ({r.spec.label})")
+            ax.plot(r.trace.t, -bound, ls=style, lw=0.8, color=line.get_color(), alpha=0.7)
     ax.set_ylabel("e = y - y_d [rad]")
+    ax.legend(fontsize=6, loc="upper right")
     ax.set_ylim(-(zoom or cap), zoom or cap)
     ax.grid(alpha=0.3)
 
 
 def plot_runs(results, path: str | Path, title: str) -> Path:
     """Three panels: output against reference, error in its funnel, command."""
+    return save_figure(build_runs_figure(results), path, title)
+
+
+def build_runs_figure(results):
+    """The figure of ``plot_runs``, not yet saved."""
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     for r in results:
         axes[0].plot(r.trace.t, r.trace.y, lw=1.0, label=r.spec.label)
@@ -53,11 +66,24 @@ def plot_runs(results, path: str | Path, title: str) -> Path:
     for r in results:
         axes[2].plot(r.trace.t, r.trace.v, lw=0.8)
     axes[2].set_ylabel("v [V]")
-    peak = max(float(np.nanmax(np.abs(r.trace.v[r.trace.t >= 0.1]))) for r in results
-               if (r.trace.t >= 0.1).any()) if any((r.trace.t >= 0.1).any() for r in results) else 1.0
-    axes[2].set_ylim(-1.1 * peak, 1.1 * peak)
+    scale_command_axis(axes[2], [r.trace for r in results])
     axes[2].set_xlabel("t [s]")
     axes[2].grid(alpha=0.3)
-    axes[2].text(0.01, 0.95, "axis scaled to t >= 0.1 s; the start-up transient is larger",
-                 transform=axes[2].transAxes, fontsize=7, va="top")
-    return save_figure(fig, path, title)
+    return fig
+
+
+COMMAND_AXIS_FROM_S = 0.1
+
+
+def scale_command_axis(ax, traces) -> None:
+    """Scale the command axis to t >= 0.1 s when the start-up transient would flatten
+    the rest, and say so with the peak that is cut off; else show every sample."""
+    peak = max(float(np.nanmax(np.abs(tr.v))) for tr in traces)
+    late = [np.abs(tr.v[tr.t >= COMMAND_AXIS_FROM_S]) for tr in traces]
+    late_peak = max((float(np.nanmax(v)) for v in late if v.size), default=0.0)
+    if late_peak > 0.0 and peak > 2.0 * late_peak:
+        ax.set_ylim(-1.1 * late_peak, 1.1 * late_peak)
+        ax.text(0.01, 0.95, f"axis scaled to t >= {COMMAND_AXIS_FROM_S:g} s; before, |v| "
+                            f"reaches {peak:.3g} V", transform=ax.transAxes, fontsize=7, va="top")
+    else:
+        ax.set_ylim(-1.1 * peak, 1.1 * peak)

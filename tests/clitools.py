@@ -12,3 +12,15 @@ def assert_refused_in_one_line(capsys, argv: list[str], fragment: str) -> None:
     assert info.value.code == 2
     err = capsys.readouterr().err
     assert fragment in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def assert_rendered_png(path, min_drawn: float = 0.06) -> None:
+    """``path`` decodes as a PNG and at least ``min_drawn`` of its pixels are not the
+    white background: curves were drawn, not only axes and a grid (an empty
+    four-panel figure of this project's size is 3.8 % drawn, its figures 8-18 %)."""
+    from matplotlib import image
+    pixels = image.imread(str(path))[..., :3]
+    drawn = float((pixels.min(axis=-1) < 0.95).mean())
+    assert pixels.shape[0] > 300 and pixels.shape[1] > 300, pixels.shape
+    assert drawn >= min_drawn, f"{path}: only {drawn:.1%} of the pixels are drawn"
+

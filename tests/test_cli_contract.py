@@ -298,7 +298,11 @@ def test_export_of_a_valid_rate_still_writes_every_constant(tmp_path):
     code, err = invoke(["export", "--out", str(tmp_path), "--fs", "10000"])
     assert code == 0, err
     data = json.loads((tmp_path / "ppaftc_coefficients.json").read_text())
-    assert data
+    assert data["fs_hz"] == 10000.0
+    h = data["coefficients"]["h"]
+    assert h["real"] == 1e-4 and h["q"] == round(1e-4 * 2 ** h["frac_bits"])
+    for name, c in data["coefficients"].items():      # every constant fits its word
+        assert -2 ** (c["word_bits"] - 1) <= c["q"] < 2 ** (c["word_bits"] - 1), name
 
 
 @pytest.mark.slow

@@ -1,9 +1,10 @@
-"""``ppaftc compare``: five controllers with finite metrics; ``ppaftc bench`` rows."""
+"""``ppaftc compare``: five controllers, ranked as docs/case2-comparison.md states;
+``ppaftc bench`` rows."""
 import json
 import math
 
 import pytest
-from clitools import assert_refused_in_one_line
+from clitools import assert_refused_in_one_line, assert_rendered_png
 
 from ppaftc_discrete.cli import main
 
@@ -14,7 +15,10 @@ NUMBERS = ("max_funnel_ratio", "settling_time_s", "steady_max_abs_error", "iae",
 
 
 @pytest.mark.slow
-def test_compare_case2_json_returns_five_controllers_with_finite_metrics(capsys):
+def test_compare_case2_ranks_the_controllers_as_the_docs_state(capsys):
+    """docs/case2-comparison.md, "Result": every controller inside the funnel; PPAFTC
+    settles first with the lowest IAE, at a start-up command far past the baselines'
+    100 V; SMC has the lowest steady error."""
     code = main(["compare", "--case", "2", "--json", "--no-progress"])
     rows = json.loads(capsys.readouterr().out)
     assert code == 0
@@ -24,6 +28,15 @@ def test_compare_case2_json_returns_five_controllers_with_finite_metrics(capsys)
         for key in NUMBERS:
             assert isinstance(r[key], float) and math.isfinite(r[key]), (r["controller"], key)
         assert r["case"] == 2 and r["fs_hz"] == 1000.0 and not r["diverged"]
+        assert r["inside_funnel"], r["controller"]
+    by = {r["controller"]: r for r in rows}
+    baselines = [by[name] for name in ("nussbaum", "pid", "mpc", "smc")]
+    assert min(rows, key=lambda r: r["iae"])["controller"] == "ppaftc"
+    assert min(rows, key=lambda r: r["settling_time_s"])["controller"] == "ppaftc"
+    assert by["ppaftc"]["settling_time_s"] * 2.5 < min(b["settling_time_s"] for b in baselines)
+    assert min(rows, key=lambda r: r["steady_max_abs_error"])["controller"] == "smc"
+    assert all(b["peak_command"] <= 100.0 + 1e-9 for b in baselines)
+    assert by["ppaftc"]["peak_command"] > 1e4
 
 
 @pytest.mark.parametrize("case", ["2", "1"])   # case 1 has two runs: the worst is plotted
@@ -34,7 +47,7 @@ def test_compare_table_and_plot(capsys, tmp_path, case):
     assert code == 0
     for name in ("ppaftc", "nussbaum", "pid", "mpc", "smc", "settle s", "IAE", "inside"):
         assert name in out
-    assert plot.stat().st_size > 20_000
+    assert_rendered_png(plot)
 
 
 @pytest.mark.parametrize("argv, fragment", [

@@ -1,5 +1,6 @@
 """Figure generation runs end to end and writes every figure it can."""
 import pytest
+from clitools import assert_rendered_png
 
 from ppaftc_discrete.figures import FIGURES, make_figures
 
@@ -11,4 +12,4 @@ def test_figures_are_written(tmp_path):
     assert len(paths) >= len(FIGURES)
     assert {"fig3_observer.png", "fig4_initial_conditions.png", "fig10_funnels.png"} <= names
     for p in paths:
-        assert p.stat().st_size > 20_000  # a real raster, not an empty canvas
+        assert_rendered_png(p)

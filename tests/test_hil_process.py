@@ -19,6 +19,7 @@ from hil.nodes import load_emulator_result
 from ppaftc_discrete.arithmetic import FLOAT
 from ppaftc_discrete.scenario import load_case
 from ppaftc_discrete.simulate import simulate
+from clitools import assert_rendered_png
 from tools import NAMESPACE_SETUP, needs
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow,
@@ -152,7 +153,7 @@ def test_launcher_with_5_percent_frame_loss_reports_it(hub, tmp_path):
     assert {"p50", "p99", "max"} <= set(bus["latency_us"])
     for key in ("inside_funnel", "max_funnel_ratio", "settling_time_s", "peak_command", "runs"):
         assert key in report
-    assert (out / "hil-case1.png").stat().st_size > 10_000
+    assert_rendered_png(out / "hil-case1.png")
     assert (out / "hil-case1.json").exists()
 
 
@@ -193,6 +194,7 @@ def test_restarted_controller_resynchronises(hub, tmp_path, one_run, arith):
             "--arith", arith, "--out", str(tmp_path), *hub)
     assert r.returncode in (0, 1), r.stderr
     report = json.loads(r.stdout)
+    assert r.returncode == (0 if report["inside_funnel"] else 1)
     events = report["runs"][0]["bus"]["events"]
     assert any("WATCHDOG" in e for e in events)
     assert any("leaving the safe state" in e for e in events)
