@@ -1,10 +1,13 @@
 """``python -m benchmarks.drive`` prints the drive-goal tables of docs/paper-reproduction.md
 from the same runs as ``ppaftc simulate`` (a reporting check, not a timing)."""
+import pytest
+
 from benchmarks import drive as bench
 from ppaftc_discrete.runner import run_scenario
 from ppaftc_discrete.scenario import load_case
 
 
+@pytest.mark.slow   # a 20 s run of case 1 behind the drive
 def test_the_table_rows_are_the_runs_metrics_with_the_misses_marked(capsys):
     assert bench.main(["--fs", "1000", "--arith", "float", "--cases", "7"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 7 |")

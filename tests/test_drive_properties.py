@@ -73,6 +73,7 @@ def test_bounded_command_and_effective_funnel_at_10khz(drive, x0):
     check(ctrl, drive, tr)
 
 
+@pytest.mark.slow   # the C kernel in the closed loop, several drives
 @needs("cc")
 @settings(max_examples=examples(0.5))
 @given(drive=drives, x0=starts)

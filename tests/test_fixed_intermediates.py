@@ -163,6 +163,7 @@ def test_each_intermediate_within_its_error_bound(case):
 DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", [1, 5])
 def test_each_drive_law_intermediate_within_its_error_bound(case):
     worst, seen = compare_intermediates(load_case(case), DRIVE)

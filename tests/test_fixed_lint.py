@@ -103,6 +103,7 @@ def test_the_misra_addon_reports_a_violation(tmp_path):
     assert "15.1" in misra_rules(tmp_path, ["bad.c"])
 
 
+@pytest.mark.slow   # cppcheck's MISRA addon: 20-50 s a configuration
 @needs("cppcheck")
 @configs
 def test_misra_findings_are_the_documented_deviations(tmp_path, cfg):

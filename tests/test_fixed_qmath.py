@@ -214,12 +214,14 @@ def test_isqrt64_is_exact_below_2_to_the_18():
     assert not wrong, wrong[:10]
 
 
-@settings(max_examples=examples(400))   # microseconds each
+@pytest.mark.slow   # thousands of examples through ctypes
+@settings(max_examples=examples(400))
 @given(st.integers(min_value=0, max_value=ISQRT_MAX))
 def test_isqrt64_is_exact(x):
     assert _isqrt64(x) == math.isqrt(x)
 
 
+@pytest.mark.slow
 @settings(max_examples=examples(400))
 @given(st.integers(min_value=1, max_value=1 << 31), st.integers(min_value=-2, max_value=2))
 def test_isqrt64_is_exact_next_to_a_square(k, d):

@@ -81,6 +81,7 @@ def test_vectorised_equals_scalar_simulate_for_random_scenarios():
     assert any(s.plant.disturbance.noise_std > 0 for s in scenarios)
 
 
+@pytest.mark.slow   # every scenario also run one by one
 def test_vectorised_equals_scalar_simulate_through_a_physical_drive():
     """Voltage limit, PWM, encoder and delay in both loops: every metric of the sweep is
     the metric simulate reports for the same run (one implementation, metrics.accumulate)."""
