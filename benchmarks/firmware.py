@@ -133,7 +133,7 @@ def measure(steps: int, drive: dict) -> dict:
     with the drive overrides ``drive``."""
     spec = load_case(1).runs[0]
     spec = spec.with_drive(drive)
-    cfg = spec.drive_controller(1000.0)
+    cfg = spec.controller(1000.0)
     rows = golden_rows(cfg, spec, (steps - 1) / 1000.0)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

@@ -35,7 +35,7 @@ def fixed_reference(run: int, duration_s: float, drive: dict | None):
     """``simulate --arith fixed`` of case 1 with the bus's quantisation."""
     proto = load_protocol()
     spec = load_case(1).runs[run - 1].with_drive(drive or {})
-    return simulate(spec.drive_controller(1000.0), spec.plant, spec.reference, spec.x0,
+    return simulate(spec.controller(1000.0), spec.plant, spec.reference, spec.x0,
                     duration_s, arithmetic=FIXED,
                     sensor_quantiser=sensor_quantiser(proto, spec.drive.count_rad),
                     command_quantiser=proto.voltage,

@@ -112,7 +112,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     scenario = load_selected_scenario(args)
     duration = checked_duration(args.golden_duration, scenario, args.fs, "--golden-duration")
     specs = [spec.with_drive(overrides) for spec in scenario.runs]
-    configs = [checked_config(spec.drive_controller(args.fs), args.arith) for spec in specs]
+    configs = [checked_config(spec.controller(args.fs), args.arith) for spec in specs]
     make_output_dir(args.out)
     show = show_progress(args)
     n = len(specs)

@@ -121,11 +121,11 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     if cfg.delay_samples > DELAY_SLOTS:
         raise ParameterError(f"the fixed-point kernel delays commands by at most {DELAY_SLOTS} "
                              f"samples, got controller.delay_samples = {cfg.delay_samples}")
-    if cfg.pwm_lsb > 0.0 and cfg.output_limit is None:
-        raise ParameterError("controller.pwm_lsb needs controller.output_limit (the PWM spans "
+    if cfg.pwm_lsb > 0.0 and cfg.voltage_limit is None:
+        raise ParameterError("controller.pwm_lsb needs controller.voltage_limit (the PWM spans "
                              "-limit..+limit)")
-    if cfg.pwm_lsb > 0.0 and cfg.output_limit / cfg.pwm_lsb > PWM_STEPS_MAX:
-        raise ParameterError(f"controller.pwm_lsb = {cfg.pwm_lsb:g} is finer than output_limit / "
+    if cfg.pwm_lsb > 0.0 and cfg.voltage_limit / cfg.pwm_lsb > PWM_STEPS_MAX:
+        raise ParameterError(f"controller.pwm_lsb = {cfg.pwm_lsb:g} is finer than voltage_limit / "
                              f"2^{PWM_STEPS_MAX.bit_length() - 1} (the kernel counts PWM steps "
                              "in 25 bits)")
     fc = cfg.funnel
@@ -139,8 +139,8 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
             ("funnel mu_max", fc.mu_max, "mu"), ("funnel mu_max**2", fc.mu_max ** 2, "mu2"),
             ("eta", cfg.eta, "x2"), ("1/m", 1.0 / cfg.m, "invw")):
         _check_range(name, value, fmt)
-    if cfg.output_limit is not None:
-        _check_range("output_limit", cfg.output_limit, "beta")
+    if cfg.voltage_limit is not None:
+        _check_range("voltage_limit", cfg.voltage_limit, "beta")
     chi_max = 1.0 / (1.0 - (1.0 - cfg.barrier_guard) ** 2)
     _check_range("1/(1 - (1 - barrier_guard)**2)", chi_max, "mu")
     if cfg.xi_min * 2 ** F["xi"] < 16:
@@ -189,8 +189,8 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
         add("inv_kappa_gain", h * cfg.input_gain_nominal / cfg.kappa_inner,
             "h b_nom / kappa_inner, the dead-beat bound of the secant gain")
         add("inv_gain_max", 1.0 / cfg.inner_gain_max, "1 / inner_gain_max")
-        add("headroom_gain", cfg.flicker_headroom / cfg.output_limit,
-            "flicker headroom k_h / output_limit, 1/V")
+        add("headroom_gain", cfg.flicker_headroom / cfg.voltage_limit,
+            "flicker headroom k_h / voltage_limit, 1/V")
         coefs.append(Coef("headroom_floor", to_q(cfg.flicker_headroom_floor, 30), 30,
                           cfg.flicker_headroom_floor, "smallest share of inner_gain_max, Q30"))
         add("inv_z_cap", 1.0 / cfg.widening_z_cap,
@@ -210,7 +210,7 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     add_fixed("xi_min", cfg.xi_min, "xi", "lower projection bound of xi_hat")
     add_fixed("xi_max", cfg.xi_max, "xi", "upper projection bound of xi_hat")
     # the drive (docs/drive.md); the ideal drive's values leave the kernel as in the paper
-    add_fixed("output_limit", cfg.output_limit or 0.0, "beta",
+    add_fixed("voltage_limit", cfg.voltage_limit or 0.0, "beta",
               "voltage limit of the H-bridge (0: none, as in the paper)")
     add_fixed("encoder_count", cfg.encoder_count_rad, "y", "one encoder count, rad (0: exact)")
     add_fixed("encoder_half_count", 0.5 * cfg.encoder_count_rad, "y",
@@ -218,7 +218,7 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     add_fixed("error_deadband", cfg.error_deadband, "y", "deadband of e in step 1")
     add_fixed("innovation_deadband", cfg.innovation_deadband, "y",
               "deadband of the observer's innovation")
-    if cfg.output_limit is not None:
+    if cfg.voltage_limit is not None:
         zc = cfg.widening_z_cap
         coefs.append(Coef("widen_z_cap_q44", int(round(zc * 2.0 ** 44)), 44, zc,
                           "input-constrained funnel: mu_eff |e| cap, Q44 (compared with mu e)",
@@ -229,7 +229,7 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
                   "constant return rate of the widening, rad/s")
     if cfg.braking_fraction is not None:
         add("braking_accel", cfg.braking_accel,
-            "braking curve: a_b = braking_fraction b_nom output_limit, rad/s^2")
+            "braking curve: a_b = braking_fraction b_nom voltage_limit, rad/s^2")
         add_fixed("braking_release", cfg.braking_release, "y",
                   "braking curve: its fade 1 + release / omega, rad")
     if cfg.error_integral_gain > 0.0:
@@ -276,8 +276,8 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
     for c in coefs:
         if not c.wide and abs(c.q) > INT32_MAX:
             raise ParameterError(f"controller constant {c.name} = {c.real:g} does not fit int32")
-    limited = cfg.output_limit is not None
-    flags = (("drive_limit", limited, "clamp v to +-output_limit"),
+    limited = cfg.voltage_limit is not None
+    flags = (("drive_limit", limited, "clamp v to +-voltage_limit"),
              ("drive_widening", limited, "input-constrained funnel (needs the limit)"),
              ("anti_windup", limited and cfg.anti_windup,
               "freeze the adaptive laws on saturated samples"),

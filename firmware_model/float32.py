@@ -64,9 +64,9 @@ SHARE_OF_PEAK = 1e-3
 
 def tolerance_v(cfg: ControllerConfig, v64) -> float:
     """The tolerance (V) of a float32 port's command on golden steps whose commands are v64."""
-    if cfg.output_limit is not None:
+    if cfg.voltage_limit is not None:
         # plus one PWM step: a command on a rounding boundary may round either way
-        return SHARE_OF_LIMIT * float(cfg.output_limit) + cfg.pwm_lsb
+        return SHARE_OF_LIMIT * float(cfg.voltage_limit) + cfg.pwm_lsb
     return SHARE_OF_PEAK * (float(np.max(np.abs(v64), initial=0.0)) or 1.0)
 
 
@@ -300,8 +300,8 @@ def _tanh_lines() -> list[str]:
 
 def _summary(cfg: ControllerConfig) -> str:
     fc = cfg.funnel
-    drive = "ideal actuator" if cfg.output_limit is None else (
-        f"voltage limit {cfg.output_limit:g} V, encoder count {cfg.encoder_count_rad:g} rad, "
+    drive = "ideal actuator" if cfg.voltage_limit is None else (
+        f"voltage limit {cfg.voltage_limit:g} V, encoder count {cfg.encoder_count_rad:g} rad, "
         f"delay {cfg.delay_samples}")
     return (f"fs = {cfg.fs_hz:g} Hz, funnel = {fc.form} (epsilon {fc.epsilon:g}, Ts "
             f"{fc.settling_time_s:g} s), c1 = {cfg.c1:g}, c2 = {cfg.c2:g}, {drive}")

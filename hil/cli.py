@@ -209,7 +209,7 @@ def serve_controller(cfg, stats: Path | None) -> int:
     from .protocol import CONTROLLER_READS, MAX_SEQ_JUMP_S
     spec = cfg.spec()
     arithmetic = get_arithmetic(cfg.arith)
-    ctrl = spec.drive_controller(cfg.fs_hz, cfg.law)
+    ctrl = spec.controller(cfg.fs_hz, cfg.law)
     link = node_link(cfg)
     node = ControllerNodeConfig(watchdog_periods=cfg.watchdog_periods,
                                 idle_timeout_s=cfg.idle_timeout_s,

@@ -29,7 +29,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     checked_duration(args.duration, scenario, args.fs)
     overrides = drive_overrides(args)
     for spec in scenario.runs:          # every run's drive and controller, checked before any runs
-        spec.with_drive(overrides).drive_controller(args.fs, args.law)
+        spec.with_drive(overrides).controller(args.fs, args.law)
     update, close = progress_bar(show_progress(args), f"simulate {scenario.name} at {args.fs:g} Hz")
     try:
         results = run_scenario(scenario, args.fs, args.law, x0=args.x0, duration_s=args.duration,

@@ -22,7 +22,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     overrides = drive_overrides(args)
     drive = comparison_drive(scenario, overrides)    # every config, checked before any run
     for spec in scenario.runs:
-        spec.with_drive(overrides).drive_controller(args.fs)
+        spec.with_drive(overrides).controller(args.fs)
     for name in BASELINES:
         baseline_config(name, drive)
     rows = with_progress(args, f"compare on {scenario.name} at {args.fs:g} Hz",

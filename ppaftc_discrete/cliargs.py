@@ -313,9 +313,8 @@ def add_drive_arguments(p: argparse.ArgumentParser,
                         default: str = "default: the scenario's [drive] table, else ideal") -> None:
     """The physical-drive flags (docs/drive.md); each overrides the scenario's [drive] table."""
     g = p.add_argument_group("drive", f"a physical drive between controller and motor ({default})")
-    g.add_argument("--voltage-limit", "--output-limit", dest="voltage_limit", type=positive_float,
-                   metavar="V", help="the H-bridge clamps the applied voltage to +-V "
-                                     "(--output-limit is the old name)")
+    g.add_argument("--voltage-limit", type=positive_float, metavar="V",
+                   help="the H-bridge clamps the applied voltage to +-V")
     g.add_argument("--encoder-cpr", type=nonnegative_int, metavar="N",
                    help="encoder counts per revolution; y is the count times 2 pi/N (0: exact)")
     g.add_argument("--delay-samples", type=nonnegative_int, metavar="K",

@@ -109,8 +109,8 @@ class ControllerConfig:
     adapt_rate_max: float = 50.0
     # --- the drive (docs/drive.md); the defaults are the paper's ideal drive ---
     # symmetric voltage limit of the H-bridge; None = unlimited (the paper).  The
-    # command never leaves +-output_limit, and the observer integrates it clamped.
-    output_limit: float | None = None
+    # command never leaves +-voltage_limit, and the observer integrates it clamped.
+    voltage_limit: float | None = None
     # PWM step of the bridge in V (0: continuous); the observer integrates the rounded command
     pwm_lsb: float = 0.0
     # one encoder count in rad (0: exact sensor); the counter reads floor(y / count),
@@ -149,7 +149,7 @@ class ControllerConfig:
     error_integral_limit: float = 1.0
     # braking curve of step 1 (docs/drive.md section 3.7): while the enforced funnel is
     # widened (omega > 0), |alpha1 - y_d'| <= sqrt(2 a_b |e|) (1 + braking_release/omega)
-    # with a_b = braking_fraction * input_gain_nominal * output_limit, the acceleration
+    # with a_b = braking_fraction * input_gain_nominal * voltage_limit, the acceleration
     # the nominal actuator has at the limit: step 1 asks for no speed of the error that
     # the drive could not take back in time.  The factor fades the curve out as the
     # funnel returns (rad), so that alpha1 does not jump when omega reaches 0.
@@ -160,12 +160,12 @@ class ControllerConfig:
     # inner_gain_max * clip(flicker_headroom * (V - |v_smooth|) / V, flicker_headroom_floor, 1),
     # v_smooth a first-order low-pass (time constant flicker_headroom_tau, s) of the
     # applied command: near the rail, a one-count flicker must fit in what is left.
-    # None: off.  Needs output_limit and inner_gain_max.
+    # None: off.  Needs voltage_limit and inner_gain_max.
     flicker_headroom: float | None = None
     flicker_headroom_floor: float = 0.25
     flicker_headroom_tau: float = 0.02
     # slew-rate limit of the command (docs/drive.md section 3.8): it crosses from 0 to
-    # output_limit in command_slew_time time constants of the faster of the inner loop
+    # voltage_limit in command_slew_time time constants of the faster of the inner loop
     # (input_gain_nominal inner_gain_max) and a third of the outer slope, around the
     # previous applied command, before the bridge (None: off).  Relative to the loops:
     # a limit slower than their response makes them limit-cycle (command_slew_rate: V/s).
@@ -184,18 +184,18 @@ class ControllerConfig:
         """a_b of the braking curve, rad/s^2 (None: no braking curve)."""
         if self.braking_fraction is None:
             return None
-        return self.braking_fraction * self.input_gain_nominal * self.output_limit
+        return self.braking_fraction * self.input_gain_nominal * self.voltage_limit
 
     @property
     def command_slew_rate(self) -> float | None:
-        """The slew limit in V/s (None: off): output_limit / command_slew_time times the
+        """The slew limit in V/s (None: off): voltage_limit / command_slew_time times the
         faster of the inner loop's rate b_nom G_max and a third of the outer slope S_max."""
         if self.command_slew_time is None:
             return None
         rate = self.input_gain_nominal * self.inner_gain_max
         if self.outer_slope_max is not None:
             rate = max(rate, self.outer_slope_max / SLEW_OUTER_SHARE)
-        return self.output_limit * rate / self.command_slew_time
+        return self.voltage_limit * rate / self.command_slew_time
 
     @property
     def period_s(self) -> float:
@@ -235,7 +235,7 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
         if not f.init:
             continue
         value = getattr(cfg, f.name)
-        if isinstance(f.default, float) or (f.name == "output_limit" and value is not None):
+        if isinstance(f.default, float) or (f.name == "voltage_limit" and value is not None):
             require_finite(value, f"controller.{f.name}")
     if cfg.theta_law not in THETA_LAWS:
         raise ParameterError(f"controller.theta_law must be one of {THETA_LAWS}, got {cfg.theta_law!r}")
@@ -258,7 +258,7 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
         raise ParameterError(f"controller.barrier_guard must lie in (0, 0.5), got {cfg.barrier_guard}")
     if cfg.xi_min >= cfg.xi_max:
         raise ParameterError("controller.xi_min must be below controller.xi_max")
-    for name in ("output_limit", "inner_gain_max", "outer_slope_max"):
+    for name in ("voltage_limit", "inner_gain_max", "outer_slope_max"):
         value = getattr(cfg, name)
         if value is not None and not (value > 0 and math.isfinite(value)):
             raise ParameterError(f"controller.{name} must be positive or None, got {value}")
@@ -266,8 +266,8 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
                  "error_deadband", "innovation_deadband", "error_integral_gain"):
         if not getattr(cfg, name) >= 0:
             raise ParameterError(f"controller.{name} must be >= 0, got {getattr(cfg, name)}")
-    if cfg.pwm_lsb > 0 and cfg.output_limit is None:
-        raise ParameterError("controller.pwm_lsb needs controller.output_limit")
+    if cfg.pwm_lsb > 0 and cfg.voltage_limit is None:
+        raise ParameterError("controller.pwm_lsb needs controller.voltage_limit")
     if not 0.0 < cfg.error_integral_zone <= 1.0:
         raise ParameterError(f"controller.error_integral_zone must lie in (0, 1], "
                              f"got {cfg.error_integral_zone}")
@@ -275,8 +275,8 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
     if cfg.braking_fraction is not None:
         _require_positive(cfg, "braking_fraction", " or None")
         _require_positive(cfg, "braking_release")
-        if cfg.output_limit is None or cfg.law != "discrete":
-            raise ParameterError("controller.braking_fraction needs controller.output_limit "
+        if cfg.voltage_limit is None or cfg.law != "discrete":
+            raise ParameterError("controller.braking_fraction needs controller.voltage_limit "
                                  "and the discrete law")
     if cfg.flicker_headroom is not None:
         _require_positive(cfg, "flicker_headroom", " or None")
@@ -284,13 +284,13 @@ def validate_controller_config(cfg: ControllerConfig) -> None:
         if not 0.0 < cfg.flicker_headroom_floor <= 1.0:
             raise ParameterError(f"controller.flicker_headroom_floor must lie in (0, 1], "
                                  f"got {cfg.flicker_headroom_floor}")
-        if cfg.output_limit is None or cfg.inner_gain_max is None or cfg.law != "discrete":
-            raise ParameterError("controller.flicker_headroom needs controller.output_limit, "
+        if cfg.voltage_limit is None or cfg.inner_gain_max is None or cfg.law != "discrete":
+            raise ParameterError("controller.flicker_headroom needs controller.voltage_limit, "
                                  "controller.inner_gain_max and the discrete law")
     if cfg.command_slew_time is not None:
         _require_positive(cfg, "command_slew_time", " or None")
-        if cfg.output_limit is None or cfg.inner_gain_max is None or cfg.law != "discrete":
-            raise ParameterError("controller.command_slew_time needs controller.output_limit, "
+        if cfg.voltage_limit is None or cfg.inner_gain_max is None or cfg.law != "discrete":
+            raise ParameterError("controller.command_slew_time needs controller.voltage_limit, "
                                  "controller.inner_gain_max and the discrete law")
     if cfg.error_integral_gain > 0 and cfg.law != "discrete":
         raise ParameterError("controller.error_integral_gain needs the discrete law")
@@ -526,7 +526,7 @@ def _inner_gain_bound(cfg: ControllerConfig, v_smooth, z1, ops: Ops):
     not widen the funnel)."""
     if cfg.flicker_headroom is None:
         return cfg.inner_gain_max
-    lim = cfg.output_limit
+    lim = cfg.voltage_limit
     share = ops.maximum(cfg.flicker_headroom / lim * (lim - ops.abs(v_smooth)),
                         ops.abs(z1) / cfg.widening_z_cap)
     return cfg.inner_gain_max * ops.clip(share, cfg.flicker_headroom_floor, 1.0)
@@ -637,8 +637,8 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
         # before the bridge, so that |v| > V still counts as saturated
         step = cfg.command_slew_rate * h
         v = ops.clip(v, last_commands[1] - step, last_commands[1] + step)
-    v_applied = clamp_voltage(v, cfg.output_limit, cfg.pwm_lsb, ops)
-    saturated = (ops.abs(v) > cfg.output_limit) if cfg.output_limit is not None else (v != v_applied)
+    v_applied = clamp_voltage(v, cfg.voltage_limit, cfg.pwm_lsb, ops)
+    saturated = (ops.abs(v) > cfg.voltage_limit) if cfg.voltage_limit is not None else (v != v_applied)
 
     # Adaptive laws (55), (24) and the observer (13).
     xi_rate = cfg.gamma2 * z2 * beta - cfg.gamma2 * cfg.sigma2 * xi_hat
@@ -650,7 +650,7 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
     if bounded:
         # anti-windup: no estimate moves on a saturated sample
         lim = cfg.adapt_rate_max
-        if cfg.anti_windup and cfg.output_limit is not None:
+        if cfg.anti_windup and cfg.voltage_limit is not None:
             lim = ops.where(saturated, 0.0, lim)
         D1_rate = ops.clip(D1_rate, -lim, lim)
         xi_rate = ops.clip(xi_rate, -lim, lim)

@@ -165,8 +165,10 @@ def delay_push(line: tuple[float, ...], v: float) -> tuple[float, tuple[float, .
     return line[0], line[1:] + (v,)
 
 
-# the fields of controller_fields that state what the drive is, not how to control it
-DRIVE_FACTS = ("output_limit", "pwm_lsb", "encoder_count_rad", "delay_samples")
+# the fields of controller_fields that state what the drive is, not how to control it,
+# and the field of DriveConfig that sets each
+DRIVE_FACTS = {"voltage_limit": "voltage_limit", "pwm_lsb": "pwm_bits",
+               "encoder_count_rad": "encoder_cpr", "delay_samples": "delay_samples"}
 
 
 def controller_fields(drive: DriveConfig) -> dict:
@@ -175,7 +177,7 @@ def controller_fields(drive: DriveConfig) -> dict:
     An ideal drive gives {} (today's controller, bit for bit)."""
     fields: dict = {}
     if drive.voltage_limit is not None:
-        fields["output_limit"] = float(drive.voltage_limit)
+        fields["voltage_limit"] = float(drive.voltage_limit)
         fields["braking_fraction"] = BRAKING_FRACTION
     if drive.pwm_bits is not None:
         fields["pwm_lsb"] = drive.voltage_lsb

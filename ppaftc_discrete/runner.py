@@ -34,13 +34,13 @@ def run_scenario(scenario: Scenario, fs_hz: float, law: str = "discrete",
         if x0 is not None:
             spec = replace(spec, x0=x0)
         spec = spec.with_drive(drive_overrides)
-        ctrl = spec.drive_controller(fs_hz, law, **(controller_extra or {}))
+        ctrl = spec.controller(fs_hz, law, **(controller_extra or {}))
         sub = None if progress is None else (lambda f, i=i: progress((i + f) / n))
         trace = simulate(ctrl, spec.plant, spec.reference, spec.x0, duration,
                          sensor_noise_std=spec.sensor_noise_std, progress=sub,
                          arithmetic=arithmetic,
                          drive=physical_drive(spec.drive))
-        limited = ctrl.output_limit is not None
+        limited = ctrl.voltage_limit is not None
         results.append(RunResult(spec, trace, run_metrics(trace, spec.funnel.epsilon, duration,
                                                           voltage_limited=limited)))
     return results

@@ -66,19 +66,17 @@ class RunSpec:
     drive: DriveConfig = DriveConfig()
 
     def controller(self, fs_hz: float, law: str = "discrete", **extra: Any) -> ControllerConfig:
-        """The controller config of this run at sample rate fs_hz."""
-        kwargs = {**self.controller_overrides, **extra}
-        return ControllerConfig(fs_hz=fs_hz, law=law, funnel=self.funnel, **kwargs)
-
-    def drive_controller(self, fs_hz: float, law: str = "discrete", **extra: Any) -> ControllerConfig:
-        """The controller config of this run, knowing the run's drive
-        (``drive.controller_fields``).  The scenario's own ``controller`` fields win
-        over the gains and bounds the drive derives (so that they can be tuned), not
-        over the drive's facts (limit, PWM step, count, delay); ``extra`` wins over all."""
-        derived = controller_fields(self.drive)
-        facts = {k: v for k, v in derived.items() if k in DRIVE_FACTS}
-        return self.controller(fs_hz, law, **{**derived, **self.controller_overrides,
-                                              **facts, **extra})
+        """The controller config of this run at sample rate fs_hz, knowing the run's
+        drive (``drive.controller_fields``).  The run's own ``controller`` fields win
+        over the gains and bounds that the drive derives (so that they can be tuned);
+        the drive's facts (limit, PWM step, count, delay) are the drive's alone, and a
+        ``controller`` field that states one is an error; ``extra`` wins over all."""
+        stated = sorted(set(self.controller_overrides) & set(DRIVE_FACTS))
+        if stated:
+            raise ParameterError(f"{stated[0]} is a fact of the drive: set "
+                                 f"{DRIVE_FACTS[stated[0]]} in the [drive] table instead")
+        fields = {**controller_fields(self.drive), **self.controller_overrides, **extra}
+        return ControllerConfig(fs_hz=fs_hz, law=law, funnel=self.funnel, **fields)
 
     def with_drive(self, overrides: dict | None) -> RunSpec:
         """This run with some fields of its drive replaced (e.g. from the command line)."""

@@ -80,7 +80,7 @@ def simulate(ctrl: ControllerConfig, plants: list[PlantConfig], ref: ReferenceCo
     the scalar loop stops there.  The metrics are ``metrics.accumulate`` over
     blocks of ``metrics_block`` samples, so no trace is stored.
     """
-    if ctrl.output_limit is not None and arithmetic.batch_widening is None:
+    if ctrl.voltage_limit is not None and arithmetic.batch_widening is None:
         # its effective funnel would read as the prescribed one (sweep.runs_vectorized)
         raise ParameterError(f"the {arithmetic.name} batch step does not report its funnel "
                              "widening: run a voltage-limited loop one by one")
@@ -126,7 +126,7 @@ def simulate(ctrl: ControllerConfig, plants: list[PlantConfig], ref: ReferenceCo
     step_us = 1e6 * wall / n / count
     metrics = finish(sums, h, duration_s,
                      [None if math.isnan(d) else float(d) for d in diverged_at],
-                     [step_us] * count, voltage_limited=ctrl.output_limit is not None)
+                     [step_us] * count, voltage_limited=ctrl.voltage_limit is not None)
     return VectorResult(metrics, ys, wall, n)
 
 

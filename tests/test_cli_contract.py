@@ -179,7 +179,7 @@ SIMULATE = [["simulate", "--case", "1"] + a for a in (
     ["--duration", "-2"], ["--duration", "x"], ["--duration", "1e9"],
     ["--fs", "0.01", "--duration", "1e6"], ["--fs", "1e12"],
     ["--x0", "1,nan"], ["--x0", "1"], ["--x0", "a,b"], ["--x0", "1,2,3"], ["--x0", "1e400,0"],
-    ["--output-limit", "0"], ["--output-limit", "inf"], ["--output-limit", "true"],
+    ["--voltage-limit", "0"], ["--voltage-limit", "inf"], ["--voltage-limit", "true"],
     ["--law", "fast"], ["--arith", "double"],
     ["--plot", "{dir}/x.xyz"], ["--plot", "{dir}/noext"], ["--plot", "{dir}/no-such-dir/x.png"],
     ["--plot", "{subdir}"], ["--plot", "{fifo}"])]
@@ -389,7 +389,7 @@ def _fields(table: str, cls, skip=()) -> list[tuple[str, str, object]]:
 
 # Every place a scenario holds a value: (table or None for the run itself, key, default).
 PLACES = ([(None, "x0", [0.5, 0.1]), (None, "sensor_noise_std", 0.0), (None, "label", "run"),
-           ("controller", "output_limit", 5.0)]
+           ("controller", "voltage_limit", 5.0)]
           + _fields("motor", MotorConfig) + _fields("dead_zone", DeadZoneConfig)
           + _fields("fault", FaultConfig) + _fields("disturbance", DisturbanceConfig)
           + _fields("funnel", FunnelConfig) + _fields("reference", ReferenceConfig)
@@ -439,7 +439,7 @@ NUMBER_TEXT = st.one_of(
     st.sampled_from(["true", "false", "", "abc", "1e400", "-0", "1e-320", "0x10", "1_0", "1e308",
                      "5e-324", "nan", "-inf", "1,2", "0.5,0.1", "1,nan", "3", "0.02"]),
     st.text(max_size=6))
-SIMULATE_FLAGS = ["--fs", "--duration", "--x0", "--output-limit", "--case", "--law", "--plot"]
+SIMULATE_FLAGS = ["--fs", "--duration", "--x0", "--voltage-limit", "--case", "--law", "--plot"]
 SWEEP_FLAGS = ["--n", "--fs", "--seed", "--duration", "--worst", "--out", "--plot", "--arith"]
 EXPORT_FLAGS = ["--fs", "--case", "--golden-duration", "--out"]
 PATH_TEXT = st.sampled_from(["{dir}/p.png", "{dir}/p.xyz", "{dir}/p", "{existing}", "{subdir}",

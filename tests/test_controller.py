@@ -19,7 +19,7 @@ from ppaftc_discrete.reference import ReferenceConfig, reference
     ({"L1": -1.0}, "L1"), ({"L2": 0.0}, "L2"), ({"eta": 0.0}, "eta"), ({"m": -0.5}, "m"),
     ({"fs_hz": 0.0}, "fs_hz"), ({"fs_hz": float("inf")}, "fs_hz"), ({"law": "magic"}, "law"),
     ({"gamma2": float("nan")}, "gamma2"), ({"kappa_inner": 1.5}, "kappa_inner"),
-    ({"output_limit": -3.0}, "output_limit"), ({"xi_hat0": 0.0}, "xi_hat0"),
+    ({"voltage_limit": -3.0}, "voltage_limit"), ({"xi_hat0": 0.0}, "xi_hat0"),
     ({"x_hat0": (1.0,)}, "x_hat0"), ({"theta_law": "other"}, "theta_law"),
     ({"xi_min": 5.0, "xi_max": 1.0}, "xi_min"),
 ])
@@ -111,8 +111,8 @@ def test_discrete_law_never_overcorrects_z2_in_one_sample(fs, x1h, x2h, y, t, xi
     assert abs(out.v) <= bound * (1 + 1e-9) + 1e-12
 
 
-def test_output_limit_saturates_and_flags():
-    cfg = ControllerConfig(output_limit=5.0)
+def test_voltage_limit_saturates_and_flags():
+    cfg = ControllerConfig(voltage_limit=5.0)
     v, st1 = controller_step(cfg, controller_init(cfg), 0.5, reference(ReferenceConfig(), 0.0))
     assert abs(v) == 5.0 and st1.saturated and abs(st1.v_unlimited) > 5.0
 

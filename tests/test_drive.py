@@ -6,6 +6,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from clitools import assert_refused_in_one_line
 
 from ppaftc_discrete.arithmetic import get_arithmetic
 from ppaftc_discrete.cli import main
@@ -85,14 +86,14 @@ def test_the_command_never_leaves_the_limit_and_the_observer_sees_it_clamped():
 
 
 def test_no_estimate_moves_on_a_saturated_sample():
-    cfg = ControllerConfig(output_limit=5.0)
+    cfg = ControllerConfig(voltage_limit=5.0)
     st = controller_init(cfg)
     st.k = 50                                     # past the start-up, prev fields as set
     _, nxt = controller_step(cfg, st, 0.4, (0.0, 1.0, 0.0))
     assert nxt.saturated
     for name in ("theta1_hat", "theta2_hat", "D1_hat", "xi_hat", "Xi_hat"):
         assert getattr(nxt, name) == getattr(st, name), name
-    free = ControllerConfig(output_limit=5.0, anti_windup=False)
+    free = ControllerConfig(voltage_limit=5.0, anti_windup=False)
     _, moved = controller_step(free, st, 0.4, (0.0, 1.0, 0.0))
     assert moved.xi_hat != st.xi_hat
 
@@ -113,13 +114,11 @@ def simulate_cli(capsys, *argv):
     return code, json.loads(capsys.readouterr().out)
 
 
-def test_output_limit_is_an_alias_of_voltage_limit(capsys):
-    a = simulate_cli(capsys, "--case", "1", "--duration", "0.5", "--output-limit", "24")
-    b = simulate_cli(capsys, "--case", "1", "--duration", "0.5", "--voltage-limit", "24")
-    for ra, rb in zip(a[1]["runs"], b[1]["runs"]):
-        ra.pop("step_us"), rb.pop("step_us")
-        assert ra == rb
-    assert a[1]["runs"][0]["drive"]["voltage_limit"] == 24.0
+def test_the_voltage_limit_has_one_name(capsys):
+    code, report = simulate_cli(capsys, "--case", "1", "--duration", "0.5", "--voltage-limit", "24")
+    assert report["runs"][0]["drive"]["voltage_limit"] == 24.0
+    assert_refused_in_one_line(capsys, ["simulate", "--case", "1", "--output-limit", "24"],
+                               "--output-limit")
 
 
 def test_exit_code_follows_the_promised_funnel(capsys):
@@ -158,7 +157,7 @@ def test_the_scenario_drive_table_and_its_errors():
 def test_the_error_integral_moves_only_inside_its_zone_unsaturated_and_unwidened():
     from dataclasses import replace
     from ppaftc_discrete.controller import controller_update, error_integral
-    cfg = ControllerConfig(output_limit=24.0, error_integral_gain=1000.0,
+    cfg = ControllerConfig(voltage_limit=24.0, error_integral_gain=1000.0,
                            error_integral_limit=0.5)
     out, _ = controller_update(cfg, controller_init(cfg), 0.0, (0.0, 0.0, 0.0))
     h = cfg.period_s
@@ -234,7 +233,7 @@ README_DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 def test_with_an_encoder_the_command_moves_at_most_one_slew_step_per_sample(arith):
     run = run_scenario(load_case(1), 1000.0, duration_s=1.5, drive_overrides=README_DRIVE,
                        arithmetic=get_arithmetic(arith))[1]
-    cfg = run.spec.drive_controller(1000.0)
+    cfg = run.spec.controller(1000.0)
     step = cfg.command_slew_rate / cfg.fs_hz
     # 24 V in 0.4 / (b_nom G_max) s, the inner loop being the faster one here: 2.03 V
     # per sample at 1 kHz with 4096 counts
@@ -273,27 +272,26 @@ def test_the_inner_gain_bound_falls_as_the_smoothed_command_nears_the_rail():
 def test_a_scenario_tunes_the_drive_derived_bounds_but_not_the_drive_itself():
     sc = parse_scenario({"defaults": {"drive": README_DRIVE,
                                       "controller": {"command_slew_time": 0.8,
-                                                     "inner_gain_max": 50.0,
-                                                     "output_limit": 48.0}},
+                                                     "inner_gain_max": 50.0}},
                          "run": [{}]})
-    cfg = sc.runs[0].drive_controller(1000.0)
+    cfg = sc.runs[0].controller(1000.0)
     assert cfg.command_slew_time == 0.8 and cfg.inner_gain_max == 50.0
     # the outer slope's third (100 / 3 1/s) is faster than this inner loop (0.36 * 50)
     assert cfg.command_slew_rate == pytest.approx(24.0 * 100.0 / 3.0 / 0.8)
-    assert cfg.output_limit == 24.0             # the bridge's limit is the drive's
+    assert cfg.voltage_limit == 24.0             # the bridge's limit, from [drive]
     assert cfg.flicker_headroom == 2.0 and cfg.encoder_count_rad == pytest.approx(2 * math.pi / 4096)
 
 
 @pytest.mark.parametrize("kwargs, name", [
     ({"flicker_headroom": 2.0}, "flicker_headroom"),
-    ({"flicker_headroom": -1.0, "output_limit": 24.0, "inner_gain_max": 90.0}, "flicker_headroom"),
-    ({"flicker_headroom": 2.0, "output_limit": 24.0, "inner_gain_max": 90.0,
+    ({"flicker_headroom": -1.0, "voltage_limit": 24.0, "inner_gain_max": 90.0}, "flicker_headroom"),
+    ({"flicker_headroom": 2.0, "voltage_limit": 24.0, "inner_gain_max": 90.0,
       "flicker_headroom_floor": 0.0}, "flicker_headroom_floor"),
-    ({"flicker_headroom": 2.0, "output_limit": 24.0, "inner_gain_max": 90.0,
+    ({"flicker_headroom": 2.0, "voltage_limit": 24.0, "inner_gain_max": 90.0,
       "flicker_headroom_tau": math.nan}, "flicker_headroom_tau"),
     ({"command_slew_time": 0.4}, "command_slew_time"),
-    ({"command_slew_time": 0.0, "output_limit": 24.0, "inner_gain_max": 90.0}, "command_slew_time"),
-    ({"command_slew_time": math.inf, "output_limit": 24.0, "inner_gain_max": 90.0},
+    ({"command_slew_time": 0.0, "voltage_limit": 24.0, "inner_gain_max": 90.0}, "command_slew_time"),
+    ({"command_slew_time": math.inf, "voltage_limit": 24.0, "inner_gain_max": 90.0},
      "command_slew_time")])
 def test_bad_headroom_and_slew_settings_are_rejected_by_name(kwargs, name):
     with pytest.raises(ParameterError, match=name):
@@ -304,8 +302,23 @@ def test_a_diverged_voltage_limited_run_is_reported_not_a_traceback(tmp_path, ca
     """A disturbance far beyond the drive: the run diverges, so it has no recovery time; the
     report line said "inside from t = None" (a TypeError) until it said so."""
     path = tmp_path / "s.toml"
-    path.write_text('duration_s = 0.05\n[[run]]\ncontroller = { output_limit = 5.0 }\n'
+    path.write_text('duration_s = 0.05\n[[run]]\ndrive = { voltage_limit = 5.0 }\n'
                     'disturbance = { pulse_amplitude = 100000.0 }\n', encoding="utf-8")
     assert main(["simulate", "--scenario", str(path), "--fs", "200", "--no-progress"]) == 1
     out = capsys.readouterr().out
     assert "effective funnel LEFT" in out and "the run diverged" in out
+
+
+@pytest.mark.parametrize("fact, where", [("voltage_limit = 24.0", "voltage_limit"),
+                                         ("delay_samples = 1", "delay_samples"),
+                                         ("encoder_count_rad = 0.001", "encoder_cpr"),
+                                         ("pwm_lsb = 0.5", "pwm_bits")])
+def test_a_drive_fact_in_the_controller_table_is_refused_naming_the_drive_field(tmp_path, capsys,
+                                                                                fact, where):
+    """One name for each fact: the drive's limit, count, delay and PWM step are set in
+    [drive] only; a controller table that states one (even the same value) is refused."""
+    path = tmp_path / "s.toml"
+    path.write_text(f"duration_s = 0.05\n[[run]]\ndrive = {{ voltage_limit = 24.0 }}\n"
+                    f"controller = {{ {fact} }}\n", encoding="utf-8")
+    assert_refused_in_one_line(capsys, ["simulate", "--scenario", str(path)],
+                               f"set {where} in the [drive] table")

@@ -116,7 +116,7 @@ def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, flo
     for row in rows:
         if row[0] == 0:
             spec = next(runs)
-            cfg = spec.with_drive(drive_overrides).drive_controller(FS)
+            cfg = spec.with_drive(drive_overrides).controller(FS)
             kernel = kernel_for(cfg)
             c = kernel.init()
         inputs = row[1:5]
@@ -145,7 +145,7 @@ def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, flo
             worst[name] = max(worst.get(name, 0.0), err / tol[name])
         # the saturation flag and the applied command follow the float law's
         # wherever v is not within its own tolerance of the limit
-        if cfg.output_limit is not None and abs(abs(out.v) - cfg.output_limit) > tol["v_unlimited"]:
+        if cfg.voltage_limit is not None and abs(abs(out.v) - cfg.voltage_limit) > tol["v_unlimited"]:
             assert bool(c.saturated) == bool(out.saturated), row[0]
             assert abs(diag.v * lsb("beta") - out.v_applied) <= tol["v_unlimited"], row[0]
     return worst, seen

@@ -140,20 +140,20 @@ def test_the_kernel_refuses_what_its_drive_law_cannot_hold():
     from ppaftc_discrete.errors import ParameterError
     with pytest.raises(ParameterError, match="at most 4 samples"):
         derive_coefficients(ControllerConfig(delay_samples=5))
-    with pytest.raises(ParameterError, match="pwm_lsb needs controller.output_limit"):
+    with pytest.raises(ParameterError, match="pwm_lsb needs controller.voltage_limit"):
         derive_coefficients(ControllerConfig(pwm_lsb=0.01))
 
 
 # every compile-time switch of the drive law, alone and together
 DRIVE_CONFIGS = {
-    "limit": dict(output_limit=24.0),
-    "limit-no-anti-windup": dict(output_limit=24.0, anti_windup=False),
-    "encoder-delay1": dict(output_limit=24.0, encoder_count_rad=2 * np.pi / 4096,
+    "limit": dict(voltage_limit=24.0),
+    "limit-no-anti-windup": dict(voltage_limit=24.0, anti_windup=False),
+    "encoder-delay1": dict(voltage_limit=24.0, encoder_count_rad=2 * np.pi / 4096,
                            delay_samples=1, inner_gain_max=5.0, outer_slope_max=100.0,
                            error_integral_gain=1000.0),
-    "pwm-deadbands-delay3": dict(output_limit=12.0, pwm_lsb=12.0 / 512, delay_samples=3,
+    "pwm-deadbands-delay3": dict(voltage_limit=12.0, pwm_lsb=12.0 / 512, delay_samples=3,
                                  error_deadband=1e-3, innovation_deadband=1e-3),
-    "interpolation-delay4": dict(output_limit=48.0, encoder_count_rad=2 * np.pi / 1024,
+    "interpolation-delay4": dict(voltage_limit=48.0, encoder_count_rad=2 * np.pi / 1024,
                                  encoder_interpolation=True, delay_samples=4),
     "encoder-unlimited-delay2": dict(encoder_count_rad=2 * np.pi / 65536, delay_samples=2,
                                      inner_gain_max=50.0, error_integral_gain=500.0,
@@ -167,14 +167,14 @@ def test_drive_kernels_batch_equals_single_steps_and_hold_the_limit(extra):
     """Each drive build: batch = single steps bit for bit on hostile inputs, the command
     never leaves +-limit, the flags report the limit, and the delay line shifts."""
     cfg = ControllerConfig(**extra)
-    limit_q = round((cfg.output_limit or 0.0) * 2 ** 12)
+    limit_q = round((cfg.voltage_limit or 0.0) * 2 ** 12)
     history: list[list[int]] = [[] for _ in range(3)]
     saturated = widened = 0
     for k, i, one, st in batch_and_single_steps(kernel_for(cfg), 800, 3):
         history[i].append(one.v)
         if cfg.pwm_lsb:         # 12 V / 512 = 96 LSB of Q19.12: exactly representable
             assert one.v % round(cfg.pwm_lsb * 2 ** 12) == 0, (k, i, one.v)
-        if cfg.output_limit is not None:
+        if cfg.voltage_limit is not None:
             assert abs(one.v) <= limit_q, (k, i, one.v)
             assert st.saturated == (abs(st.v_unlimited) > limit_q), (k, i)
         else:
@@ -187,7 +187,7 @@ def test_drive_kernels_batch_equals_single_steps_and_hold_the_limit(extra):
         line = [getattr(st, f"v_line{j}") for j in range(d)]
         want = ([0] * d + history[i])[-d:] if d else []
         assert line == want, (k, i)
-    if cfg.output_limit is not None:
+    if cfg.voltage_limit is not None:
         assert saturated > 0 and widened > 0     # the drive paths were reached
 
 
@@ -201,7 +201,7 @@ def test_drive_golden_vectors_replay_on_the_exported_files(tmp_path, capsys):
                  "--delay-samples", "1"]) == 0
     header = (out / "run1" / "ppaftc_coefficients.h").read_text()
     assert "#define PPAFTC_DRIVE_LIMIT 1" in header and "#define PPAFTC_DELAY_SAMPLES 1" in header
-    assert "#define PPAFTC_OUTPUT_LIMIT ((int32_t)98304)" in header      # 24 V in Q19.12
+    assert "#define PPAFTC_VOLTAGE_LIMIT ((int32_t)98304)" in header      # 24 V in Q19.12
     data = json.loads((out / "run1" / "ppaftc_coefficients.json").read_text())
     assert data["drive"]["delay_samples"] == 1 and data["drive"]["anti_windup"] == 1
     rows = replay_exported_golden(out / "run1")

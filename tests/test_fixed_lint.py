@@ -29,7 +29,7 @@ CONFIGS = {
     "physical-drive": ControllerConfig(**controller_fields(DriveConfig(
         voltage_limit=24.0, encoder_cpr=4096, delay_samples=1))),
     "every-switch-polynomial": ControllerConfig(
-        funnel=FunnelConfig(form="polynomial", p=3), output_limit=12.0, pwm_lsb=12.0 / 1024,
+        funnel=FunnelConfig(form="polynomial", p=3), voltage_limit=12.0, pwm_lsb=12.0 / 1024,
         encoder_count_rad=6.283185307179586 / 1024, encoder_interpolation=True,
         error_deadband=1e-4, innovation_deadband=1e-4, delay_samples=4, anti_windup=False,
         error_integral_gain=100.0, braking_fraction=0.3, braking_release=0.05,

@@ -188,7 +188,7 @@ def test_hypot_ratio(x, c):
 
 
 # isqrt64 is compiled only with the braking curve: a kernel of a drive with it
-_isqrt64 = kernel_for(ControllerConfig(output_limit=24.0, braking_fraction=1.0)).primitive(
+_isqrt64 = kernel_for(ControllerConfig(voltage_limit=24.0, braking_fraction=1.0)).primitive(
     "isqrt64", ctypes.c_uint32, ctypes.c_uint64)
 ISQRT_MAX = 1 << 62
 

@@ -112,7 +112,7 @@ def random_config(rng: random.Random) -> ControllerConfig:
     if rng.random() < 0.6:         # the physical drive, each part at random (a PWM
         # finer than limit / 2^24 is refused: its count times the step overflowed int64)
         limit = log_uniform(rng, 0.5, 1000.0)
-        cfg = replace(cfg, output_limit=limit,
+        cfg = replace(cfg, voltage_limit=limit,
                       pwm_lsb=limit / 2.0 ** rng.choice((4, 8, 12, 16, 24, 40)) if rng.random() < 0.5
                       else 0.0,
                       encoder_count_rad=6.283185307179586 / rng.choice((64, 1024, 4096, 1 << 20))

@@ -31,7 +31,7 @@ needs_arm = needs("arm-qemu")
 def replay_case(case: int, run: int, duration_s: float, drive=None, fs: float = 1000.0,
                 **controller):
     spec = load_case(case).runs[run - 1].with_drive(drive)
-    cfg = spec.drive_controller(fs, **controller)
+    cfg = spec.controller(fs, **controller)
     rows = f32.golden_rows(cfg, spec, duration_s)
     return cfg, rows, f32.replay(cfg, f32.kernel_for(cfg), rows)
 
@@ -46,7 +46,7 @@ def test_the_host_flags_refuse_a_double_and_the_kernel_compiles_under_them(tmp_p
     res = subprocess.run([host_compiler(), *f32.CFLAGS, "-c", str(bad), "-o", str(tmp_path / "b.o")],
                          capture_output=True, text=True)
     assert res.returncode != 0 and "double" in res.stderr
-    cfg = ControllerConfig(output_limit=24.0, pwm_lsb=24.0 / 1024, delay_samples=2,
+    cfg = ControllerConfig(voltage_limit=24.0, pwm_lsb=24.0 / 1024, delay_samples=2,
                            encoder_count_rad=2 * np.pi / 4096, braking_fraction=1.0,
                            error_integral_gain=1000.0, inner_gain_max=50.0,
                            outer_slope_max=100.0)
@@ -125,7 +125,7 @@ def test_every_switch_of_the_law_is_generated_faithfully():
                                             "delay_samples": 2, "pwm_bits": 8})
     spec = dataclasses.replace(base, funnel=FunnelConfig(form="polynomial", p=3,
                                                          settling_time_s=2.0))
-    cfg = spec.drive_controller(2000.0, encoder_interpolation=True, error_deadband=1e-4,
+    cfg = spec.controller(2000.0, encoder_interpolation=True, error_deadband=1e-4,
                                 innovation_deadband=1e-4, anti_windup=False,
                                 braking_fraction=0.3, braking_release=0.05)
     assert cfg.pwm_lsb > 0 and cfg.error_integral_gain > 0

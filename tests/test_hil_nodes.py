@@ -314,7 +314,7 @@ def test_controller_refuses_a_sensor_frame_of_the_other_kind(buses):
     configured for an exact sensor) is refused as out of range, never read as counts."""
     emu_bus, ctrl_bus = buses
     spec = load_case(1).runs[0].with_drive({"encoder_cpr": 4096})
-    ctrl, q = spec.drive_controller(FS), spec.drive.count_rad
+    ctrl, q = spec.controller(FS), spec.drive.count_rad
     out = {}
     node = threading.Thread(target=lambda: out.update(c=run_controller(
         ControllerNodeConfig(), ctrl, spec.reference, FLOAT, ctrl_bus, PROTO)))

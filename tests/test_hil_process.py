@@ -122,7 +122,7 @@ def test_physical_drive_run_is_judged_on_the_funnel_the_controller_enforced(hub,
     for spec, run in zip(load_case(1).runs, report["runs"]):
         spec = spec.with_drive({"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1})
         q = spec.drive.count_rad
-        trace = simulate(spec.drive_controller(1000.0), spec.plant,
+        trace = simulate(spec.controller(1000.0), spec.plant,
                          spec.reference, spec.x0, 1.5, sensor_quantiser=P.sensor_quantiser(PROTO, q),
                          command_quantiser=PROTO.voltage, drive=spec.drive)
         want = run_metrics(trace, spec.funnel.epsilon, 1.5, voltage_limited=True)

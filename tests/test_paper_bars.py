@@ -63,7 +63,7 @@ def test_literal_law_diverges_with_a_clear_report(capsys):
 def test_a_24_volt_actuator_leaves_the_prescribed_funnel_but_keeps_the_effective_one(capsys):
     """docs/drive.md: at +-24 V no law keeps the prescribed start-up of case 1; the
     input-constrained funnel widens while saturated, and the run keeps it (exit 0)."""
-    code, report = simulate_json(capsys, "--case", "1", "--fs", "1000", "--output-limit", "24")
+    code, report = simulate_json(capsys, "--case", "1", "--fs", "1000", "--voltage-limit", "24")
     assert not report["inside_funnel"] and report["inside_effective_funnel"] and code == 0
     assert report["peak_command"] <= 24.0
     assert report["saturated_samples"] > 0

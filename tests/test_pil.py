@@ -32,7 +32,7 @@ PPAFTC = [sys.executable, "-m", "ppaftc_discrete.cli"]
 
 def case1_trace(arithmetic, run: int, duration_s: float, drive: dict | None = None):
     spec = load_case(1).runs[run - 1].with_drive(drive or {})
-    return simulate(spec.drive_controller(1000.0), spec.plant, spec.reference, spec.x0,
+    return simulate(spec.controller(1000.0), spec.plant, spec.reference, spec.x0,
                     duration_s, arithmetic=arithmetic,
                     sensor_quantiser=P.sensor_quantiser(PROTO, spec.drive.count_rad),
                     command_quantiser=PROTO.voltage,

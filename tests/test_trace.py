@@ -82,7 +82,7 @@ def test_guards_that_cannot_act_are_removed_and_the_others_kept():
 
 def test_the_traced_virtual_control_computes_what_the_law_computes():
     """_alpha1 traced, then evaluated, against _alpha1 run on floats (with the braking curve)."""
-    cfg = ControllerConfig(output_limit=24.0, braking_fraction=1.0)
+    cfg = ControllerConfig(voltage_limit=24.0, braking_fraction=1.0)
     g = Graph()
     names = ("e", "mu", "rate", "D1", "width", "dyd", "omega")
     nodes = [g.input(n) for n in names]

@@ -503,7 +503,7 @@ static int32_t alpha1_q(int32_t e_in, int32_t mu, int32_t rate, int32_t D1, int3
  * floor, 1), z1 = mu_eff e. */
 static int32_t headroom_share_q30(int32_t v_smooth, int32_t mu, int32_t e, int32_t *sat)
 {
-    int32_t headroom = PPAFTC_OUTPUT_LIMIT - (v_smooth < 0 ? -v_smooth : v_smooth);
+    int32_t headroom = PPAFTC_VOLTAGE_LIMIT - (v_smooth < 0 ? -v_smooth : v_smooth);
     int64_t z1_q44 = (int64_t)mu * e;
     int32_t edge, room;
     z1_q44 = z1_q44 < 0 ? -z1_q44 : z1_q44;
@@ -687,8 +687,8 @@ void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *o
     v_unlimited = v;
 #if PPAFTC_DRIVE_LIMIT
     /* the H-bridge's limit, and its PWM step: the observer integrates what it applies */
-    saturated = v > PPAFTC_OUTPUT_LIMIT || v < -PPAFTC_OUTPUT_LIMIT;
-    v = clamp32(v, -PPAFTC_OUTPUT_LIMIT, PPAFTC_OUTPUT_LIMIT);
+    saturated = v > PPAFTC_VOLTAGE_LIMIT || v < -PPAFTC_VOLTAGE_LIMIT;
+    v = clamp32(v, -PPAFTC_VOLTAGE_LIMIT, PPAFTC_VOLTAGE_LIMIT);
 #if PPAFTC_DRIVE_PWM
     v = requant(rshift_round((int64_t)v * PPAFTC_PWM_INV_LSB, PPAFTC_PWM_INV_LSB_F + PPAFTC_FRAC_BETA)
                 * PPAFTC_PWM_LSB, PPAFTC_PWM_LSB_F - PPAFTC_FRAC_BETA, &sat);
