@@ -271,12 +271,18 @@ def actuator(cfg, t, v, ops: Ops = SCALAR):
     return gain_fault(p, t, ops) * dead_zone(p, v, ops) + bias_fault(p, t, ops)
 
 
+def acceleration(p, x2, drive, dist, ops: Ops = SCALAR):
+    """x2' = (k u - D x2 - f_c tanh(f_s x2) + Delta) / J, given the drive k u and Delta:
+    the one statement of the motor's dynamics (every integrator calls it)."""
+    friction = p.coulomb_friction * ops.tanh(p.coulomb_slope * x2)
+    return (drive - p.viscous_friction * x2 - friction + dist) / p.inertia
+
+
 def plant_derivative(cfg, t, x1, x2, v, noise, ops: Ops = SCALAR):
     """(x1', x2') for a held command v."""
     p = _params(cfg)
     drive = p.torque_constant * actuator(p, t, v, ops)
-    friction = p.coulomb_friction * ops.tanh(p.coulomb_slope * x2)
-    return x2, (drive - p.viscous_friction * x2 - friction + disturbance(p, t, noise, ops)) / p.inertia
+    return x2, acceleration(p, x2, drive, disturbance(p, t, noise, ops), ops)
 
 
 # --------------------------------------------------- one control period, RK4
@@ -327,17 +333,14 @@ def rk4_period(p: PlantParams, x1, x2, h_v, terms: TimeTerms, h: float, noise,
     else:
         drive = [p.torque_constant * (g * h_v + b) for g, b in zip(terms.gain, terms.bias)]
         dist = [noise + pu + co for pu, co in zip(terms.pulse, terms.cosine)]
-    tanh, cf, cs, visc, inertia = (ops.tanh, p.coulomb_friction, p.coulomb_slope,
-                                   p.viscous_friction, p.inertia)
     for j in range(0, len(drive), 3):
-        # x2' = (k u - D x2 - f_c tanh(f_s x2) + Delta) / J at the four RK4 stages
-        k1 = (drive[j] - visc * x2 - cf * tanh(cs * x2) + dist[j]) / inertia
+        k1 = acceleration(p, x2, drive[j], dist[j], ops)
         x2b = x2 + 0.5 * h * k1
-        k2 = (drive[j + 1] - visc * x2b - cf * tanh(cs * x2b) + dist[j + 1]) / inertia
+        k2 = acceleration(p, x2b, drive[j + 1], dist[j + 1], ops)
         x2c = x2 + 0.5 * h * k2
-        k3 = (drive[j + 1] - visc * x2c - cf * tanh(cs * x2c) + dist[j + 1]) / inertia
+        k3 = acceleration(p, x2c, drive[j + 1], dist[j + 1], ops)
         x2d = x2 + h * k3
-        k4 = (drive[j + 2] - visc * x2d - cf * tanh(cs * x2d) + dist[j + 2]) / inertia
+        k4 = acceleration(p, x2d, drive[j + 2], dist[j + 2], ops)
         x1 = x1 + h * (x2 + 2.0 * x2b + 2.0 * x2c + x2d) / 6.0
         x2 = x2 + h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
     return x1, x2
