@@ -295,26 +295,40 @@ def sweep(n: int, fs_hz: float, seed: int, duration_s: float, arithmetic: Arithm
               "duration_s": duration_s, "drive": dataclasses.asdict(drive),
               **summarise(metrics, worst)}
     indices = report.pop("worst_indices")
-    paths = (save_worst(scenarios, metrics, indices, out_dir, duration_s, fs_hz)
-             if out_dir is not None else [None] * len(indices))
-    entries = []
-    for rank, (i, path) in enumerate(zip(indices, paths), 1):
-        entry = {"rank": rank, "index": i, "file": None if path is None else str(path)}
-        if vectorized:
-            sub = None if progress is None else (
-                lambda f, r=rank: progress(share + (1 - share) * (r - 1 + f) / len(indices)))
-            scalar = run_one_by_one([scenarios[i]], fs_hz, duration_s, arithmetic, sub)[0]
-            deviation = max_relative_deviation(scalar, metrics[i])
-            entry.update(metrics=scalar, vectorized_metrics=metrics[i],
-                         max_rel_deviation=deviation if math.isfinite(deviation) else None)
-        else:
-            entry["metrics"] = metrics[i]
-        entries.append(entry)
-    report["worst"] = entries
+    rerun_progress = None if progress is None else (lambda f: progress(share + (1 - share) * f))
+    report["worst"] = worst_entries([scenarios[i] for i in indices], [metrics[i] for i in indices],
+                                    out_dir, duration_s, fs_hz, arithmetic, vectorized,
+                                    rerun_progress)
     report["wall_s"] = round(time.perf_counter() - c0, 2)
     report["sweep_wall_s"] = round(sweep_wall, 2)
     report["scenario_steps_per_s"] = round(n * (round(duration_s * fs_hz) + 1) / sweep_wall)
     return report, metrics
+
+
+def worst_entries(scenarios: list[SweepScenario], metrics: list[dict], out_dir: Path | None,
+                  duration_s: float, fs_hz: float, arithmetic: Arithmetic, rerun: bool,
+                  progress=None) -> list[dict]:
+    """The report's entries of the worst cases (worst first, with their metrics), each
+    saved as a scenario file in ``out_dir`` (None: not saved).  With ``rerun`` (the
+    metrics came from a vectorised run) each is run again one by one, through the
+    scalar loop a replay runs, and reported with those metrics and the largest
+    relative difference from the vectorised ones."""
+    k = len(scenarios)
+    paths = (save_worst(scenarios, metrics, list(range(k)), out_dir, duration_s, fs_hz)
+             if out_dir is not None else [None] * k)
+    entries = []
+    for rank, (s, m, path) in enumerate(zip(scenarios, metrics, paths), 1):
+        entry = {"rank": rank, "index": s.index, "file": None if path is None else str(path)}
+        if rerun:
+            sub = None if progress is None else (lambda f, r=rank: progress((r - 1 + f) / k))
+            scalar = run_one_by_one([s], fs_hz, duration_s, arithmetic, sub)[0]
+            deviation = max_relative_deviation(scalar, m)
+            entry.update(metrics=scalar, vectorized_metrics=m,
+                         max_rel_deviation=deviation if math.isfinite(deviation) else None)
+        else:
+            entry["metrics"] = m
+        entries.append(entry)
+    return entries
 
 
 def plot_sweep(metrics: list[dict], path: str | Path, title: str) -> Path:

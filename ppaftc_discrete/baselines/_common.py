@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, fields
 
 from ..errors import ParameterError
+from ..ops import SCALAR, Ops
 
 
 def validate_positive(cfg, prefix: str, names: tuple[str, ...]) -> None:
@@ -25,8 +26,8 @@ def validate_positive(cfg, prefix: str, names: tuple[str, ...]) -> None:
             raise ParameterError(f"{prefix}.{name} must be positive, got {value}")
 
 
-def saturate(v: float, limit: float) -> float:
-    return limit if v > limit else -limit if v < -limit else v
+def saturate(v: float, limit: float, ops: Ops = SCALAR) -> float:
+    return ops.clip(v, -limit, limit)
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,17 +35,19 @@ class VelocityFilter:
     """y' estimated by a difference of y through a first-order low pass.
 
     w_k = (y_k - y_{k-1}) / h,  ydot_k = a ydot_{k-1} + (1 - a) w_k,  a = exp(-h / tau).
-    The first sample has no predecessor and gives ydot = 0.
+    The first sample has no predecessor and gives ydot = 0.  Over ``ops.ARRAY`` y_prev
+    and ydot are arrays of N loops (all loops start on the same sample).
     """
 
     y_prev: float = math.nan
     ydot: float = 0.0
 
-    def update(self, y: float, h: float, tau: float) -> "VelocityFilter":
-        if math.isnan(self.y_prev):
-            return VelocityFilter(y, 0.0)
+    def update(self, y: float, h: float, tau: float, ops: Ops = SCALAR) -> "VelocityFilter":
         a = math.exp(-h / tau)
-        return VelocityFilter(y, a * self.ydot + (1.0 - a) * (y - self.y_prev) / h)
+        # where evaluates both branches: on the first sample the second is NaN, unselected
+        return VelocityFilter(y, ops.where(ops.isfinite(self.y_prev),
+                                           a * self.ydot + (1.0 - a) * (y - self.y_prev) / h,
+                                           0.0))
 
 
 def baseline_telemetry(x1_hat: float, x2_hat: float, e: float, saturated: bool,

@@ -20,11 +20,12 @@ import math
 from dataclasses import dataclass
 
 from ..errors import ParameterError
+from ..ops import SCALAR, Ops
 from ._common import VelocityFilter, baseline_telemetry, saturate, validate_positive
 
 
-def nussbaum_gain(zeta: float) -> float:
-    return zeta * zeta * math.cos(zeta)
+def nussbaum_gain(zeta: float, ops: Ops = SCALAR) -> float:
+    return zeta * zeta * ops.cos(zeta)
 
 
 @dataclass(frozen=True)
@@ -58,16 +59,17 @@ def init(cfg: NussbaumConfig, fs_hz: float) -> NussbaumState:
     return NussbaumState(h=1.0 / fs_hz, zeta=cfg.zeta0)
 
 
-def step(cfg: NussbaumConfig, st: NussbaumState, y: float, ref: tuple[float, float, float]):
+def step(cfg: NussbaumConfig, st: NussbaumState, y: float, ref: tuple[float, float, float],
+         ops: Ops = SCALAR):
     yd, dyd, ddyd = ref
-    speed = st.speed.update(y, st.h, cfg.tau_d)
+    speed = st.speed.update(y, st.h, cfg.tau_d, ops)
     z1 = y - yd
     alpha1 = dyd - cfg.c1 * z1
     z2 = speed.ydot - alpha1
     dalpha1 = ddyd - cfg.c1 * (speed.ydot - dyd)
     abar = cfg.c2 * z2 + z1 - dalpha1 + cfg.a_nom * speed.ydot
-    v_raw = nussbaum_gain(st.zeta) * abar
-    v = saturate(v_raw, cfg.v_max)
+    v_raw = nussbaum_gain(st.zeta, ops) * abar
+    v = saturate(v_raw, cfg.v_max, ops)
     zeta = st.zeta + st.h * (cfg.gamma * z2 * abar - cfg.sigma * (st.zeta - cfg.zeta0))
     return v, NussbaumState(st.h, zeta, speed, z1, z2, v != v_raw)
 

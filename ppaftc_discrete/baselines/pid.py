@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import ParameterError
+from ..ops import SCALAR, Ops
 from ._common import VelocityFilter, baseline_telemetry, saturate, validate_positive
 
 
@@ -48,12 +49,13 @@ def init(cfg: PIDConfig, fs_hz: float) -> PIDState:
     return PIDState(h=1.0 / fs_hz)
 
 
-def step(cfg: PIDConfig, st: PIDState, y: float, ref: tuple[float, float, float]):
+def step(cfg: PIDConfig, st: PIDState, y: float, ref: tuple[float, float, float],
+         ops: Ops = SCALAR):
     yd, dyd, _ = ref
-    speed = st.speed.update(y, st.h, cfg.tau_d)
+    speed = st.speed.update(y, st.h, cfg.tau_d, ops)
     r = yd - y
     v_raw = cfg.kp * r + st.q + cfg.kd * (dyd - speed.ydot)
-    v = saturate(v_raw, cfg.v_max)
+    v = saturate(v_raw, cfg.v_max, ops)
     q = st.q + st.h * (cfg.ki * r + (v - v_raw) / cfg.tracking_time)
     return v, PIDState(st.h, q, speed, -r, v != v_raw)
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..plant import nominal_input_gain
+from ..ops import SCALAR, Ops
 from ._common import VelocityFilter, baseline_telemetry, saturate, validate_positive
 
 
@@ -47,15 +48,16 @@ def init(cfg: SMCConfig, fs_hz: float) -> SMCState:
     return SMCState(h=1.0 / fs_hz)
 
 
-def step(cfg: SMCConfig, st: SMCState, y: float, ref: tuple[float, float, float]):
+def step(cfg: SMCConfig, st: SMCState, y: float, ref: tuple[float, float, float],
+         ops: Ops = SCALAR):
     yd, dyd, ddyd = ref
-    speed = st.speed.update(y, st.h, cfg.tau_d)
+    speed = st.speed.update(y, st.h, cfg.tau_d, ops)
     e = y - yd
     de = speed.ydot - dyd
     s = de + cfg.lam * e
-    reach = cfg.switching_gain * saturate(s / cfg.boundary_layer, 1.0)
+    reach = cfg.switching_gain * saturate(s / cfg.boundary_layer, 1.0, ops)
     v_raw = (ddyd - cfg.lam * de + cfg.a_nom * speed.ydot - reach) / cfg.b_nom
-    v = saturate(v_raw, cfg.v_max)
+    v = saturate(v_raw, cfg.v_max, ops)
     return v, SMCState(st.h, speed, e, s, v != v_raw)
 
 
