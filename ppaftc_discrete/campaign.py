@@ -30,19 +30,21 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 from .arithmetic import get_arithmetic
 from .drive import DriveConfig
-from .errors import ParameterError
+from .errors import ParameterError, RuntimeFailure
 from .sweep import (SweepBounds, draw_scenario, run_one_by_one, run_vectorized, runs_vectorized,
-                    sweep_controller)
+                    summarise, sweep_controller, worst_entries)
 
 MANIFEST = "manifest.json"
 FORMAT = 1                       # of the manifest and the rows; a change refuses old folders
 DEFAULT_CHUNK = 500              # scenarios per chunk (docs/robustness.md: the overhead share)
+MAX_CHUNK = 100_000              # scenarios per chunk: its arrays stay within a worker's memory
 MAX_CHUNKS = 1_000_000           # cap on the chunks of one campaign
 CONNECT_TIMEOUT_S = 5.0          # to reach an existing scheduler
 RETRIES = 2                      # of a chunk that raised
@@ -79,8 +81,8 @@ class CampaignSpec:
     bounds: SweepBounds = field(default_factory=SweepBounds)
 
     def __post_init__(self) -> None:
-        if self.n < 1 or self.chunk < 1:
-            raise ParameterError(f"a campaign needs n >= 1 and chunk >= 1, got n={self.n}, "
+        if self.n < 1 or not 1 <= self.chunk <= MAX_CHUNK:
+            raise ParameterError(f"a campaign needs n >= 1 and 1 <= chunk <= {MAX_CHUNK}, got n={self.n}, "
                                  f"chunk={self.chunk}")
         if -(-self.n // self.chunk) > MAX_CHUNKS:
             raise ParameterError(f"{self.n} scenarios in chunks of {self.chunk} are more than "
@@ -264,6 +266,7 @@ class DaskBackend:
     def run(self, spec: CampaignSpec, pending: list[tuple[int, int]], on_chunk, progress,
             chunk_fn) -> None:
         from dask.distributed import as_completed
+        from distributed.scheduler import KilledWorker
         futures = {self.client.submit(chunk_fn, spec, start, stop, retries=self.retries,
                                       pure=False):
                    (start, stop) for start, stop in pending}
@@ -271,7 +274,12 @@ class DaskBackend:
         try:
             for future in as_completed(futures):
                 start, stop = futures[future]
-                on_chunk(start, future.result())
+                try:
+                    rows = future.result()
+                except KilledWorker as exc:
+                    raise RuntimeFailure(f"chunk {start}-{stop - 1} killed its workers too often "
+                                         f"(distributed.scheduler.allowed-failures): {exc}") from None
+                on_chunk(start, rows)
                 done += stop - start
                 if progress is not None:
                     progress(done)
@@ -304,6 +312,7 @@ class CampaignResult:
     complete: bool
     chunks_run: int             # by this call (the rest were found in the results folder)
     chunks_total: int
+    scenarios_run: int          # by this call
 
 
 def run_campaign(spec: CampaignSpec, backend=None, results: Path | None = None, progress=None,
@@ -333,4 +342,28 @@ def run_campaign(spec: CampaignSpec, backend=None, results: Path | None = None, 
     for start in done:
         rows_of[start] = folder.rows(start)
     rows = [row for start in sorted(rows_of) for row in rows_of[start]]
-    return CampaignResult(spec, rows, len(rows_of) == len(chunks), len(pending), len(chunks))
+    return CampaignResult(spec, rows, len(rows_of) == len(chunks), len(pending), len(chunks),
+                          sum(stop - start for start, stop in pending))
+
+
+def sweep_report(result: CampaignResult, worst: int, out_dir: Path | None, wall_s: float,
+                 progress=None) -> dict:
+    """The JSON object of ``ppaftc sweep`` from the merged rows of a complete campaign:
+    ``sweep.summarise``, and the worst cases saved and re-run as ``sweep.sweep`` does."""
+    c0 = time.perf_counter()
+    spec, rows = result.spec, result.rows
+    arithmetic = spec.arithmetic()
+    vectorized = runs_vectorized(arithmetic, spec.drive)
+    report = {"n": spec.n, "fs_hz": spec.fs_hz, "arith": spec.arith,
+              "mode": "vectorized" if vectorized else "one by one", "seed": spec.seed,
+              "duration_s": spec.duration_s, "drive": dataclasses.asdict(spec.drive),
+              **summarise(rows, worst)}
+    picked = [rows[i] for i in report.pop("worst_indices")]
+    scenarios = [draw_scenario(spec.seed, r["index"], spec.bounds, spec.drive) for r in picked]
+    report["worst"] = worst_entries(scenarios, picked, out_dir, spec.duration_s, spec.fs_hz,
+                                    arithmetic, vectorized, progress)
+    steps = result.scenarios_run * (round(spec.duration_s * spec.fs_hz) + 1)
+    report.update(wall_s=round(wall_s + time.perf_counter() - c0, 2), sweep_wall_s=round(wall_s, 2),
+                  scenario_steps_per_s=round(steps / max(wall_s, 1e-9)),
+                  chunk=spec.chunk, chunks=result.chunks_total, chunks_run=result.chunks_run)
+    return report

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from .arithmetic import ARITHMETICS
@@ -9,8 +10,8 @@ from .cliargs import (EXIT_OK, EXIT_VIOLATION, add_command, add_drive_arguments,
                       add_duration_argument, add_fs_argument, add_json_argument,
                       add_no_progress_argument, add_out_dir_argument, add_plot_argument,
                       add_scenario_arguments, add_seed_argument, checked_duration,
-                      drive_overrides, load_selected_scenario, make_output_dir, positive_int,
-                      print_report, with_progress)
+                      drive_overrides, load_selected_scenario, make_output_dir, output_dir,
+                      positive_int, print_report, whole_number_in, with_progress)
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -49,6 +50,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         arithmetic.batch_init(ctrl, 1)
     else:
         arithmetic.init(ctrl)
+    if args.results is not None or args.workers is not None or args.scheduler is not None:
+        return _chunked_sweep(args, drive)
     make_output_dir(args.out)   # before the long run, so that its results are never lost
     report, metrics = with_progress(
         args, f"sweep {args.n} scenarios at {args.fs:g} Hz",
@@ -59,6 +62,63 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                                        f"{args.fs:g} Hz, {args.arith}")
     print_report(args, report, _print_sweep)
     return EXIT_OK if report["violations"] == 0 else EXIT_VIOLATION
+
+
+def _chunked_sweep(args: argparse.Namespace, drive) -> int:
+    """``ppaftc sweep`` in chunks (``campaign.py``): a results folder, a cluster, or both."""
+    from .campaign import CampaignSpec, sweep_report
+    from .sweep import plot_sweep
+    spec = CampaignSpec(n=args.n, seed=args.seed, fs_hz=args.fs, duration_s=args.duration,
+                        arith=args.arith, drive=drive, chunk=args.chunk)
+    result, wall = run_chunked(args, spec, f"sweep {args.n} scenarios at {args.fs:g} Hz")
+    make_output_dir(args.out)
+    report = with_progress(args, "re-run the worst cases",
+                           lambda update: sweep_report(result, args.worst, args.out, wall, update))
+    report["results"] = None if args.results is None else str(args.results)
+    if args.plot:
+        plot_sweep(result.rows, args.plot, f"sweep of {args.n} scenarios, seed {args.seed}, "
+                                           f"{args.fs:g} Hz, {args.arith}")
+    print_report(args, report, _print_sweep)
+    return EXIT_OK if report["violations"] == 0 else EXIT_VIOLATION
+
+
+def run_chunked(args: argparse.Namespace, spec, desc: str):
+    """(the complete ``CampaignResult`` of ``spec``, wall s) on the backend of --workers /
+    --scheduler, with the results folder of --results; every input checked first."""
+    import time
+
+    from .campaign import ResultsFolder, make_backend, run_campaign
+    spec.check()
+    if args.results is not None:
+        ResultsFolder(args.results, spec)    # another campaign's folder: refused here
+    backend = make_backend(args.workers, args.scheduler)
+    try:
+        if backend.dashboard_link:
+            print(f"Dask dashboard: {backend.dashboard_link}", file=sys.stderr)
+        c0 = time.perf_counter()
+        result = with_progress(args, desc, lambda update: run_campaign(
+            spec, backend, args.results, update))
+        return result, time.perf_counter() - c0
+    finally:
+        backend.close()
+
+
+def add_cluster_arguments(p, chunk_help: str) -> None:
+    """--results, --workers, --scheduler, --chunk: the chunked campaign of campaign.py."""
+    from .campaign import DEFAULT_CHUNK, MAX_CHUNK
+    p.add_argument("--results", type=output_dir, metavar="DIR",
+                   help="write one Parquet file per chunk (one row per scenario) and a "
+                        "manifest there; a second run with the same arguments skips the "
+                        "finished chunks (needs pyarrow: pip install 'ppaftc[distributed]')")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=whole_number_in(1, 1024), metavar="N",
+                       help="run the chunks on a new dask.distributed LocalCluster of N "
+                            "processes on this machine (one thread each)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run the chunks on an existing Dask cluster, e.g. "
+                            "tcp://10.0.0.5:8786 (every worker needs ppaftc installed)")
+    p.add_argument("--chunk", type=whole_number_in(1, MAX_CHUNK), default=DEFAULT_CHUNK,
+                   metavar="K", help=chunk_help)
 
 
 def _print_sweep(r: dict) -> None:
@@ -158,3 +218,5 @@ def register(sub) -> None:
     add_json_argument(p)
     add_plot_argument(p, "save histograms of settling time and max mu|e|")
     add_no_progress_argument(p)
+    add_cluster_arguments(p, "scenarios per chunk with --results/--workers/--scheduler "
+                             "(default %(default)s)")
