@@ -234,13 +234,14 @@ class DaskBackend:
     of ``workers`` processes (one thread each), or the scheduler at ``address``."""
 
     def __init__(self, workers: int | None = None, address: str | None = None,
-                 retries: int = RETRIES, dashboard: bool = True):
+                 retries: int = RETRIES, dashboard: bool = True, timeout_s: float | None = None):
         try:
             from dask.distributed import Client, LocalCluster
         except ImportError:
             raise ParameterError("--workers and --scheduler need dask.distributed: "
                                  "pip install 'ppaftc[distributed]'") from None
-        self.retries, self.cluster = retries, None
+        # timeout_s: of one campaign's run (None: none; the tests bound theirs)
+        self.retries, self.cluster, self.timeout_s = retries, None, timeout_s
         if address is not None:
             try:
                 self.client = Client(address, timeout=CONNECT_TIMEOUT_S)
@@ -272,7 +273,7 @@ class DaskBackend:
                    (start, stop) for start, stop in pending}
         done = 0
         try:
-            for future in as_completed(futures):
+            for future in as_completed(futures, timeout=self.timeout_s):
                 start, stop = futures[future]
                 try:
                     rows = future.result()

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Create .venv (once) and install the project with its test extras into it.
+# Create .venv (once) and install the project with its test extras into it (dev, and
+# distributed for the campaign tests on a dask LocalCluster).
 # Everything the project needs comes from PyPI (and Debian for the optional
 # ARM compiler, see scripts/test.sh); nothing is downloaded at run time.
 set -euo pipefail
@@ -13,4 +14,4 @@ if [ ! -x .venv/bin/python ]; then
     "$PYTHON" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -e '.[dev]'
+.venv/bin/python -m pip install --quiet -e '.[dev,distributed]'

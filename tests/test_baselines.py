@@ -87,3 +87,20 @@ def test_bad_parameters_are_rejected_with_a_clear_message(name, field, value, fr
 def test_unknown_baseline_is_a_parameter_error():
     with pytest.raises(ParameterError, match="baseline must be one of"):
         baseline_arithmetic("lqr")
+
+
+@pytest.mark.parametrize("name", ["nussbaum", "pid", "smc"])
+def test_batch_step_of_a_baseline_agrees_with_its_scalar_step(name):
+    """The baselines written over ops: N loops at once (vectorized.simulate) give the
+    metrics of each loop run alone through the scalar step, behind a drive."""
+    from ppaftc_discrete.drive import DriveConfig
+    from ppaftc_discrete.sweep import (draw_scenarios, max_relative_deviation, run_one_by_one,
+                                       run_vectorized, sweep_controller)
+    drive = DriveConfig(voltage_limit=24.0, encoder_cpr=4096, delay_samples=1)
+    scenarios = draw_scenarios(3, 5, drive=drive)
+    arithmetic = baseline_arithmetic(name)
+    batch = run_vectorized(scenarios, sweep_controller(1000.0, drive), 0.5,
+                           arithmetic=arithmetic).metrics
+    alone = run_one_by_one(scenarios, 1000.0, 0.5, arithmetic)
+    assert [max_relative_deviation(a, b) for a, b in zip(batch, alone)] == pytest.approx(
+        [0.0] * 3, abs=1e-9)

@@ -1,0 +1,177 @@
+"""The chunked campaign (ppaftc_discrete/campaign.py): in-process and on a dask
+LocalCluster, resumed, with a worker killed mid-chunk, and its bad inputs."""
+import dataclasses
+import json
+import os
+import sys
+from functools import partial
+
+import pytest
+
+from clitools import assert_refused_in_one_line
+from ppaftc_discrete.arithmetic import get_arithmetic
+from ppaftc_discrete.campaign import (MANIFEST, CampaignSpec, InProcess, ResultsFolder,
+                                      run_campaign, run_chunk)
+from ppaftc_discrete.drive import DriveConfig
+from ppaftc_discrete.errors import ParameterError
+from ppaftc_discrete.sweep import draw_scenario, run_vectorized, runs_vectorized, sweep_controller
+
+pytest.importorskip("pyarrow")
+
+DRIVE = DriveConfig(voltage_limit=24.0, encoder_cpr=4096, delay_samples=1)
+# small and short: 3 chunks, one of them partial
+SPEC = CampaignSpec(n=10, seed=7, fs_hz=1000.0, duration_s=0.2, drive=DRIVE, chunk=4)
+CLUSTER_TIMEOUT_S = 240.0      # generous: a loaded 2-core box; nothing sleeps
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A 2-worker LocalCluster on 127.0.0.1 for the module (processes, one thread each)."""
+    pytest.importorskip("distributed")
+    import cloudpickle
+
+    from ppaftc_discrete.campaign import DaskBackend
+    # the workers unpickle this module's chunk functions by value (they do not import tests)
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    backend = DaskBackend(workers=2, dashboard=False, timeout_s=CLUSTER_TIMEOUT_S)
+    yield backend
+    backend.close()
+
+
+def fixed_or_skip():
+    try:
+        arithmetic = get_arithmetic("fixed")
+    except ParameterError as exc:
+        pytest.skip(f"no fixed arithmetic here: {exc}")
+    assert runs_vectorized(arithmetic, DRIVE)     # the batch path, not one by one
+    return arithmetic
+
+
+def test_rows_are_the_scenarios_of_their_index_with_every_metric():
+    result = run_campaign(SPEC)
+    assert result.complete and result.chunks_total == 3 and result.chunks_run == 3
+    assert [r["index"] for r in result.rows] == list(range(SPEC.n))
+    # each row is the vectorised run of scenario (seed, index) alone, but for the last
+    # ulps of the sums (numpy's summation order depends on the batch's width)
+    alone = run_vectorized([draw_scenario(SPEC.seed, 5, drive=DRIVE)],
+                           sweep_controller(SPEC.fs_hz, DRIVE), SPEC.duration_s).metrics[0]
+    row = result.rows[5]
+    assert row["seed"] == 7 and row["drive_voltage_limit"] == 24.0
+    assert row["drive_encoder_cpr"] == 4096 and row["drive_delay_samples"] == 1
+    assert set(row) - set(alone) == {"seed", "index", *(f"drive_{k}" for k in
+                                                       dataclasses.asdict(DRIVE))}
+    for key, value in alone.items():
+        if key == "step_us":              # wall clock: not in a row
+            assert key not in row
+        elif isinstance(value, float):
+            assert row[key] == pytest.approx(value, rel=1e-12), key
+        else:
+            assert row[key] == value, key
+
+
+@pytest.mark.slow
+@pytest.mark.dask
+def test_in_process_and_local_cluster_give_identical_rows_float(cluster):
+    assert run_campaign(SPEC, cluster).rows == run_campaign(SPEC).rows
+
+
+@pytest.mark.slow
+@pytest.mark.dask
+def test_in_process_and_local_cluster_give_identical_rows_fixed(cluster):
+    fixed_or_skip()
+    spec = dataclasses.replace(SPEC, arith="fixed")
+    local = run_campaign(spec).rows
+    assert run_campaign(spec, cluster).rows == local
+    assert local != run_campaign(SPEC).rows       # the fixed kernel did run
+
+
+def test_resume_after_an_interrupted_campaign_gives_the_uninterrupted_rows(tmp_path):
+    whole = run_campaign(SPEC).rows
+    first = run_campaign(SPEC, results=tmp_path / "r", max_chunks=2)   # stopped after 2 chunks
+    assert not first.complete and first.chunks_run == 2 and len(first.rows) == 8
+    manifest = json.loads((tmp_path / "r" / MANIFEST).read_text())
+    assert sorted(manifest["chunks"]) == ["0", "4"]
+    second = run_campaign(SPEC, results=tmp_path / "r")
+    assert second.complete and second.chunks_run == 1 and second.scenarios_run == 2
+    assert second.rows == whole
+    third = run_campaign(SPEC, results=tmp_path / "r")     # all done: nothing runs
+    assert third.chunks_run == 0 and third.rows == whole
+
+
+def _killing_chunk(marker: str, kill_at: int, spec, start, stop, progress=None):
+    """run_chunk, except that the first chunk starting at ``kill_at`` kills its own
+    worker process (once: the marker file says it happened)."""
+    if start == kill_at and not os.path.exists(marker):
+        open(marker, "w").close()
+        os._exit(1)
+    return run_chunk(spec, start, stop, progress)
+
+
+@pytest.mark.slow
+@pytest.mark.dask
+def test_a_worker_killed_during_a_chunk_loses_nothing(cluster, tmp_path):
+    marker = tmp_path / "killed"
+    rows = run_campaign(SPEC, cluster, results=tmp_path / "r",
+                        chunk_fn=partial(_killing_chunk, str(marker), 4)).rows
+    assert marker.exists()                     # a worker did die mid-chunk
+    assert rows == run_campaign(SPEC).rows
+
+
+def test_a_results_folder_of_another_campaign_is_refused(tmp_path):
+    run_campaign(SPEC, results=tmp_path / "r", max_chunks=1)
+    with pytest.raises(ParameterError, match="another campaign"):
+        ResultsFolder(tmp_path / "r", dataclasses.replace(SPEC, seed=8))
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("x")
+    with pytest.raises(ParameterError, match="not empty"):
+        ResultsFolder(tmp_path / "other", SPEC)
+
+
+SWEEP = ["sweep", "--n", "10", "--duration", "0.2", "--no-progress"]
+
+
+def test_sweep_refuses_an_unreachable_scheduler_before_any_work(capsys, tmp_path):
+    pytest.importorskip("distributed")
+    import socket
+    with socket.socket() as s:               # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert_refused_in_one_line(capsys, [*SWEEP, "--scheduler", f"tcp://127.0.0.1:{port}",
+                                        "--out", str(tmp_path / "w")], "cannot reach")
+    assert not (tmp_path / "w").exists()
+
+
+def test_sweep_refuses_zero_workers(capsys):
+    assert_refused_in_one_line(capsys, [*SWEEP, "--workers", "0"], "--workers")
+
+
+def test_sweep_refuses_the_results_folder_of_another_campaign(capsys, tmp_path):
+    run_campaign(dataclasses.replace(SPEC, n=3), results=tmp_path / "r")
+    before = sorted(p.name for p in (tmp_path / "r").iterdir())
+    assert_refused_in_one_line(capsys, [*SWEEP, "--results", str(tmp_path / "r"),
+                                        "--out", str(tmp_path / "w")], "another campaign")
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == before
+    assert not (tmp_path / "w").exists()
+
+
+def test_sweep_with_a_results_folder_reports_as_the_sweep(capsys, tmp_path):
+    from ppaftc_discrete.cli import main
+    argv = [*SWEEP, "--results", str(tmp_path / "r"), "--chunk", "4", "--worst", "2",
+            "--out", str(tmp_path / "w"), "--json"]
+    assert main(argv) in (0, 1)
+    chunked = json.loads(capsys.readouterr().out)
+    assert main([*SWEEP, "--worst", "2", "--out", str(tmp_path / "w2"), "--json"]) in (0, 1)
+    whole = json.loads(capsys.readouterr().out)
+    assert chunked["chunks"] == 3 and chunked["chunks_run"] == 3
+    for key in ("violations", "prescribed_violations", "diverged", "settling_histogram"):
+        assert chunked[key] == whole[key], key
+    assert [w["index"] for w in chunked["worst"]] == [w["index"] for w in whole["worst"]]
+    assert all(os.path.exists(w["file"]) for w in chunked["worst"])
+
+
+def test_in_process_backend_needs_no_dask():
+    import subprocess
+    code = ("import sys; from ppaftc_discrete.campaign import CampaignSpec, run_campaign; "
+            "run_campaign(CampaignSpec(n=2, seed=1, fs_hz=1000.0, duration_s=0.05)); "
+            "sys.exit('dask' in sys.modules or 'pyarrow' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
