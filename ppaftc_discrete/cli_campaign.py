@@ -11,7 +11,9 @@ from .cliargs import (EXIT_OK, EXIT_VIOLATION, add_command, add_drive_arguments,
                       add_no_progress_argument, add_out_dir_argument, add_plot_argument,
                       add_scenario_arguments, add_seed_argument, checked_duration,
                       drive_overrides, load_selected_scenario, make_output_dir, output_dir,
-                      positive_int, print_report, whole_number_in, with_progress)
+                      positive_float, positive_int, print_report, whole_number_in,
+                      with_progress)
+from .errors import UsageError
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -70,7 +72,8 @@ def _chunked_sweep(args: argparse.Namespace, drive) -> int:
     from .sweep import plot_sweep
     spec = CampaignSpec(n=args.n, seed=args.seed, fs_hz=args.fs, duration_s=args.duration,
                         arith=args.arith, drive=drive, chunk=args.chunk)
-    result, wall = run_chunked(args, spec, f"sweep {args.n} scenarios at {args.fs:g} Hz")
+    [result], wall = run_chunked(args, [(spec, args.results)],
+                                 f"sweep {args.n} scenarios at {args.fs:g} Hz")
     make_output_dir(args.out)
     report = with_progress(args, "re-run the worst cases",
                            lambda update: sweep_report(result, args.worst, args.out, wall, update))
@@ -82,23 +85,33 @@ def _chunked_sweep(args: argparse.Namespace, drive) -> int:
     return EXIT_OK if report["violations"] == 0 else EXIT_VIOLATION
 
 
-def run_chunked(args: argparse.Namespace, spec, desc: str):
-    """(the complete ``CampaignResult`` of ``spec``, wall s) on the backend of --workers /
-    --scheduler, with the results folder of --results; every input checked first."""
+def run_chunked(args: argparse.Namespace, jobs: list, desc: str):
+    """([the complete ``CampaignResult`` of each (spec, results folder or None) of
+    ``jobs``], wall s), one after another on the backend of --workers / --scheduler;
+    every input checked first."""
     import time
 
     from .campaign import ResultsFolder, make_backend, run_campaign
-    spec.check()
-    if args.results is not None:
-        ResultsFolder(args.results, spec)    # another campaign's folder: refused here
+    for spec, results in jobs:
+        spec.check()
+        if results is not None:
+            ResultsFolder(results, spec)    # another campaign's folder: refused here
     backend = make_backend(args.workers, args.scheduler)
+    total = sum(spec.n for spec, _ in jobs)
     try:
         if backend.dashboard_link:
             print(f"Dask dashboard: {backend.dashboard_link}", file=sys.stderr)
         c0 = time.perf_counter()
-        result = with_progress(args, desc, lambda update: run_campaign(
-            spec, backend, args.results, update))
-        return result, time.perf_counter() - c0
+
+        def work(update):
+            out, done = [], 0
+            for spec, results in jobs:
+                sub = None if update is None else (
+                    lambda f, base=done, n=spec.n: update((base + f * n) / total))
+                out.append(run_campaign(spec, backend, results, sub))
+                done += spec.n
+            return out
+        return with_progress(args, desc, work), time.perf_counter() - c0
     finally:
         backend.close()
 
@@ -220,3 +233,119 @@ def register(sub) -> None:
     add_no_progress_argument(p)
     add_cluster_arguments(p, "scenarios per chunk with --results/--workers/--scheduler "
                              "(default %(default)s)")
+    register_campaign(sub)
+
+
+CAMPAIGN_DESCRIPTION = """
+The fault-tolerance comparison.  Every controller is tuned once on the nominal
+motor with no fault and no disturbance: PPAFTC keeps the paper's parameters,
+and each baseline (Nussbaum, PID, MPC, SMC) gets the grid search of
+docs/baselines.md on case 2 with the nominal plant, behind the campaign's
+drive.  Then every controller runs the same N random scenarios of
+'ppaftc sweep' (gain and bias faults with steps, dead zones, disturbances,
+initial states; docs/robustness.md) behind that drive, and the table gives per
+controller the fraction that kept the prescribed funnel (and the effective
+one PPAFTC promises under a voltage limit), the worst max mu|e|, the IAE and
+settling-time distributions (median, p95, p99, worst), the divergences and the
+steady RMS command.  The MPC solves a QP per loop and sample and runs one loop
+at a time: --one-by-one-n limits it to the first M of the same scenarios.
+docs/fault-tolerance.md has the table and what it says.
+"""
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+
+    from .drive import DriveConfig
+    from .fault_tolerance import (DEFAULT_DRIVE, Tuning, campaign_specs, controller_summary,
+                                  format_table, plot_cdfs, tune_controllers)
+    checked_duration(args.duration, None, args.fs)
+    base = DriveConfig() if args.ideal_drive else DEFAULT_DRIVE
+    drive = DriveConfig(**{**dataclasses.asdict(base), **drive_overrides(args)})
+    controllers = tuple(dict.fromkeys(args.controllers))
+    arguments = {"n": args.n, "seed": args.seed, "fs_hz": args.fs, "duration_s": args.duration,
+                 "arith": args.arith, "drive": dataclasses.asdict(drive), "chunk": args.chunk,
+                 "controllers": list(controllers), "tuning_duration_s": args.tuning_duration,
+                 "one_by_one_n": args.one_by_one_n}
+    tunings = None
+    record = None if args.results is None else args.results / "comparison.json"
+    if record is not None:
+        from .campaign import require_pyarrow
+        require_pyarrow()
+        if record.exists():
+            found = json.loads(record.read_text(encoding="utf-8"))
+            if found.get("arguments") != json.loads(json.dumps(arguments)):
+                raise UsageError(f"--results: {args.results} holds another comparison "
+                                 "(its comparison.json has other arguments)")
+            tunings = [Tuning(**t) for t in found["tuning"]]
+        elif args.results.exists() and any(args.results.iterdir()):
+            raise UsageError(f"--results: {args.results} is not empty and has no "
+                             "comparison.json: choose another folder")
+    # the controllers and the drive, checked before the tuning (a bad drive fails here)
+    for spec in campaign_specs([Tuning(c, {}, None, 0) for c in controllers], args.n,
+                               args.seed, args.fs, args.duration, drive, args.chunk,
+                               args.arith, args.one_by_one_n):
+        spec.check()
+    if tunings is None:
+        tunings = with_progress(args, "tune the baselines on the nominal plant",
+                                lambda update: tune_controllers(
+                                    controllers, args.fs, drive, args.tuning_duration, update))
+        if record is not None:
+            args.results.mkdir(parents=True, exist_ok=True)
+            text = json.dumps({"arguments": arguments,
+                               "tuning": [dataclasses.asdict(t) for t in tunings]}, indent=1)
+            tmp = record.with_name(record.name + ".tmp")
+            tmp.write_text(text, encoding="utf-8")
+            tmp.replace(record)
+    specs = campaign_specs(tunings, args.n, args.seed, args.fs, args.duration, drive,
+                           args.chunk, args.arith, args.one_by_one_n)
+    jobs = [(spec, None if args.results is None else args.results / spec.controller)
+            for spec in specs]
+    results, wall = run_chunked(args, jobs, f"campaign: {len(specs)} controllers")
+    report = {**{k: arguments[k] for k in ("seed", "fs_hz", "duration_s", "arith", "drive")},
+              "n": args.n, "wall_s": round(wall, 1),
+              "controllers": [{"controller": t.controller, "tuning": dataclasses.asdict(t),
+                               "summary": controller_summary(
+                                   r.rows, t.controller == "ppaftc"
+                                   and drive.voltage_limit is not None)}
+                              for t, r in zip(tunings, results)]}
+    if args.plot:
+        plot_cdfs({t.controller: r.rows for t, r in zip(tunings, results)}, args.plot,
+                  f"fault-tolerance campaign: seed {args.seed}, {args.fs:g} Hz, "
+                  f"tuned on the nominal plant")
+    print_report(args, report, lambda r: print(format_table(r)))
+    return EXIT_OK
+
+
+def register_campaign(sub) -> None:
+    from .baselines import CONTROLLERS
+    from .baselines.tune import TUNING_DURATION_S
+    p = add_command(sub, "campaign", cmd_campaign,
+                    "fault-tolerance comparison: every controller tuned on the nominal "
+                    "motor, run on the same random faults", CAMPAIGN_DESCRIPTION,
+                    "Example: ppaftc campaign --n 1000 --workers 2 --results out/ft "
+                    "--plot ft.png.  Exit code 0 whichever controller left the funnel.")
+    p.add_argument("--n", type=positive_int, required=True, metavar="N",
+                   help="number of random scenarios (the same for every controller)")
+    add_fs_argument(p, "sample rate of every controller in Hz (default 1000)")
+    p.add_argument("--arith", choices=ARITHMETICS, default="float",
+                   help="PPAFTC's arithmetic: 'float' (default) or 'fixed' (the C kernel); "
+                        "the baselines are float")
+    add_seed_argument(p, "--seed", "seed of the scenarios (default 1)", default=1, metavar="S")
+    add_duration_argument(p, "simulated seconds per scenario (default 20)", default=20.0)
+    p.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS),
+                   metavar="NAME", help=f"which of {', '.join(CONTROLLERS)} (default all)")
+    p.add_argument("--tuning-duration", type=positive_float, default=TUNING_DURATION_S,
+                   metavar="S", help="seconds of the nominal case 2 per grid point "
+                                     "(default %(default)s)")
+    p.add_argument("--one-by-one-n", type=positive_int, metavar="M",
+                   help="a controller without a batch step (the MPC) runs only the first M "
+                        "of the N scenarios (default: all N), in chunks 50 times smaller")
+    add_drive_arguments(p, "default: 24 V, 4096 counts, one sample of delay")
+    p.add_argument("--ideal-drive", action="store_true",
+                   help="start from the paper's ideal drive instead of the default one")
+    add_cluster_arguments(p, "scenarios per chunk (default %(default)s)")
+    add_json_argument(p)
+    add_plot_argument(p, "save the empirical CDFs of max mu|e| and IAE, one line per controller")
+    add_no_progress_argument(p)

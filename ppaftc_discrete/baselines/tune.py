@@ -17,7 +17,10 @@ parameters are the paper's.
 With a physical drive (``--voltage-limit`` etc., docs/drive.md) the same grid is
 searched with every run through that drive and each baseline's own command limit
 v_max set to the voltage limit; ``ppaftc compare`` with drive flags does this
-(``tuned_config``) before it compares.
+(``tuned_config``) before it compares.  The fault-tolerance comparison
+(``ppaftc campaign``) searches the same grid on case 2 with the nominal plant, no
+fault and no disturbance (``nominal_scenario``, ``tuned_nominal``): the faults are
+what the designer does not know.
 """
 from __future__ import annotations
 
@@ -30,8 +33,9 @@ from dataclasses import replace
 
 from ..drive import DriveConfig
 from ..errors import ParameterError
+from ..plant import DisturbanceConfig, FaultConfig, PlantConfig
 from ..runner import run_scenario
-from ..scenario import load_case
+from ..scenario import Scenario, load_case
 from . import BASELINES, baseline_arithmetic
 
 LAMBDA = 1e-3
@@ -47,6 +51,21 @@ GRIDS: dict[str, dict[str, tuple]] = {
     "mpc": {"q_position": (1e5, 1e6, 1e7), "q_speed": (0.0, 1e2, 1e4),
             "omega_obs": (100.0, 200.0, 400.0)},
 }
+
+
+# a healthy actuator: B(t) = 1, Jb(t) = 0, no bias steps
+NO_FAULT = FaultConfig(gain_offset=1.0, gain_amplitude=0.0, bias_offset=0.0, bias_amplitude=0.0)
+
+
+def nominal_scenario() -> Scenario:
+    """Case 2 on the nominal plant (the paper's motor and dead zone) with no fault, no
+    disturbance and no sensor noise: what a designer who does not know the faults tunes on."""
+    case = load_case(2)
+    plant = PlantConfig(fault=NO_FAULT, disturbance=DisturbanceConfig())
+    runs = tuple(dataclasses.replace(r, plant=plant, sensor_noise_std=0.0) for r in case.runs)
+    return dataclasses.replace(case, name="case2-nominal", runs=runs,
+                               title="case 2 on the nominal plant, no fault, no disturbance",
+                               source=f"{case.source} (nominal plant, no fault)")
 
 
 def cost(metrics: dict) -> float:
@@ -75,10 +94,10 @@ def baseline_config(name: str, drive: DriveConfig = DriveConfig(), **params):
 
 
 def tune(name: str, fs_hz: float, duration_s: float, progress=None,
-         drive: DriveConfig = DriveConfig()) -> list[dict]:
-    """Every grid point of baseline ``name`` with its cost, best first, every run
-    through ``drive`` (default: the ideal drive of the paper)."""
-    scenario = load_case(2)
+         drive: DriveConfig = DriveConfig(), scenario: Scenario | None = None) -> list[dict]:
+    """Every grid point of baseline ``name`` with its cost, best first, every run of
+    ``scenario`` (default: case 2) through ``drive`` (default: the ideal drive of the paper)."""
+    scenario = scenario or load_case(2)
     points = list(grid_points(name))
     out = []
     for i, point in enumerate(points):
@@ -101,6 +120,14 @@ def tuned_config(name: str, fs_hz: float, drive: DriveConfig, progress=None,
     if drive.is_ideal:
         return BASELINES[name][0](), []
     ranked = tune(name, fs_hz, duration_s, progress, drive)
+    return baseline_config(name, drive, **ranked[0]["params"]), ranked
+
+
+def tuned_nominal(name: str, fs_hz: float, drive: DriveConfig, progress=None,
+                  duration_s: float = TUNING_DURATION_S):
+    """(the Config of baseline ``name`` tuned by the grid search on ``nominal_scenario``
+    behind ``drive``, its ranked grid)."""
+    ranked = tune(name, fs_hz, duration_s, progress, drive, nominal_scenario())
     return baseline_config(name, drive, **ranked[0]["params"]), ranked
 
 
