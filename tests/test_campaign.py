@@ -14,6 +14,7 @@ from ppaftc_discrete.campaign import (MANIFEST, CampaignSpec, InProcess, Results
                                       run_campaign, run_chunk)
 from ppaftc_discrete.drive import DriveConfig
 from ppaftc_discrete.errors import ParameterError
+from ppaftc_discrete.plant import DeadZoneConfig, MotorConfig
 from ppaftc_discrete.sweep import draw_scenario, run_vectorized, runs_vectorized, sweep_controller
 
 pytest.importorskip("pyarrow")
@@ -175,3 +176,70 @@ def test_in_process_backend_needs_no_dask():
             "run_campaign(CampaignSpec(n=2, seed=1, fs_hz=1000.0, duration_s=0.05)); "
             "sys.exit('dask' in sys.modules or 'pyarrow' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+# ------------------------------------------------ the fault-tolerance comparison
+
+
+def test_the_baselines_are_tuned_on_scenarios_without_any_fault_or_disturbance(monkeypatch):
+    from ppaftc_discrete.baselines import tune
+    from ppaftc_discrete.fault_tolerance import DEFAULT_DRIVE, tune_controllers
+    seen = []
+
+    class Result:
+        metrics = {"diverged_at_s": None, "iae": 1.0, "rms_command": 1.0, "inside_funnel": True}
+
+    def recording_run(scenario, fs_hz, duration_s=None, arithmetic=None, drive_overrides=None):
+        seen.append((scenario, drive_overrides))
+        return [Result()]
+    monkeypatch.setattr(tune, "run_scenario", recording_run)
+    tunings = tune_controllers(("ppaftc", "pid", "mpc"), 1000.0, DEFAULT_DRIVE, 0.1)
+    assert [t.controller for t in tunings] == ["ppaftc", "pid", "mpc"]
+    assert tunings[0].params == {} and tunings[1].grid_points == len(list(tune.grid_points("pid")))
+    assert len(seen) == len(list(tune.grid_points("pid"))) + len(list(tune.grid_points("mpc")))
+    for scenario, drive in seen:
+        assert drive == {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
+        for run in scenario.runs:
+            f, d = run.plant.fault, run.plant.disturbance
+            assert (f.gain_offset, f.gain_amplitude, f.bias_offset, f.bias_amplitude,
+                    f.bias_steps) == (1.0, 0.0, 0.0, 0.0, ())
+            assert (d.pulse_amplitude, d.cos_amplitude, d.noise_std) == (0.0, 0.0, 0.0)
+            assert run.sensor_noise_std == 0.0
+            assert run.plant.motor == MotorConfig() and run.plant.dead_zone == DeadZoneConfig()
+
+
+def test_the_summary_counts_a_divergence_as_the_worst_case():
+    from ppaftc_discrete.fault_tolerance import controller_summary
+    base = {"inside_funnel": True, "inside_effective_funnel": True, "max_funnel_ratio": 0.5,
+            "iae": 0.1, "settling_time_s": 1.0, "steady_rms_command": 2.0,
+            "diverged_at_s": None}
+    rows = [{**base, "iae": 0.1 * (i + 1)} for i in range(99)]
+    rows.append({**base, "inside_funnel": False, "inside_effective_funnel": False,
+                 "diverged_at_s": 3.0, "max_funnel_ratio": 7.0})
+    s = controller_summary(rows, promises_effective=False)
+    assert s["n"] == 100 and s["diverged"] == 1 and s["inside_prescribed_fraction"] == 0.99
+    assert s["inside_effective_fraction"] is None
+    assert s["worst_max_funnel_ratio"] is None and s["iae"]["p100"] is None   # inf
+    assert s["iae"]["p50"] == pytest.approx(5.0) and s["iae"]["p99"] == pytest.approx(9.9)
+    assert controller_summary(rows, True)["inside_effective_fraction"] == 0.99
+
+
+@pytest.mark.slow
+def test_campaign_command_runs_every_controller_on_the_same_scenarios(capsys, tmp_path):
+    from ppaftc_discrete.cli import main
+    argv = ["campaign", "--n", "4", "--duration", "0.2", "--chunk", "2",
+            "--controllers", "ppaftc", "smc", "--tuning-duration", "0.05",
+            "--results", str(tmp_path / "r"), "--json", "--no-progress"]
+    assert main(argv) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert [c["controller"] for c in report["controllers"]] == ["ppaftc", "smc"]
+    assert report["controllers"][1]["tuning"]["grid_points"] == 60
+    import pyarrow.parquet as pq
+    for name in ("ppaftc", "smc"):        # one Parquet file per chunk, the same indices
+        folder = tmp_path / "r" / name
+        files = json.loads((folder / MANIFEST).read_text())["chunks"]
+        assert [i for f in sorted(files.values())
+                for i in pq.read_table(folder / f)["index"].to_pylist()] == [0, 1, 2, 3]
+    assert main(argv) == 0                    # resumed: the tuning and the chunks are read back
+    assert json.loads(capsys.readouterr().out)["controllers"] == report["controllers"]
+
