@@ -10,7 +10,8 @@ from .cliargs import (EXIT_OK, EXIT_VIOLATION, add_command, add_drive_arguments,
                       add_duration_argument, add_fs_argument, add_json_argument,
                       add_no_progress_argument, add_out_dir_argument, add_plot_argument,
                       add_scenario_arguments, add_seed_argument, checked_duration,
-                      drive_overrides, load_selected_scenario, make_output_dir, output_dir,
+                      drive_overrides, input_file, load_selected_scenario, make_output_dir,
+                      one_line, output_dir,
                       positive_float, positive_int, print_report, whole_number_in,
                       with_progress)
 from .errors import UsageError
@@ -282,6 +283,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         elif args.results.exists() and any(args.results.iterdir()):
             raise UsageError(f"--results: {args.results} is not empty and has no "
                              "comparison.json: choose another folder")
+    if tunings is None and args.tuning is not None:
+        tunings = _reused_tuning(args.tuning, arguments)
     # the controllers and the drive, checked before the tuning (a bad drive fails here)
     for spec in campaign_specs([Tuning(c, {}, None, 0) for c in controllers], args.n,
                                args.seed, args.fs, args.duration, drive, args.chunk,
@@ -318,6 +321,30 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# what a tuning depends on: a comparison.json with these arguments can lend its tuning
+TUNING_ARGUMENTS = ("fs_hz", "drive", "controllers", "tuning_duration_s")
+
+
+def _reused_tuning(path: Path, arguments: dict) -> list:
+    """The tuning recorded in another comparison's ``comparison.json`` (--tuning), if it was
+    tuned for the same sample rate, drive, controllers and tuning duration."""
+    import json
+
+    from .fault_tolerance import Tuning
+    from .validation import read_text_file
+    try:
+        found = json.loads(read_text_file(path, "tuning file", 1_000_000))
+        tunings = [Tuning(**t) for t in found["tuning"]]
+        theirs = {k: found["arguments"][k] for k in TUNING_ARGUMENTS}
+    except (ValueError, KeyError, TypeError) as exc:
+        raise UsageError(f"--tuning: {path} is not a comparison.json ({one_line(exc)})") from None
+    ours = json.loads(json.dumps({k: arguments[k] for k in TUNING_ARGUMENTS}))
+    if theirs != ours:
+        differ = ", ".join(k for k in TUNING_ARGUMENTS if theirs[k] != ours[k])
+        raise UsageError(f"--tuning: {path} was tuned for another {differ}")
+    return tunings
+
+
 def register_campaign(sub) -> None:
     from .baselines import CONTROLLERS
     from .baselines.tune import TUNING_DURATION_S
@@ -339,6 +366,10 @@ def register_campaign(sub) -> None:
     p.add_argument("--tuning-duration", type=positive_float, default=TUNING_DURATION_S,
                    metavar="S", help="seconds of the nominal case 2 per grid point "
                                      "(default %(default)s)")
+    p.add_argument("--tuning", type=input_file, metavar="FILE",
+                   help="reuse the tuning of an earlier comparison (its DIR/comparison.json), "
+                        "if tuned for the same --fs, drive, --controllers and "
+                        "--tuning-duration")
     p.add_argument("--one-by-one-n", type=positive_int, metavar="M",
                    help="a controller without a batch step (the MPC) runs only the first M "
                         "of the N scenarios (default: all N), in chunks 50 times smaller")

@@ -242,4 +242,13 @@ def test_campaign_command_runs_every_controller_on_the_same_scenarios(capsys, tm
                 for i in pq.read_table(folder / f)["index"].to_pylist()] == [0, 1, 2, 3]
     assert main(argv) == 0                    # resumed: the tuning and the chunks are read back
     assert json.loads(capsys.readouterr().out)["controllers"] == report["controllers"]
+    # another N lends the tuning through --tuning (it does not depend on the scenarios)
+    recorded = str(tmp_path / "r" / "comparison.json")
+    other = [a if a != str(tmp_path / "r") else str(tmp_path / "r2") for a in argv]
+    other[other.index("--n") + 1] = "2"
+    assert main([*other, "--tuning", recorded]) == 0
+    lent = json.loads(capsys.readouterr().out)["controllers"]
+    assert [c["tuning"] for c in lent] == [c["tuning"] for c in report["controllers"]]
+    assert_refused_in_one_line(capsys, [*other[:-4], "--fs", "2000", "--tuning", recorded],
+                               "tuned for another fs_hz")
 
