@@ -41,20 +41,18 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .arithmetic import get_arithmetic
+    from .campaign import CampaignSpec
     from .drive import DriveConfig
-    from .sweep import plot_sweep, sweep, sweep_controller
-    arithmetic = get_arithmetic(args.arith)
+    from .sweep import plot_sweep, sweep
     checked_duration(args.duration, None, args.fs)
     drive = DriveConfig(**drive_overrides(args))
+    spec = CampaignSpec(n=args.n, seed=args.seed, fs_hz=args.fs, duration_s=args.duration,
+                        arith=args.arith, drive=drive, chunk=args.chunk)
     # the controller for this drive, and whether the arithmetic accepts it, before any work
-    ctrl = sweep_controller(args.fs, drive)
-    if arithmetic.batch_init is not None:
-        arithmetic.batch_init(ctrl, 1)
-    else:
-        arithmetic.init(ctrl)
+    spec.check()
     if args.results is not None or args.workers is not None or args.scheduler is not None:
-        return _chunked_sweep(args, drive)
+        return _chunked_sweep(args, spec)
+    arithmetic = spec.arithmetic()
     make_output_dir(args.out)   # before the long run, so that its results are never lost
     report, metrics = with_progress(
         args, f"sweep {args.n} scenarios at {args.fs:g} Hz",
@@ -67,12 +65,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK if report["violations"] == 0 else EXIT_VIOLATION
 
 
-def _chunked_sweep(args: argparse.Namespace, drive) -> int:
+def _chunked_sweep(args: argparse.Namespace, spec) -> int:
     """``ppaftc sweep`` in chunks (``campaign.py``): a results folder, a cluster, or both."""
-    from .campaign import CampaignSpec, sweep_report
+    from .campaign import sweep_report
     from .sweep import plot_sweep
-    spec = CampaignSpec(n=args.n, seed=args.seed, fs_hz=args.fs, duration_s=args.duration,
-                        arith=args.arith, drive=drive, chunk=args.chunk)
     [result], wall = run_chunked(args, [(spec, args.results)],
                                  f"sweep {args.n} scenarios at {args.fs:g} Hz")
     make_output_dir(args.out)
