@@ -1,6 +1,6 @@
 """The goals of the chunked campaign (ppaftc_discrete/campaign.py), as figures.
 
-    python -m benchmarks.campaign [--n 2000] [--duration 1] [--chunk 500] [--quick]
+    python -m benchmarks.campaign [--n 4000] [--duration 0.25] [--chunk 2000] [--quick]
 
 One run, one figure after another in this process (ratios compare like with like):
 
@@ -9,7 +9,8 @@ One run, one figure after another in this process (ratios compare like with like
 - 1 against 2 workers of a ``LocalCluster`` (throughput, cluster start-up excluded);
 - the scheduler's and serialisation's share of a chunk's time: on one worker, the
   wall time of the campaign less the compute time of its tasks (dask's task stream),
-  over that wall time; and that overhead per chunk in seconds;
+  over that wall time; and that overhead per chunk in seconds (each worker has run
+  a tiny chunk first, so the one-off imports are not counted);
 - the peak resident memory of a worker after its chunks.
 
 A benchmark prints; it asserts nothing (the tests check correctness).
@@ -20,7 +21,8 @@ import argparse
 import sys
 import time
 
-from ppaftc_discrete.campaign import DaskBackend, CampaignSpec, InProcess, run_campaign
+from ppaftc_discrete.campaign import (DEFAULT_CHUNK, CampaignSpec, DaskBackend, InProcess,
+                                      run_campaign, run_chunk)
 from ppaftc_discrete.sweep import sweep
 
 from .core import format_rows, machine, sweep_rows
@@ -38,6 +40,9 @@ def _on_cluster(spec: CampaignSpec, workers: int) -> dict:
     backend = DaskBackend(workers=workers, dashboard=False)
     try:
         backend.client.wait_for_workers(workers)
+        # a tiny chunk on every worker first: its imports are a one-off, not a chunk's overhead
+        warm = CampaignSpec(n=1, seed=1, fs_hz=spec.fs_hz, duration_s=0.01, drive=spec.drive)
+        backend.client.run(run_chunk, warm, 0, 1)
         with get_task_stream(backend.client) as stream:
             c0 = time.perf_counter()
             run_campaign(spec, backend)
@@ -53,9 +58,10 @@ def _on_cluster(spec: CampaignSpec, workers: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.campaign",
                                 description=__doc__.split("\n\n")[0])
-    p.add_argument("--n", type=int, default=2000, help="scenarios (default 2000)")
-    p.add_argument("--duration", type=float, default=1.0, help="seconds each (default 1)")
-    p.add_argument("--chunk", type=int, default=500, help="scenarios per chunk (default 500)")
+    p.add_argument("--n", type=int, default=4000, help="scenarios (default 4000: two chunks)")
+    p.add_argument("--duration", type=float, default=0.25, help="seconds each (default 0.25)")
+    p.add_argument("--chunk", type=int, default=DEFAULT_CHUNK,
+                   help=f"scenarios per chunk (default {DEFAULT_CHUNK})")
     p.add_argument("--fs", type=float, default=1000.0)
     p.add_argument("--quick", action="store_true", help="n 200, 0.3 s, chunk 50 (a smoke run)")
     args = p.parse_args(argv)

@@ -43,7 +43,7 @@ from .sweep import (SweepBounds, draw_scenario, run_one_by_one, run_vectorized, 
 
 MANIFEST = "manifest.json"
 FORMAT = 1                       # of the manifest and the rows; a change refuses old folders
-DEFAULT_CHUNK = 500              # scenarios per chunk (docs/robustness.md: the overhead share)
+DEFAULT_CHUNK = 2000             # scenarios per chunk: wide enough to vectorise (docs/robustness.md)
 MAX_CHUNK = 100_000              # scenarios per chunk: its arrays stay within a worker's memory
 MAX_CHUNKS = 1_000_000           # cap on the chunks of one campaign
 CONNECT_TIMEOUT_S = 5.0          # to reach an existing scheduler
