@@ -10,14 +10,16 @@ import pytest
 
 from clitools import assert_refused_in_one_line
 from ppaftc_discrete.arithmetic import get_arithmetic
-from ppaftc_discrete.campaign import (MANIFEST, CampaignSpec, InProcess, ResultsFolder,
+from ppaftc_discrete.campaign import (MANIFEST, CampaignSpec, ResultsFolder,
                                       run_campaign, run_chunk)
 from ppaftc_discrete.drive import DriveConfig
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.plant import DeadZoneConfig, MotorConfig
 from ppaftc_discrete.sweep import draw_scenario, run_vectorized, runs_vectorized, sweep_controller
+import tools
+from tools import needs
 
-pytest.importorskip("pyarrow")
+pytestmark = needs("distributed")
 
 DRIVE = DriveConfig(voltage_limit=24.0, encoder_cpr=4096, delay_samples=1)
 # small and short: 3 chunks, one of them partial
@@ -28,7 +30,6 @@ CLUSTER_TIMEOUT_S = 240.0      # generous: a loaded 2-core box; nothing sleeps
 @pytest.fixture(scope="module")
 def cluster():
     """A 2-worker LocalCluster on 127.0.0.1 for the module (processes, one thread each)."""
-    pytest.importorskip("distributed")
     import cloudpickle
 
     from ppaftc_discrete.campaign import DaskBackend
@@ -40,10 +41,8 @@ def cluster():
 
 
 def fixed_or_skip():
-    try:
-        arithmetic = get_arithmetic("fixed")
-    except ParameterError as exc:
-        pytest.skip(f"no fixed arithmetic here: {exc}")
+    tools.require("cc")          # skipped without a C compiler, a failure in CI
+    arithmetic = get_arithmetic("fixed")
     assert runs_vectorized(arithmetic, DRIVE)     # the batch path, not one by one
     return arithmetic
 
@@ -132,7 +131,6 @@ SWEEP = ["sweep", "--n", "10", "--duration", "0.2", "--no-progress"]
 
 
 def test_sweep_refuses_an_unreachable_scheduler_before_any_work(capsys, tmp_path):
-    pytest.importorskip("distributed")
     import socket
     with socket.socket() as s:               # a port nobody listens on
         s.bind(("127.0.0.1", 0))

@@ -9,13 +9,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import apytypes as apy
-from tools import require_at_import
+from tools import require
 
-require_at_import("cc")        # the kernel is built below, at import
+require("cc", module_level=True)        # the kernel is built below, at import
 from firmware_model.ckernel import kernel_for  # noqa: E402
 from firmware_model.qmath import INT32_MAX, INT32_MIN  # noqa: E402
 from ppaftc_discrete.controller import ControllerConfig  # noqa: E402
-from profiles import examples
+from profiles import examples  # noqa: E402
 
 _K = kernel_for(ControllerConfig())
 _i64, _i32, _int = ctypes.c_int64, ctypes.c_int32, ctypes.c_int

@@ -54,6 +54,12 @@ def _hub() -> str | None:
     return None if hub_available() else "python-can-remote (pip install python-can-remote)"
 
 
+def _distributed() -> str | None:
+    import importlib.util
+    gone = [m for m in ("distributed", "pyarrow") if importlib.util.find_spec(m) is None]
+    return f"{', '.join(gone)} (pip install 'ppaftc[distributed]')" if gone else None
+
+
 NAMESPACE_SETUP = ("ip link set lo up && ip link set lo multicast on && "
                    "ip route add 224.0.0.0/4 dev lo")
 
@@ -77,6 +83,7 @@ CHECKS = {
     "ubsan-gcc": _ubsan("gcc"),
     "ubsan-clang": _ubsan("clang"),
     "hub": _hub,
+    "distributed": _distributed,   # the extra of the chunked campaigns: dask, pyarrow
     "netns": _netns,
 }
 
@@ -102,26 +109,23 @@ def needs(*names: str) -> pytest.MarkDecorator:
     return pytest.mark.needs_tools(*names)
 
 
-def check_item(item) -> None:
-    """Skip, or in CI fail, a test whose tools are missing (pytest_runtest_setup)."""
-    for mark in item.iter_markers("needs_tools"):
-        gone = [why for why in map(missing, mark.args) if why]
-        if gone:
-            message = "missing " + "; ".join(gone)
-            if required():
-                pytest.fail(message + " (CI requires every tool: scripts/ci-system-deps.sh)",
-                            pytrace=False)
-            pytest.skip(message)
-
-
-def require_at_import(*names: str) -> None:
-    """For a module that needs a tool to be imported at all: skip it, or in CI fail it."""
+def require(*names: str, module_level: bool = False) -> None:
+    """Skip the running test (or, with ``module_level``, the module being imported) when
+    one of these tools is missing; in CI fail it instead."""
     gone = [why for why in map(missing, names) if why]
-    if gone:
-        message = "missing " + "; ".join(gone)
-        if required():
-            pytest.fail(message + " (CI requires every tool)", pytrace=False)
-        pytest.skip(message, allow_module_level=True)
+    if not gone:
+        return
+    message = "missing " + "; ".join(gone)
+    if required():
+        pytest.fail(message + " (CI requires every tool: scripts/ci-system-deps.sh)",
+                    pytrace=False)
+    pytest.skip(message, allow_module_level=module_level)
+
+
+def check_item(item) -> None:
+    """The ``needs_tools`` marks of a test, at its setup (conftest.py)."""
+    for mark in item.iter_markers("needs_tools"):
+        require(*mark.args)
 
 
 def summary() -> str:
