@@ -307,10 +307,13 @@ def _reading_offset(drive: DriveConfig) -> float:
 
 def _filtered(x: np.ndarray, fs_hz: float, deriv: int = 0) -> np.ndarray:
     """A Savitzky-Golay filter of about 30 ms (derivative ``deriv``): the same smoothing on
-    the output and on the regressors keeps the first guess's equation consistent."""
-    from scipy.signal import savgol_filter
+    the output and on the regressors keeps the first guess's equation consistent.  (The
+    first ~2 % of samples at each end, where it is not valid, are left out of the fit.)"""
+    from scipy.ndimage import convolve1d
+    from scipy.signal import savgol_coeffs
     window = max(7, int(round(0.03 * fs_hz)) | 1)
-    return savgol_filter(x, window, 3, deriv=deriv, delta=1.0 / fs_hz, mode="interp")
+    coeffs = savgol_coeffs(window, 3, deriv=deriv, delta=1.0 / fs_hz, use="conv")
+    return convolve1d(np.asarray(x, dtype=float), coeffs, mode="nearest")
 
 
 def bounds(drive: DriveConfig, fs_hz: float, coulomb_slope: float, record: Record):
@@ -330,7 +333,7 @@ def _dead_zone_unit(u: np.ndarray, b_left: float, b_right: float) -> np.ndarray:
     return np.where(u >= b_left, u - b_left, np.where(u <= b_right, u - b_right, 0.0))
 
 
-GUESS_GRID = 15          # break points tried per side, twice (coarse, then fine)
+GUESS_GRID = 11          # break points tried per side, twice (coarse, then fine)
 
 
 def first_guess(record: Record, drive: DriveConfig, coulomb_slope: float) -> np.ndarray:
@@ -346,7 +349,7 @@ def first_guess(record: Record, drive: DriveConfig, coulomb_slope: float) -> np.
     # stuck samples carry friction that balances the input, not f_c: leave them out
     window_s = max(7, int(round(0.03 * fs)) | 1) / fs
     threshold = max(5.0 / max(coulomb_slope, 1e-9), 3.0 * drive.count_rad / window_s, 1e-3)
-    edge = len(y) // 50 + 10
+    edge = len(y) // 50 + int(0.03 * fs) + 10
     keep = np.abs(speed) > threshold
     keep[:edge] = keep[-edge:] = False
     if keep.sum() < 20:
@@ -415,7 +418,7 @@ def identify(record: Record, drive: DriveConfig = DriveConfig(),
         return -jac
 
     result = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),
-                           x_scale="jac", method="trf", max_nfev=max_evaluations,
+                           x_scale="jac", method="dogbox", max_nfev=max_evaluations,
                            xtol=1e-8, ftol=1e-8)
     theta = result.x
     r = residuals(theta)
