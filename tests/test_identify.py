@@ -1,0 +1,273 @@
+"""ppaftc identify: the model is the plant behind the drive, the fit recovers known
+motors (records of the project's own plant process), the identified scenario
+reproduces the record, and a record that cannot identify anything exits 2."""
+import json
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from ppaftc_discrete.cli import main
+from ppaftc_discrete.drive import DriveConfig
+from ppaftc_discrete.identify import (PHYSICAL, Excitation, IdentificationError, Record, _simulate,
+                                      _simulate_sensitivity, applied_input, check_record,
+                                      excitation_for, healthy_fault, identified_plant, identify,
+                                      scenario_of, simulate_angle, simulated_record,
+                                      true_parameters)
+from ppaftc_discrete.loop import PlantProcess, default_substeps
+from ppaftc_discrete.plant import DeadZoneConfig, MotorConfig, PlantConfig
+from ppaftc_discrete.scenario import load_scenario
+
+from clitools import assert_refused_in_one_line
+
+DRIVE = DriveConfig(voltage_limit=24.0, encoder_cpr=4096, delay_samples=1)
+
+
+def plant_of(a, d, c, b_left, b_right, bias, inertia=1.0, slope=1.0) -> PlantConfig:
+    """The plant whose identifiable combinations are (a, d, c, b_left, b_right, bias)."""
+    return PlantConfig(
+        motor=MotorConfig(torque_constant=a * inertia / slope, inertia=inertia,
+                          viscous_friction=d * inertia, coulomb_friction=c * inertia),
+        dead_zone=DeadZoneConfig(slope=slope, b_left=b_left, b_right=b_right),
+        fault=healthy_fault(bias * slope))
+
+
+def record_of(plant, drive=DRIVE, duration_s=6.0, noise=1e-3, seed=0) -> Record:
+    return simulated_record(plant, drive, excitation_for(plant, drive, seed=seed), duration_s,
+                            1000.0, noise, seed=seed)
+
+
+MOTOR = plant_of(2.0, 0.5, 1.2, 3.0, -2.0, 0.1)
+
+
+@pytest.fixture(scope="module")
+def record():
+    return record_of(MOTOR)
+
+
+@pytest.fixture(scope="module")
+def fit(record):
+    return identify(record, DRIVE)
+
+
+# ------------------------------------------------------------------ the model
+
+
+def test_the_model_is_the_plant_process_behind_the_drive():
+    """With an exact sensor, the fit's simulation of the commanded v (clamped, one sample
+    late) is the angle the project's PlantProcess recorded, to rounding."""
+    drive = DriveConfig(voltage_limit=2.5, delay_samples=1)
+    plant = plant_of(3.0, 1.0, 2.0, 1.5, -0.8, 0.2)
+    rec = simulated_record(plant, drive, Excitation(kp=30.0, kd=1.0, omega_rad_s=4.0), 3.0)
+    assert np.max(np.abs(rec.v)) >= 2.5 and np.ptp(rec.y) > 0.1   # it moves, the limit clamps
+    theta = [*true_parameters(plant).values(), 0.0, 0.0]
+    simulated = simulate_angle(theta, applied_input(rec.v, drive), 1000.0, 700.0)
+    np.testing.assert_allclose(simulated, rec.y, rtol=0, atol=1e-12)
+
+
+def test_only_the_combinations_are_identifiable():
+    """Two plants with the same k psi/J, D/J, f_c/J, break points and Jb/psi but other J and
+    psi give the same record: J and psi cannot come from angle and voltage."""
+    drive = DriveConfig(voltage_limit=24.0)
+    one = record_of(plant_of(2.0, 0.5, 1.2, 3.0, -2.0, 0.1), drive, 2.0, 0.0)
+    other = record_of(plant_of(2.0, 0.5, 1.2, 3.0, -2.0, 0.1, inertia=3.7, slope=0.6),
+                      drive, 2.0, 0.0)
+    np.testing.assert_allclose(one.y, other.y, rtol=0, atol=1e-9)
+
+
+def test_the_jacobian_is_the_derivative_of_the_simulation():
+    rng = np.random.default_rng(1)
+    u = np.clip(np.cumsum(rng.normal(0.0, 0.5, 2000)), -10, 10)
+    theta = np.array([5.0, 2.0, 3.0, 1.0, -2.0, 0.3, 0.1, 0.2])
+    out, jac = np.empty(len(u)), np.empty((len(u), 8))
+    _simulate_sensitivity(theta, u, 1e-3, 10, 700.0, out, jac)
+    plain = np.empty(len(u))
+    _simulate(theta, u, 1e-3, 10, 700.0, plain)
+    assert np.array_equal(out, plain)
+    for j in range(8):
+        step = np.zeros(8)
+        step[j] = 1e-6 * max(1.0, abs(theta[j]))
+        up, down = np.empty(len(u)), np.empty(len(u))
+        _simulate(theta + step, u, 1e-3, 10, 700.0, up)
+        _simulate(theta - step, u, 1e-3, 10, 700.0, down)
+        central = (up - down) / (2 * step[j])
+        assert np.max(np.abs(central - jac[:, j])) <= 1e-5 * np.max(np.abs(central))
+
+
+# -------------------------------------------------------------- known truth
+
+# Stated tolerances of a 6-20 s record behind a voltage limit, 1024-65536 counts, delay 0/1,
+# 1 mrad noise (the benchmark's goals, 2 % and 10 % / 0.05 V, are for 20 s at 4096 counts):
+GAIN_TOL = 0.03          # k psi/J and D/J: relative (D/J: or 0.03 1/s)
+FRICTION_TOL = 0.15      # f_c/J, break points: relative, or FRICTION_VOLTS (f_c/J: times k/J)
+FRICTION_VOLTS = 0.1
+BIAS_VOLTS = 0.1
+
+
+def assert_within_tolerance(fit, plant):
+    truth = true_parameters(plant)
+    a = truth["input_gain"]
+    checks = {"input_gain": GAIN_TOL * a, "damping": max(GAIN_TOL * truth["damping"], 0.03),
+              "coulomb": max(FRICTION_TOL * truth["coulomb"], FRICTION_VOLTS * a),
+              "b_left": max(FRICTION_TOL * abs(truth["b_left"]), FRICTION_VOLTS),
+              "b_right": max(FRICTION_TOL * abs(truth["b_right"]), FRICTION_VOLTS),
+              "bias": BIAS_VOLTS}
+    errors = {n: fit.value(n) - truth[n] for n in PHYSICAL}
+    assert all(abs(errors[n]) <= checks[n] for n in PHYSICAL), (errors, checks)
+
+
+def test_a_known_motor_comes_back(fit):
+    assert_within_tolerance(fit, MOTOR)
+    assert fit.nrmse < 0.02
+    assert abs(fit.autocorrelation[1]) < 0.1      # residuals near white: the model is right
+
+
+@pytest.mark.slow
+@given(a=st.floats(0.3, 30.0), d=st.floats(0.2, 20.0), friction=st.floats(0.02, 0.15),
+       b_left=st.floats(0.0, 0.3), b_right=st.floats(0.0, 0.3), bias=st.floats(-0.01, 0.01),
+       cpr=st.sampled_from([1024, 4096, 16384, 65536]), delay=st.sampled_from([0, 1]),
+       seed=st.integers(0, 1000))
+def test_random_motors_come_back(a, d, friction, b_left, b_right, bias, cpr, delay, seed):
+    limit = 24.0
+    plant = plant_of(a, d, min(friction * a * limit, 20.0), b_left * limit, -b_right * limit,
+                     bias * limit)
+    drive = DriveConfig(voltage_limit=limit, encoder_cpr=cpr, delay_samples=delay)
+    assert_within_tolerance(identify(record_of(plant, drive, 10.0, seed=seed), drive), plant)
+
+
+@pytest.mark.slow
+def test_the_intervals_cover_the_truth_over_a_batch():
+    """Coverage is a property of many fits, not of one: over 10 random motors, at least
+    80 % of the (motor, parameter) 95 % intervals hold the truth."""
+    from benchmarks.identify import random_plant
+    covered = []
+    for seed in range(10):
+        plant = random_plant(np.random.default_rng(seed), 24.0)
+        fit = identify(record_of(plant, DRIVE, 10.0, seed=seed), DRIVE)
+        truth = true_parameters(plant)
+        covered += [fit.estimates[n].low <= truth[n] <= fit.estimates[n].high for n in PHYSICAL]
+    assert np.mean(covered) >= 0.8, np.mean(covered)
+
+
+def test_the_identified_scenario_reproduces_the_record(fit, record, tmp_path):
+    """The written scenario, read back and its plant driven by the recorded commands behind
+    its drive, gives the recorded y within 3 residual std (about 4 mrad here) RMS."""
+    path = tmp_path / "motor.toml"
+    path.write_text(scenario_of(fit, "motor", inertia=2.5, slope=1.3, source="test"))
+    spec = load_scenario(path).runs[0]
+    assert spec.drive == DRIVE
+    n = record.n
+    zero = [0.0] * n
+    proc = PlantProcess(spec.plant, (fit.value("x1_0"), fit.value("x2_0")), 1000.0, n,
+                        default_substeps(1000.0), zero.__getitem__, zero.__getitem__,
+                        spec.drive)
+    replay = np.empty(n)
+    for k in range(n):
+        replay[k] = proc.measure()
+        proc.advance(proc.actuate(float(record.v[k])))
+    rms = float(np.sqrt(np.mean((replay - record.y) ** 2)))
+    assert rms <= 3 * fit.residual_std, (rms, fit.residual_std)
+    assert true_parameters(spec.plant) == pytest.approx(
+        {n: fit.value(n) for n in PHYSICAL}, rel=1e-12, abs=1e-15)
+    assert identified_plant(fit, 2.5, 1.3).motor.inertia == 2.5
+
+
+# ------------------------------------------------------------------- the CLI
+
+
+def write_csv(path, t, v, y):
+    np.savetxt(path, np.column_stack([t, v, y]), delimiter=",", header="t,v,y", comments="")
+    return path
+
+
+def test_cli_fits_a_csv_and_writes_a_scenario_the_tools_accept(record, tmp_path, capsys):
+    csv = write_csv(tmp_path / "run.csv", record.t, record.v, record.y)
+    out = tmp_path / "motor.toml"
+    assert main(["identify", str(csv), "--voltage-limit", "24", "--encoder-cpr", "4096",
+                 "--delay-samples", "1", "--out", str(out), "--json", "--no-progress"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["estimates"]["input_gain"]["value"] == pytest.approx(2.0, rel=0.03)
+    assert set(report["estimates"]) >= set(PHYSICAL)
+    assert main(["simulate", "--scenario", str(out), "--duration", "0.3", "--no-progress"]) \
+        in (0, 1)
+    assert main(["feasibility", "--scenario", str(out)]) in (0, 1)
+
+
+def write_can_log(path, record, count_rad, foreign=False):
+    from hil import protocol as P
+    proto = P.load_protocol()
+    with can.Logger(str(path)) as log:
+        for k in range(record.n):
+            if foreign:
+                msg = can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False)
+                msg.timestamp = k / record.fs_hz
+                log(msg)
+                continue
+            for msg in (P.encode(proto, "Sensor", {"Sensor_Seq": k % P.SEQ_MODULO,
+                                                    **P.sensor_signals(record.y[k], count_rad)}),
+                        P.encode(proto, "Command", {"Command_Seq": k % P.SEQ_MODULO,
+                                                     "Command_Voltage": record.v[k]})):
+                msg.timestamp = k / record.fs_hz
+                log(msg)
+    return path
+
+
+def test_cli_fits_a_can_log(record, tmp_path, capsys):
+    log = write_can_log(tmp_path / "run.asc", record, DRIVE.count_rad)
+    assert main(["identify", str(log), "--voltage-limit", "24", "--encoder-cpr", "4096",
+                 "--delay-samples", "1", "--json", "--no-progress"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["samples"] == record.n
+    assert report["estimates"]["damping"]["value"] == pytest.approx(0.5, rel=0.03)
+
+
+def text_file(path, text):
+    path.write_text(text)
+    return path
+
+
+def bad_csv(tmp_path, t=None, v=None, y=None, n=3000):
+    t = np.arange(n) / 1000.0 if t is None else t
+    rng = np.random.default_rng(0)
+    v = np.sin(7 * t) * 5 if v is None else v
+    y = np.cumsum(rng.normal(0, 1e-3, len(t))) if y is None else y
+    return write_csv(tmp_path / "bad.csv", t, v, y)
+
+
+@pytest.mark.parametrize("make, fragment", [
+    (lambda p: text_file(p / "e.csv", ""), "empty"),
+    (lambda p: text_file(p / "h.csv", "t,v,y\n"), "empty"),
+    (lambda p: text_file(p / "c.csv", "a,b\n1,2\n"), "lacks the column"),
+    (lambda p: bad_csv(p, v=np.r_[np.nan, np.ones(2999)]), "NaN"),
+    (lambda p: bad_csv(p, t=np.r_[0.0, 0.002, 0.001, np.arange(3, 3000) / 1000.0]),
+     "not increasing"),
+    (lambda p: bad_csv(p, n=200), "too short"),
+    (lambda p: bad_csv(p, y=np.zeros(3000)), "never moved"),
+    (lambda p: bad_csv(p, v=np.full(3000, 2.0)), "no excitation"),
+    (lambda p: bad_csv(p, v=np.where(np.arange(3000) % 2, 24.0, -24.0)), "saturated throughout"),
+    (lambda p: bad_csv(p, v=np.abs(np.sin(np.arange(3000) / 100.0)) + 0.1), "both directions"),
+])
+def test_cli_refuses_a_record_that_identifies_nothing(make, fragment, tmp_path, capsys):
+    path = make(tmp_path)
+    assert_refused_in_one_line(capsys, ["identify", str(path), "--voltage-limit", "24",
+                                        "--no-progress"], fragment)
+
+
+def test_cli_refuses_empty_and_foreign_can_logs(record, tmp_path, capsys):
+    empty = tmp_path / "empty.asc"
+    with can.Logger(str(empty)):
+        pass
+    assert_refused_in_one_line(capsys, ["identify", str(empty)], "no CAN frame")
+    foreign = write_can_log(tmp_path / "foreign.asc", record, 0.0, foreign=True)
+    assert_refused_in_one_line(capsys, ["identify", str(foreign)], "another bus or DBC")
+    counts = write_can_log(tmp_path / "counts.asc", record, DRIVE.count_rad)
+    assert_refused_in_one_line(capsys, ["identify", str(counts)], "--encoder-cpr")
+    assert_refused_in_one_line(capsys, ["identify", str(counts), "--format", "blf"],
+                               "must end in .blf")
+
+
+def test_check_record_names_the_reason():
+    t = np.arange(3000) / 1000.0
+    with pytest.raises(IdentificationError, match="never moved"):
+        check_record(Record(v=np.sin(t), y=np.zeros(3000), fs_hz=1000.0), DRIVE)
