@@ -29,8 +29,9 @@ encoder is part of the model through its mean: a counter's floor reading lies
 between 0 and 1 count below the angle, so the fit compares the unquantised
 simulated angle with the reading plus half a count, and counts the remaining
 +-q/2 as measurement noise (variance q^2/12).  The intervals come from the
-Jacobian (s^2 (J^T J)^-1, s^2 the residual variance); they assume white residuals,
-which the residual autocorrelation in the result lets the user check.
+Jacobian: the sandwich (J^T J)^-1 S (J^T J)^-1 with S the Newey-West estimate over
+0.1 s of lags (``interval_covariance``), which is s^2 (J^T J)^-1 for white residuals
+and wider for correlated ones.
 """
 from __future__ import annotations
 
@@ -305,15 +306,18 @@ def _reading_offset(drive: DriveConfig) -> float:
     return 0.5 * drive.count_rad
 
 
-def _filtered(x: np.ndarray, fs_hz: float, deriv: int = 0) -> np.ndarray:
-    """A Savitzky-Golay filter of about 30 ms (derivative ``deriv``): the same smoothing on
-    the output and on the regressors keeps the first guess's equation consistent.  (The
-    first ~2 % of samples at each end, where it is not valid, are left out of the fit.)"""
-    from scipy.ndimage import convolve1d
-    from scipy.signal import savgol_coeffs
-    window = max(7, int(round(0.03 * fs_hz)) | 1)
+def _window(fs_hz: float, window_s: float) -> int:
+    return max(7, int(round(window_s * fs_hz)) | 1)
+
+
+def _filtered(x: np.ndarray, fs_hz: float, deriv: int = 0, window_s: float = 0.03) -> np.ndarray:
+    """A cubic Savitzky-Golay filter of ``window_s`` (derivative ``deriv``): the same
+    smoothing on the output and on the regressors keeps the first guess's equation
+    consistent.  (Samples within a window of either end are left out of the fit.)"""
+    from scipy.signal import oaconvolve, savgol_coeffs
+    window = _window(fs_hz, window_s)
     coeffs = savgol_coeffs(window, 3, deriv=deriv, delta=1.0 / fs_hz, use="conv")
-    return convolve1d(np.asarray(x, dtype=float), coeffs, mode="nearest")
+    return oaconvolve(np.asarray(x, dtype=float), coeffs, mode="same")
 
 
 def bounds(drive: DriveConfig, fs_hz: float, coulomb_slope: float, record: Record):
@@ -336,20 +340,26 @@ def _dead_zone_unit(u: np.ndarray, b_left: float, b_right: float) -> np.ndarray:
 GUESS_GRID = 11          # break points tried per side, twice (coarse, then fine)
 
 
-def first_guess(record: Record, drive: DriveConfig, coulomb_slope: float) -> np.ndarray:
+# filter lengths of the first guess: short keeps fast motors' stick-slip, long lifts slow
+# motors' acceleration above the encoder's quantisation; the fit starts from the best
+GUESS_WINDOWS_S = (0.03, 0.1, 0.3)
+
+
+def first_guess(record: Record, drive: DriveConfig, coulomb_slope: float,
+                window_s: float = 0.03) -> np.ndarray:
     """A linear least-squares guess of ``PARAMETERS`` (separable least squares): for break
     points on a grid, the filtered acceleration of the moving samples regressed on the
     filtered H1(u), the speed and its sign; the break points of the smallest residual."""
     y = record.y + _reading_offset(drive)
     u = applied_input(record.v, drive)
     fs = record.fs_hz
-    speed, accel = _filtered(y, fs, 1), _filtered(y, fs, 2)
+    speed, accel = _filtered(y, fs, 1, window_s), _filtered(y, fs, 2, window_s)
     # the acceleration over period k comes from u_k: the regressors half a period later
     u_mid = 0.5 * (u + np.concatenate([u[:1], u[:-1]]))
     # stuck samples carry friction that balances the input, not f_c: leave them out
-    window_s = max(7, int(round(0.03 * fs)) | 1) / fs
-    threshold = max(5.0 / max(coulomb_slope, 1e-9), 3.0 * drive.count_rad / window_s, 1e-3)
-    edge = len(y) // 50 + int(0.03 * fs) + 10
+    span = _window(fs, window_s) / fs
+    threshold = max(5.0 / max(coulomb_slope, 1e-9), 3.0 * drive.count_rad / span, 1e-3)
+    edge = len(y) // 50 + _window(fs, window_s) + 10
     keep = np.abs(speed) > threshold
     keep[:edge] = keep[-edge:] = False
     if keep.sum() < 20:
@@ -359,7 +369,8 @@ def first_guess(record: Record, drive: DriveConfig, coulomb_slope: float) -> np.
     vmax = float(np.max(np.abs(u))) or 1.0
 
     def solve(b_left, b_right):
-        A = np.column_stack([_filtered(_dead_zone_unit(u_mid, b_left, b_right), fs)[keep], fixed])
+        A = np.column_stack([_filtered(_dead_zone_unit(u_mid, b_left, b_right), fs, 0,
+                                       window_s)[keep], fixed])
         coef, *_ = np.linalg.lstsq(A, target, rcond=None)
         return float(np.sum((A @ coef - target) ** 2)), coef
 
@@ -386,6 +397,26 @@ def first_guess(record: Record, drive: DriveConfig, coulomb_slope: float) -> np.
     return np.clip(guess, lower + inner, upper - inner)
 
 
+# lags of the residual's autocovariance in the interval's covariance (Newey-West, Bartlett
+# weights): 0.1 s at 1 kHz, longer than the encoder's slow-motion correlation
+COVARIANCE_LAGS_S = 0.1
+
+
+def interval_covariance(jac: np.ndarray, r: np.ndarray, dof_factor: float = 1.0,
+                        lags: int = 100) -> np.ndarray:
+    """The covariance of the estimates: the sandwich (J^T J)^-1 S (J^T J)^-1 with S the
+    Newey-West estimate of the score's covariance over ``lags`` samples.  For white
+    residuals it is s^2 (J^T J)^-1; a correlated residual (quantisation at low speed, a
+    small model error) widens it instead of leaving the intervals too narrow."""
+    bread = np.linalg.pinv(jac.T @ jac)
+    g = jac * r[:, None]
+    meat = g.T @ g
+    for lag in range(1, min(lags, len(r) - 1) + 1):
+        cross = g[:-lag].T @ g[lag:]
+        meat += (1.0 - lag / (lags + 1.0)) * (cross + cross.T)
+    return dof_factor * bread @ meat @ bread
+
+
 def _autocorrelation(r: np.ndarray, lags=(1, 2, 5, 10, 50)) -> dict[int, float]:
     r = r - r.mean()
     energy = float(np.dot(r, r)) or 1.0
@@ -403,7 +434,6 @@ def identify(record: Record, drive: DriveConfig = DriveConfig(),
     target = record.y + _reading_offset(drive)
     substeps = default_substeps(fs)
     lower, upper = bounds(drive, fs, coulomb_slope, record)
-    theta0 = first_guess(record, drive, coulomb_slope)
     out = np.empty(len(u))
     h = 1.0 / fs
 
@@ -417,16 +447,20 @@ def identify(record: Record, drive: DriveConfig = DriveConfig(),
         _simulate_sensitivity(theta, u, h, substeps, float(coulomb_slope), out, jac)
         return -jac
 
+    guesses = [first_guess(record, drive, coulomb_slope, w) for w in GUESS_WINDOWS_S
+               if 4 * _window(fs, w) < record.n]
+    theta0 = min(guesses, key=lambda g: float(np.sum(residuals(g) ** 2)))
+
     result = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper),
                            x_scale="jac", method="dogbox", max_nfev=max_evaluations,
-                           xtol=1e-8, ftol=1e-8)
+                           xtol=1e-10, ftol=1e-10)
     theta = result.x
     r = residuals(theta)
     simulated = out.copy()
     dof = max(len(r) - len(theta), 1)
     s2 = float(np.dot(r, r)) / dof
-    jac = np.asarray(result.jac)
-    cov = s2 * np.linalg.pinv(jac.T @ jac)
+    cov = interval_covariance(np.asarray(result.jac), r, len(r) / dof,
+                              max(1, int(COVARIANCE_LAGS_S * fs)))
     stderr = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     estimates = {name: Estimate(name, float(x), float(se), float(x - Z95 * se),
                                 float(x + Z95 * se))
