@@ -104,8 +104,9 @@ FRICTION_TOL = 0.15      # f_c/J, break points: relative, or FRICTION_VOLTS (f_c
 FRICTION_VOLTS = 0.1
 BIAS_VOLTS = 0.1
 # a break point inside the friction's band |u| < f_c/(k psi) shows only while the motor
-# coasts through it (stuck, a narrower dead zone changes nothing): it may be off by this
-# fraction of the band
+# coasts through it (stuck, a narrower dead zone changes nothing), and the bias only
+# through the coasting inside the dead zone, where friction dwarfs it: they may be off
+# by this fraction of the band (the bias by half of it)
 BAND_FRACTION = 0.2
 MIN_WIDTH_VOLTS = 0.5
 
@@ -118,7 +119,7 @@ def assert_within_tolerance(fit, plant):
               "coulomb": max(FRICTION_TOL * truth["coulomb"], FRICTION_VOLTS * a),
               "b_left": max(FRICTION_TOL * abs(truth["b_left"]), FRICTION_VOLTS, band),
               "b_right": max(FRICTION_TOL * abs(truth["b_right"]), FRICTION_VOLTS, band),
-              "bias": BIAS_VOLTS}
+              "bias": max(BIAS_VOLTS, 0.5 * band)}
     errors = {n: fit.value(n) - truth[n] for n in PHYSICAL}
     if truth["b_left"] - truth["b_right"] < MIN_WIDTH_VOLTS:
         # no inside to the dead zone: H1(u) + bias is then u - (b - bias) wherever the motor
