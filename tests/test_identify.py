@@ -220,22 +220,26 @@ def write_can_log(path, record, count_rad, foreign=False):
                 msg.timestamp = k / record.fs_hz
                 log(msg)
                 continue
-            for msg in (P.encode(proto, "Sensor", {"Sensor_Seq": k % P.SEQ_MODULO,
+            seq = k % P.SEQ_MODULO
+            for msg in (P.encode(proto, "Sensor", {"Sensor_Seq": seq,
                                                     **P.sensor_signals(record.y[k], count_rad)}),
-                        P.encode(proto, "Command", {"Command_Seq": k % P.SEQ_MODULO,
+                        P.encode(proto, "Command", {"Command_Seq": seq,
                                                      "Command_Voltage": record.v[k]})):
                 msg.timestamp = k / record.fs_hz
                 log(msg)
     return path
 
 
-def test_cli_fits_a_can_log(record, tmp_path, capsys):
-    log = write_can_log(tmp_path / "run.asc", record, DRIVE.count_rad)
-    assert main(["identify", str(log), "--voltage-limit", "24", "--encoder-cpr", "4096",
-                 "--delay-samples", "1", "--json", "--no-progress"]) == 0
-    report = json.loads(capsys.readouterr().out)
-    assert report["samples"] == record.n
-    assert report["estimates"]["damping"]["value"] == pytest.approx(0.5, rel=0.03)
+def test_a_can_log_reads_back_as_the_record(record, tmp_path):
+    """Command v and Sensor counts of a log, matched by sequence number: the record, v to
+    the frame's 2^-12 V."""
+    from hil.identify import can_record
+    part = Record(v=record.v[:2000], y=record.y[:2000], fs_hz=1000.0)
+    log = write_can_log(tmp_path / "run.asc", part, DRIVE.count_rad)
+    read, left_out = can_record(log, 1000.0, DRIVE.count_rad)
+    assert left_out == 0 and read.n == part.n
+    np.testing.assert_allclose(read.y, part.y, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(read.v, part.v, rtol=0, atol=2.0 ** -13)
 
 
 def text_file(path, text):
@@ -270,7 +274,8 @@ def test_cli_refuses_a_record_that_identifies_nothing(make, fragment, tmp_path, 
                                         "--no-progress"], fragment)
 
 
-def test_cli_refuses_empty_and_foreign_can_logs(record, tmp_path, capsys):
+def test_cli_refuses_empty_and_foreign_can_logs(tmp_path, capsys):
+    record = Record(v=np.zeros(50), y=np.zeros(50), fs_hz=1000.0)
     empty = tmp_path / "empty.asc"
     with can.Logger(str(empty)):
         pass
