@@ -6,7 +6,7 @@ import json
 import can
 import numpy as np
 import pytest
-from hypothesis import Phase, given, settings, strategies as st
+from hypothesis import Phase, assume, given, settings, strategies as st
 
 from ppaftc_discrete.cli import main
 from ppaftc_discrete.drive import DriveConfig
@@ -109,6 +109,7 @@ BIAS_VOLTS = 0.1
 # by this fraction of the band (the bias by half of it)
 BAND_FRACTION = 0.2
 MIN_WIDTH_VOLTS = 0.5
+MIN_COUNTS = 100
 
 
 def assert_within_tolerance(fit, plant):
@@ -148,7 +149,11 @@ def test_random_motors_come_back(a, d, friction, b_left, b_right, bias, cpr, del
     plant = plant_of(a, d, min(friction * a * limit, 20.0), b_left * limit, -b_right * limit,
                      bias * limit)
     drive = DriveConfig(voltage_limit=limit, encoder_cpr=cpr, delay_samples=delay)
-    assert_within_tolerance(identify(record_of(plant, drive, 20.0, seed=seed), drive), plant)
+    record = record_of(plant, drive, 20.0, seed=seed)
+    # the stated tolerances need motion: a record spanning a few dozen counts (a sluggish
+    # motor behind a coarse encoder) fits its quantisation instead (docs/identification.md)
+    assume(np.ptp(record.y) >= MIN_COUNTS * drive.count_rad)
+    assert_within_tolerance(identify(record, drive), plant)
 
 
 @pytest.mark.slow
