@@ -89,9 +89,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
     report = fit_report(fit, record, args.inertia, args.dead_zone_slope)
     report["steps_left_out"] = skipped
     if args.out:
+        duration = round(min(max((record.n - 1) / record.fs_hz, 1.0), 60.0), 6)
         args.out.write_text(scenario_of(fit, args.out.stem, args.inertia, args.dead_zone_slope,
-                                        duration_s=round(min(max((record.n - 1) / record.fs_hz, 1.0), 60.0), 6),
-                                        source=args.log.name))
+                                        duration_s=duration, source=args.log.name))
         report["scenario"] = str(args.out)
     if args.plot:
         plot_fit(fit, record, args.plot)
@@ -103,7 +103,8 @@ def _print_fit(report: dict) -> None:
     print(f"{report['source']}: {report['samples']} samples at {report['fs_hz']:g} Hz, "
           f"NRMSE {report['nrmse']:.4f}, residual std {report['residual_std_rad']:.3g} rad, "
           f"{report['evaluations']} evaluations")
-    print(f"{'parameter':<11} {'is':<16} {'estimate':>12} {'std err':>10}  {'95 % interval':<25} unit")
+    print(f"{'parameter':<11} {'is':<16} {'estimate':>12} {'std err':>10}  "
+          f"{'95 % interval':<25} unit")
     for name, e in report["estimates"].items():
         low, high = e["ci95"]
         print(f"{name:<11} {e['is']:<16} {e['value']:12.6g} {e['stderr']:10.3g}  "

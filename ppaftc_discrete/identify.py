@@ -323,7 +323,8 @@ def _filtered(x: np.ndarray, fs_hz: float, deriv: int = 0, window_s: float = 0.0
 def bounds(drive: DriveConfig, fs_hz: float, coulomb_slope: float, record: Record):
     """(lower, upper) of the parameter vector: positive gain, non-negative friction, break
     points and bias within the limit (or the record's range of v)."""
-    vmax = drive.voltage_limit if drive.voltage_limit is not None else float(np.max(np.abs(record.v)))
+    vmax = (drive.voltage_limit if drive.voltage_limit is not None
+            else float(np.max(np.abs(record.v))))
     hs = 1.0 / (fs_hz * default_substeps(fs_hz))
     c_max = RK4_STIFFNESS_LIMIT / (coulomb_slope * hs) if coulomb_slope > 0 else np.inf
     span = float(np.ptp(record.y)) + 1.0
@@ -582,8 +583,9 @@ def read_csv_record(path, fs_hz: float | None = None, count_rad: float = 0.0,
         raise IdentificationError(f"{path}: the record is empty (a header and no rows)")
     t, v, y = rows.T
     if not np.all(np.isfinite(rows)):
+        first = int(np.argmin(np.all(np.isfinite(rows), axis=1))) + 2
         raise IdentificationError(f"{path}: NaN or infinite values in t, v or y "
-                                  f"(first in row {int(np.argmin(np.all(np.isfinite(rows), 1))) + 2})")
+                                  f"(first in row {first})")
     if y_unit == "counts":
         if count_rad <= 0:
             raise IdentificationError(f"{path}: y in counts needs --encoder-cpr")

@@ -97,8 +97,9 @@ def test_the_jacobian_is_the_derivative_of_the_simulation():
 
 # -------------------------------------------------------------- known truth
 
-# Stated tolerances of a 20 s record (6 s for the fixed motor) behind a voltage limit, 1024-65536 counts, delay 0/1,
-# 1 mrad noise (the benchmark's goals, 2 % and 10 % / 0.05 V, are for 20 s at 4096 counts):
+# Stated tolerances of a 20 s record (6 s for the fixed motor) behind a voltage limit,
+# 1024-65536 counts, delay 0/1, 1 mrad noise (the benchmark's goals, 2 % and 10 % / 0.05 V,
+# are for 20 s at 4096 counts):
 GAIN_TOL = 0.03          # k psi/J and D/J: relative (D/J: or 0.03 1/s)
 FRICTION_TOL = 0.15      # f_c/J, break points: relative, or FRICTION_VOLTS (f_c/J: times k/J)
 FRICTION_VOLTS = 0.1
