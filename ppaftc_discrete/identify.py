@@ -517,13 +517,16 @@ def true_parameters(plant: PlantConfig) -> dict[str, float]:
 
 def scenario_of(fit: Fit, name: str, inertia: float = 1.0, slope: float = 1.0,
                 duration_s: float = 20.0, source: str = "") -> str:
-    """A scenario file of the identified motor behind the fit's drive, one run with the
-    schema's defaults for everything else (reference, funnel, controller)."""
+    """A scenario file of the identified motor behind the fit's drive, one run: the
+    controller's nominal input gain b_nom is the identified k psi/J (its observer's
+    model of the healthy actuator); the schema's defaults for everything else
+    (reference, funnel, the other controller fields)."""
     from .scenario import plant_tables, scenario_text
     plant = identified_plant(fit, inertia, slope)
     tables = plant_tables(plant, fit.drive)
     tables.pop("disturbance")
-    run = {"label": f"identified from {source or 'a record'}", **tables}
+    run = {"label": f"identified from {source or 'a record'}", **tables,
+           "controller": {"input_gain_nominal": fit.value("input_gain")}}
     header = (f"Identified by ppaftc identify from {source or 'a record'} "
               f"(NRMSE {fit.nrmse:.4f}).\n"
               f"J = {inertia:g} and psi = {slope:g} fix the scale; a = k psi/J = "

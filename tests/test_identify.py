@@ -179,6 +179,7 @@ def test_the_identified_scenario_reproduces_the_record(fit, record, tmp_path):
     path.write_text(scenario_of(fit, "motor", inertia=2.5, slope=1.3, source="test"))
     spec = load_scenario(path).runs[0]
     assert spec.drive == DRIVE
+    assert spec.controller_overrides == {"input_gain_nominal": fit.value("input_gain")}
     n = record.n
     zero = [0.0] * n
     proc = PlantProcess(spec.plant, (fit.value("x1_0"), fit.value("x2_0")), 1000.0, n,
