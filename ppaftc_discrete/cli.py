@@ -16,7 +16,8 @@ from .cliargs import (EXIT_CODES, add_drive_arguments, drive_overrides, EXIT_INT
                       add_json_argument, add_no_progress_argument, add_out_dir_argument,
                       add_plot_argument, add_scenario_arguments, checked_duration, float_pair,
                       load_selected_scenario, make_output_dir, one_line,
-                      print_report, progress_bar, show_progress)
+                      print_report, progress_bar, show_progress,
+                      add_seed_argument, output_file, whole_number_in)
 from .controller import LAWS
 from .errors import InputFileError, ParameterError, RuntimeFailure
 
@@ -70,25 +71,100 @@ def _print_summary(report: dict) -> None:
     print(f"controller step: {report['step_us']:.1f} us on average")
 
 
+EXIT_UNKNOWN = 4                 # feasibility / design: neither verified nor impossible
+FEASIBILITY_EXITS = ("Exit codes of feasibility and design: 0 verified, 1 impossible (no "
+                     "controller with this drive keeps the funnel), 4 unknown, 2 bad input.")
+VERDICT_EXIT = {"verified": EXIT_OK, "impossible": EXIT_VIOLATION, "unknown": EXIT_UNKNOWN}
+
+
+def _checked_verification_input(args: argparse.Namespace):
+    """(scenario, arithmetic): everything feasibility and design simulate, checked before
+    any work (one-line errors)."""
+    from .arithmetic import get_arithmetic
+    from .sweep import runs_vectorized
+    arithmetic = get_arithmetic(args.arith)
+    scenario = load_selected_scenario(args)
+    checked_duration(args.duration, scenario, args.fs)
+    for spec in scenario.runs:
+        spec = spec.with_drive(drive_overrides(args))
+        spec.drive_controller(args.fs)
+        if not runs_vectorized(arithmetic, spec.drive):
+            raise UsageError(f"--arith {args.arith} has no batch step for this drive: the "
+                             "verification runs every envelope sample at once; use float or fixed")
+    return scenario, arithmetic
+
+
 def cmd_feasibility(args: argparse.Namespace) -> int:
     from .feasibility import feasibility_report
-    scenario = load_selected_scenario(args)
-    report = feasibility_report(scenario, args.duration, drive_overrides(args))
-    report.update({"case": args.case, "fs_hz": args.fs})
-    if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        need = report["min_voltage_limit"]
-        print(f"{report['scenario']}: {'feasible' if report['feasible'] else 'NOT feasible'}; "
-              f"smallest voltage limit for every run: {'-' if need is None else format(need, '.1f')} V")
-        for r in report["runs"]:
-            line = (f"  {r['label'][:38]:<38} {'yes' if r['feasible'] else 'NO':>4}  "
-                    f"needs >= {'-' if r['min_voltage_limit'] is None else format(r['min_voltage_limit'], '.1f')} V")
-            ts = r.get("least_change", {}).get("settling_time_s")
-            if ts is not None:
-                line += f"; with this drive: settling time Ts >= {ts:.2f} s"
-            print(line)
-    return EXIT_OK if report["feasible"] else EXIT_VIOLATION
+    scenario, arithmetic = _checked_verification_input(args)
+    update, close = progress_bar(show_progress(args), f"feasibility {scenario.name}")
+    try:
+        report = feasibility_report(scenario, args.fs, args.duration, drive_overrides(args),
+                                    arithmetic, args.interior, args.search_sims, args.seed,
+                                    progress=update)
+    finally:
+        close()
+    report["case"] = args.case
+    print_report(args, report, _print_feasibility)
+    return VERDICT_EXIT[report["verdict"]]
+
+
+def _volts(v) -> str:
+    return "none found" if v is None else f"{v:.1f} V"
+
+
+def _print_feasibility(report: dict) -> None:
+    need = report["min_voltage_limit"]
+    print(f"{report['scenario']}: {report['verdict'].upper()}  (arith={report['arith']}, "
+          f"fs={report['fs_hz']:g} Hz, {report['duration_s']:g} s)")
+    print(f"  every run needs a limit >= {_volts(need['necessary'])} (necessary); "
+          f"verified at {_volts(need['verified'])}")
+    for r in report["runs"]:
+        lim = r["min_voltage_limit"]
+        print(f"  {r['label'][:38]:<38} {r['verdict']:<10} necessary >= {_volts(lim['necessary'])}"
+              f", verified at {_volts(lim['verified'])}")
+        v = r["verification"]
+        if v is not None:
+            ratio = "diverged" if v["max_funnel_ratio"] is None else f"{v['max_funnel_ratio']:.3f}"
+            print(f"    {v['samples']} envelope samples simulated; worst '{v['worst_sample']}', "
+                  f"max mu|e| {ratio}")
+        else:
+            n = r["necessary"]
+            print(f"    no controller can: the {n['condition']} demand at t = {n['at_s']:.3f} s "
+                  f"is {n['demand_ratio']:.2f} x what the drive and the funnel allow")
+        if "closest_to_failing" in r:
+            print(f"    closest to failing: {r['closest_to_failing']}")
+        for t0, t1 in r["reference_infeasible_intervals"][:5]:
+            print(f"    the reference asks more than the drive can give in {t0:.3f}-{t1:.3f} s")
+    print("  (simulation verifies the sampled faults only: docs/drive.md section 5)")
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    from .design import design_report, design_scenario_text
+    scenario, arithmetic = _checked_verification_input(args)
+    update, close = progress_bar(show_progress(args), f"design {scenario.name}")
+    try:
+        report = design_report(scenario, args.fs, args.duration, drive_overrides(args),
+                               arithmetic, args.interior, args.search_sims, args.seed,
+                               progress=update)
+    finally:
+        close()
+    if args.out is not None:
+        args.out.write_text(design_scenario_text(scenario, report, drive_overrides(args),
+                                                 args.duration), encoding="utf-8")
+        report["out"] = str(args.out)
+    report["case"] = args.case
+    print_report(args, report, _print_design)
+    return VERDICT_EXIT[report["verdict"]]
+
+
+def _print_design(report: dict) -> None:
+    print(f"{report['scenario']}: designed funnel {report['verdict'].upper()}  "
+          f"(arith={report['arith']}, fs={report['fs_hz']:g} Hz)")
+    for r in report["runs"]:
+        print(f"  {r['label'][:38]:<38} {r['verdict']:<10} {r['traded']}")
+    if report.get("out"):
+        print(f"  wrote {report['out']}")
 
 
 def cmd_figures(args: argparse.Namespace) -> int:
@@ -140,18 +216,34 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add_command(
         sub, "feasibility", cmd_feasibility,
-        "can this drive keep the prescribed funnel? (before any run)",
-        "For each run of a case or scenario, bound the voltage needed to follow the reference "
-        "and the funnel's prescribed error decay with the weakest actuator, largest bias, dead "
-        "zone, friction and disturbance of its fault envelope (docs/drive.md).  If the drive is "
-        "too weak: the smallest voltage limit, and the smallest settling time Ts this drive can "
-        "keep.  Example: ppaftc feasibility --case 1 --voltage-limit 24 --json.  Exit codes: "
-        "0 feasible, 1 not feasible, 2 bad input.")
-    add_scenario_arguments(p)
-    add_drive_arguments(p)
-    add_fs_argument(p, "sample rate in Hz (reported; the bound is a continuous-time one)")
-    add_duration_argument(p, "horizon of the reference in seconds (default: the scenario's)")
-    add_json_argument(p, "print one JSON object")
+        "can this drive keep the prescribed funnel? impossible / verified / unknown",
+        "For each run of a case or scenario: 'impossible' when a necessary condition fails (the "
+        "reference's demand or the funnel's decay against the best acceleration any input within "
+        "the voltage limit can give, over the fault envelope: no controller can keep the funnel); "
+        "'verified' when the closed loop of this controller, behind the drive and in --arith, "
+        "keeps the prescribed funnel for every sample of the fault envelope (its vertices and "
+        "--interior random points, simulated at once); 'unknown' otherwise, with the condition "
+        "closest to failing.  Also the smallest voltage limit of each bound, and when the "
+        "reference asks more than the drive can give.  Simulation verifies the sampled faults "
+        "only (docs/drive.md section 5).  Time: (1 + --search-sims) simulations of the horizon "
+        "per run.  Example: ppaftc feasibility --case 7 --voltage-limit 24 --duration 5.",
+        FEASIBILITY_EXITS)
+    _add_verification_arguments(p, 3)
+
+    p = add_command(
+        sub, "design", cmd_design,
+        "the tightest funnel this drive keeps, verified, written as a scenario",
+        "For each run: the smallest settling time Ts, then the smallest epsilon, that are "
+        "'verified' as in ppaftc feasibility (the funnel forms start infinitely wide, so the "
+        "initial width is no lever), searched with at most --search-sims simulations each "
+        "between the necessary bound and a verified value.  The controller keeps the gains the "
+        "drive derives (drive.controller_fields), written out.  --out writes a scenario that "
+        "simulate, hil run and export take as it is.  Example: ppaftc design --case 1 "
+        "--voltage-limit 24 --encoder-cpr 4096 --duration 5 --out case1-24V.toml.",
+        FEASIBILITY_EXITS)
+    _add_verification_arguments(p, 5)
+    p.add_argument("--out", type=output_file, metavar="FILE",
+                   help="write the designed scenario (TOML) here")
 
     p = add_command(sub, "figures", cmd_figures, "reproduce the paper's Figures 3-10",
                     "Simulate the paper's cases and write Figures 3-10 as PNG files.")
@@ -164,6 +256,26 @@ def build_parser() -> argparse.ArgumentParser:
     for register in _extension_registrars():
         register(sub)
     return parser
+
+
+def _add_verification_arguments(p, search_sims: int) -> None:
+    """The options feasibility and design share."""
+    add_scenario_arguments(p)
+    add_drive_arguments(p)
+    add_fs_argument(p, "sample rate of the simulated loop in Hz (default 1000)")
+    add_arith_argument(p, "arithmetic of the simulated controller (float or fixed: the "
+                          "verification runs every envelope sample at once)")
+    add_duration_argument(p, "horizon in seconds (default: the scenario's)")
+    p.add_argument("--interior", type=whole_number_in(0, 256), default=8, metavar="N",
+                   help="random interior points of the fault envelope per run, besides its "
+                        "vertices (default 8)")
+    p.add_argument("--search-sims", type=whole_number_in(0, 20), default=search_sims,
+                   metavar="N", help="simulations each search may use per run (feasibility: "
+                                     "the verified voltage; design: Ts, then epsilon; default "
+                                     f"{search_sims})")
+    add_seed_argument(p, "--seed", "seed of the interior points (default 0)")
+    add_json_argument(p, "print one JSON object")
+    add_no_progress_argument(p)
 
 
 def _extension_registrars():

@@ -1,188 +1,429 @@
-"""Before any run: can this drive keep this funnel for this plant and fault envelope?
+"""Before a run is trusted: can this drive keep this funnel, and does this controller?
 
-The test, per run of a scenario (docs/drive.md, "Feasibility"):
+Three verdicts per run (docs/drive.md, "Feasibility"):
 
-1. **Authority.** With the weakest actuator of the envelope, a voltage V gives
-   the motor at least the acceleration
+* ``impossible``: a necessary condition fails, so no controller with this
+  voltage limit keeps the prescribed funnel for this plant (``necessary_check``).
+* ``verified``: the closed loop of this controller, behind this drive and in the
+  arithmetic that ships, keeps the prescribed funnel for every sample of the
+  run's fault envelope (``envelope_samples``), simulated all at once through the
+  vectorised loop (``verify``).  It verifies the sampled faults only.
+* ``unknown``: neither.
 
-       a_max(V) = (k/J) * (B_min * psi * (V - b) - |Jb|_max)
+**The necessary condition.**  With z = y' + (D/J) y the plant is
+z' = (k/J)(B H(v) + Jb) - F_f/J + Delta/J, so |z'| <= A(V), the most favourable
+acceleration over the envelope (strongest gain, the dead zone's far side, the
+largest bias, friction and disturbance all helping; the noise at
+``NOISE_SIGMAS`` sigma).  Integrating z' <= A exactly (c = D/J):
 
-   (b the wider dead-zone break point, B_min the weakest gain fault, |Jb|_max
-   the largest bias, steps included).
-2. **Demand of the reference.** Following y_d costs at most
+* from the start: |y(tau) - e^{-c tau} x1(0) - z(0) F(tau)| <= A G(tau), with
+  F = (1 - e^{-c tau})/c and G = int_0^tau (tau - u) e^{-c u} du;
+* over any window: |y(t+tau) - (1 + e^{-c tau}) y(t) + e^{-c tau} y(t-tau)|
+  <= A tau F(tau).
 
-       a_ref = max_t |yd'' + (D/J) yd'| + f_c/J + |Delta|_max/J
+With y = y_d + e and |e| < W = 1/mu at every sample, each is a test on y_d and the
+funnel alone: if y_d violates it by more than the funnel's width allows, no input
+keeps |e| < W.  The start test is the funnel's decay against the best possible
+deceleration, the window test the reference's demand against the authority.
+Both are checked on the sample grid (at most ``MAX_GRID`` points, window lengths
+doubling from one sample), so the cost is bounded whatever the horizon.
 
-   (|Delta|_max: pulses + cosine + 3 sigma of the noise).  The prescribed
-   steady state needs a_max > a_ref (Hopfe, Ilchmann and Ryan's feasibility
-   condition on the saturation level, in this plant's terms).
-3. **Demand of the funnel.** The error starts at e0 = y(0) - yd(0) with
-   velocity x2(0) - yd'(0) and must stay below 1/mu(t).  With the margin
-   a = authority_fraction * (a_max - a_ref) the fastest way back is
-   bang-bang on e'' = w - (D/J) e', |w| <= a (brake, then coast back to 0
-   at full margin).  The run is feasible when that profile stays inside the
-   funnel at every instant.  ``authority_fraction`` < 1 accounts for the
-   controller not being time-optimal (calibrated against simulation).
-
-The smallest feasible voltage is found by bisection; when the drive is too
-weak, ``least_change`` reports the smallest settling time Ts and the smallest
-initial width (a funnel that starts at a finite width) that this drive can keep.
+**The searches** are capped: the necessary voltage and settling time by
+``BISECTION_STEPS`` evaluations of that closed form; everything that simulates by
+a count of simulations the caller gives (``search_sims``), each one vectorised
+loop over every envelope sample at once.  A run costs (1 + search_sims)
+simulations of the run's horizon.
 """
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from .arithmetic import FLOAT, Arithmetic
+from .drive import physical_drive
+from .errors import ParameterError
 from .funnel import FunnelConfig, funnel
-from .plant import PlantConfig
-from .reference import ReferenceConfig, reference
+from .ops import ARRAY
+from .plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, PlantConfig
+from .reference import reference
 from .scenario import RunSpec, Scenario
 
-# the controller reaches about this fraction of the time-optimal deceleration
-# (calibrated on case 1, docs/drive.md)
-AUTHORITY_FRACTION = 0.8
-PROFILE_STEP_S = 1e-3
-V_SEARCH_MAX = 1e6
+NOISE_SIGMAS = 6.0            # the white noise's share of the best acceleration
+MAX_GRID = 20000              # points of the necessary test, whatever the horizon
+BISECTION_STEPS = 40          # of the closed-form searches (voltage, Ts, epsilon)
+V_SEARCH_MAX = 1e6            # no answer above this voltage
+TOLERANCE = 1e-6              # relative slack of the necessary test (round-off, RK4)
+DEFAULT_INTERIOR = 8          # random interior points of the envelope per run
+DEFAULT_SEARCH_SIMS = 3       # simulations of the verified-voltage search per run
+VERDICTS = ("verified", "unknown", "impossible")
+
+
+# ------------------------------------------------------------ the envelope
 
 
 def envelope_bounds(plant: PlantConfig) -> dict:
-    """Worst-case plant numbers of the fault envelope."""
+    """Extreme numbers of the fault envelope: gain B over time (1 before a late onset),
+    bias level Jb (its steps and sine included), widest dead-zone break point, and the
+    accelerations of friction and disturbance."""
     m, dz, f, d = plant.motor, plant.dead_zone, plant.fault, plant.disturbance
-    gain_min = f.gain_offset - abs(f.gain_amplitude)
-    if f.onset_s > 0.0:
-        gain_min = min(gain_min, 1.0)
-    bias = abs(f.bias_offset)
-    level = f.bias_offset
+    gains = [f.gain_offset - abs(f.gain_amplitude), f.gain_offset + abs(f.gain_amplitude)]
+    levels, level = [f.bias_offset], f.bias_offset
     for _, height in sorted(f.bias_steps):
         level += height
-        bias = max(bias, abs(level))
-    bias += abs(f.bias_amplitude)
-    dist = abs(d.pulse_amplitude) + abs(d.cos_amplitude) + 3.0 * d.noise_std
-    return {"input_gain": m.torque_constant / m.inertia * gain_min * dz.slope,
-            "dead_zone": max(dz.b_left, -dz.b_right, 0.0),
-            "bias_accel": m.torque_constant / m.inertia * bias,
+        levels.append(level)
+    bias_lo, bias_hi = min(levels) - abs(f.bias_amplitude), max(levels) + abs(f.bias_amplitude)
+    if f.onset_s > 0.0:               # before the onset: B = 1, Jb = 0
+        gains.append(1.0)
+        bias_lo, bias_hi = min(bias_lo, 0.0), max(bias_hi, 0.0)
+    return {"gain_min": min(gains), "gain_max": max(gains), "bias_min": bias_lo,
+            "bias_max": bias_hi, "dead_zone": max(dz.b_left, -dz.b_right, 0.0),
             "damping": m.viscous_friction / m.inertia,
             "friction_accel": m.coulomb_friction / m.inertia,
-            "disturbance_accel": dist / m.inertia}
+            "disturbance_accel": (abs(d.pulse_amplitude) + abs(d.cos_amplitude)
+                                  + NOISE_SIGMAS * d.noise_std) / m.inertia}
 
 
-@functools.lru_cache(maxsize=256)
-def reference_demand(ref: ReferenceConfig, plant: PlantConfig, duration_s: float) -> float:
-    """a_ref of the module docstring (pure, so cached: the bisections ask for it often)."""
-    env = envelope_bounds(plant)
-    ts = np.linspace(0.0, duration_s, max(2, int(duration_s / PROFILE_STEP_S) + 1))
-    worst = max(abs(r[2] + env["damping"] * r[1]) for r in (reference(ref, float(t)) for t in ts))
-    return worst + env["friction_accel"] + env["disturbance_accel"]
-
-
-def acceleration_authority(plant: PlantConfig, voltage_limit: float) -> float:
-    env = envelope_bounds(plant)
-    usable = max(voltage_limit - env["dead_zone"], 0.0)
-    return env["input_gain"] * usable - env["bias_accel"]
-
-
-def funnel_margin(fcfg: FunnelConfig, e0: float, de0: float, accel: float, damping: float,
-                  duration_s: float) -> float:
-    """max_t mu(t)|e(t)| along the bang-bang return of the error with margin ``accel``.
-
-    Below 1: the profile stays inside the funnel."""
-    if accel <= 0.0:
-        return math.inf
-    sign = 1.0 if e0 > 0 or (e0 == 0 and de0 > 0) else -1.0
-    e, de = sign * e0, sign * de0          # now e >= 0: drive it down
-    h = PROFILE_STEP_S
-    worst = 0.0
-    n = int(duration_s / h) + 1
-    for k in range(n):
-        t = k * h
-        worst = max(worst, funnel(fcfg, t)[0] * abs(e))
-        # brake if the error still moves away or can just stop at 0 from here
-        stop_dist = de * de / (2.0 * accel) if de < 0 else 0.0
-        if abs(e) < 1e-12 and abs(de) < accel * h:
-            e, de = 0.0, 0.0
-            continue
-        w = -accel if (de >= 0 or e > stop_dist) else accel
-        de += h * (w - damping * de)
-        e += h * de
-    return worst
-
-
-def run_feasible(spec: RunSpec, voltage_limit: float | None, duration_s: float,
-                 funnel_cfg: FunnelConfig | None = None,
-                 fraction: float = AUTHORITY_FRACTION) -> tuple[bool, float]:
-    """(feasible, margin max mu|e| of the profile) for one run at this voltage limit."""
+def best_acceleration(plant: PlantConfig, voltage_limit: float | None) -> float:
+    """A(V): no input within +-V gives |z'| more than this, for any plant of the envelope."""
     if voltage_limit is None:
-        return True, 0.0
-    fcfg = funnel_cfg or spec.funnel
+        return math.inf
+    env, m, dz = envelope_bounds(plant), plant.motor, plant.dead_zone
+    reach = dz.slope * (voltage_limit + max(-min(dz.b_left, -dz.b_right), 0.0))
+    bias = max(abs(env["bias_min"]), abs(env["bias_max"]))
+    return (m.torque_constant / m.inertia * (env["gain_max"] * reach + bias)
+            + env["friction_accel"] + env["disturbance_accel"])
+
+
+def envelope_samples(spec: RunSpec, interior: int = DEFAULT_INTERIOR,
+                     seed: int = 0) -> list[tuple[str, PlantConfig]]:
+    """The plants ``verify`` simulates for a run, as (label, plant):
+
+    * the run as written;
+    * the vertices: gain held at its weakest and at its strongest value, times the
+      bias held at its largest level of each sign (steps and sine folded in), all
+      with the widest dead zone on both sides (max(b_l, -b_r)) and the fault's own
+      onset; each with the disturbance as written, negated, and (with pulses)
+      shifted by half a pulse period;
+    * ``interior`` points drawn from ``default_rng([seed, interior])``: a constant
+      gain and bias uniform between those extremes, the given dead zone, the
+      pulses at a uniform phase and a random sign.
+
+    Duplicates (a vertex equal to another) are dropped."""
+    plant, env = spec.plant, envelope_bounds(spec.plant)
+    f, d = plant.fault, plant.disturbance
+    wide = env["dead_zone"]
+    wide_dz = DeadZoneConfig(slope=plant.dead_zone.slope, b_left=wide, b_right=-wide)
+
+    def held(gain: float, bias: float) -> FaultConfig:
+        return FaultConfig(onset_s=f.onset_s, gain_offset=gain, gain_amplitude=0.0,
+                           gain_omega=f.gain_omega, bias_offset=bias, bias_amplitude=0.0,
+                           bias_omega=f.bias_omega)
+
+    negated = dataclasses.replace(d, pulse_amplitude=-d.pulse_amplitude,
+                                  cos_amplitude=-d.cos_amplitude)
+    phases = [("", d), (", disturbance negated", negated)]
+    if d.pulse_amplitude:
+        phases.append((", pulses half a period later",
+                       dataclasses.replace(d, pulse_start_s=d.pulse_start_s
+                                           + 0.5 * d.pulse_period_s)))
+    samples = [("as written", plant)]
+    for gname, gain in (("weakest", env["gain_min"]), ("strongest", env["gain_max"])):
+        for bname, bias in (("+", env["bias_max"]), ("-", env["bias_min"])):
+            for pname, dist in phases:
+                samples.append((f"{gname} gain {gain:.3g}, bias {bname}{abs(bias):.3g}, "
+                                f"dead zone +-{wide:.3g}{pname}",
+                                PlantConfig(plant.motor, wide_dz, held(gain, bias), dist)))
+    rng = np.random.default_rng([seed, interior])
+    for i in range(interior):
+        gain = float(rng.uniform(env["gain_min"], env["gain_max"]))
+        bias = float(rng.uniform(env["bias_min"], env["bias_max"]))
+        sign = 1.0 if rng.uniform() < 0.5 else -1.0
+        dist = dataclasses.replace(d, pulse_amplitude=sign * d.pulse_amplitude,
+                                   cos_amplitude=sign * d.cos_amplitude,
+                                   pulse_start_s=d.pulse_start_s
+                                   + float(rng.uniform(0.0, d.pulse_period_s)))
+        samples.append((f"interior {i + 1}: gain {gain:.3g}, bias {bias:+.3g}",
+                        PlantConfig(plant.motor, plant.dead_zone, held(gain, bias), dist)))
+    seen, unique = set(), []
+    for label, p in samples:
+        if p not in seen:
+            seen.add(p)
+            unique.append((label, p))
+    return unique
+
+
+# ----------------------------------------------------- the necessary condition
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The sample times the necessary test looks at, and the reference there."""
+
+    t: np.ndarray
+    yd: np.ndarray
+
+
+def sample_grid(spec: RunSpec, duration_s: float, fs_hz: float) -> Grid:
+    """Sample times k/fs up to the horizon, every ``stride``-th so at most MAX_GRID
+    (a subset of the samples the loop checks the funnel at)."""
+    n = int(math.floor(duration_s * fs_hz + 1e-9)) + 1
+    stride = max(1, math.ceil(n / MAX_GRID))
+    t = np.arange(0, n, stride) / fs_hz
+    return Grid(t, np.array([reference(spec.reference, float(s))[0] for s in t]))
+
+
+def _kernels(c: float, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """F(tau) = int_0^tau e^{-c u} du and G(tau) = int_0^tau (tau - u) e^{-c u} du."""
+    if c * float(np.max(tau, initial=0.0)) < 1e-6:
+        return tau, 0.5 * tau * tau
+    decay = -np.expm1(-c * tau)
+    return decay / c, (tau - decay / c) / c
+
+
+def _widths(fcfg: FunnelConfig, t: np.ndarray) -> np.ndarray:
+    mu = funnel(fcfg, t, ARRAY)[0]
+    with np.errstate(divide="ignore"):
+        return np.where(mu > 0.0, 1.0 / mu, math.inf)
+
+
+def necessary_check(spec: RunSpec, voltage_limit: float | None, grid: Grid,
+                    fcfg: FunnelConfig | None = None) -> dict:
+    """The necessary condition of the module docstring at this voltage limit.
+
+    ``demand_ratio``: the largest (what y_d asks) / (what the best input and the funnel's
+    width allow); above 1 (+ TOLERANCE) no controller keeps the funnel.  ``condition`` and
+    ``at_s`` say where that largest ratio is ("start": the decay from x0; "reference":
+    the reference's demand over a window)."""
+    fcfg = fcfg or spec.funnel
+    a = best_acceleration(spec.plant, voltage_limit)
     env = envelope_bounds(spec.plant)
-    spare = acceleration_authority(spec.plant, voltage_limit) - reference_demand(
-        spec.reference, spec.plant, duration_s)
-    if spare <= 0.0:
-        return False, math.inf
-    yd, dyd, _ = reference(spec.reference, 0.0)
-    margin = funnel_margin(fcfg, spec.x0[0] - yd, spec.x0[1] - dyd, fraction * spare,
-                           env["damping"], min(duration_s, 2.0 * fcfg.settling_time_s))
-    return margin < 1.0, margin
+    c = env["damping"]
+    t, yd = grid.t, grid.yd
+    w = _widths(fcfg, t)
+    if not math.isfinite(a):
+        return {"holds": True, "demand_ratio": 0.0, "condition": None, "at_s": None,
+                "infeasible_intervals": []}
+    x1, x2 = spec.x0
+    F, G = _kernels(c, t)
+    start_lhs = np.abs(yd - np.exp(-c * t) * x1 - (x2 + c * x1) * F)
+    start_ratio = _ratio(start_lhs, a * G + w)
+    worst = {"ratio": float(np.max(start_ratio)), "condition": "start",
+             "at_s": float(t[int(np.argmax(start_ratio))])}
+    ref_ratio = np.zeros(len(t))
+    j = 1
+    while 2 * j < len(t):           # windows of j grid steps, j doubling
+        tau = t[j] - t[0]
+        Fj, _ = _kernels(c, np.array([tau]))
+        q = math.exp(-c * tau)
+        lhs = np.abs(yd[2 * j:] - (1.0 + q) * yd[j:-j] + q * yd[:-2 * j])
+        bound = a * tau * Fj[0] + w[2 * j:] + (1.0 + q) * w[j:-j] + q * w[:-2 * j]
+        ref_ratio[j:-j] = np.maximum(ref_ratio[j:-j], _ratio(lhs, bound))
+        j *= 2
+    if ref_ratio.size and float(np.max(ref_ratio)) > worst["ratio"]:
+        worst = {"ratio": float(np.max(ref_ratio)), "condition": "reference",
+                 "at_s": float(t[int(np.argmax(ref_ratio))])}
+    return {"holds": worst["ratio"] <= 1.0 + TOLERANCE, "demand_ratio": worst["ratio"],
+            "condition": worst["condition"], "at_s": worst["at_s"],
+            "infeasible_intervals": _intervals(t, ref_ratio > 1.0 + TOLERANCE)}
 
 
-def min_voltage_limit(spec: RunSpec, duration_s: float, funnel_cfg: FunnelConfig | None = None,
-                      fraction: float = AUTHORITY_FRACTION) -> float | None:
-    """The smallest voltage limit for which the run is feasible (bisection, 0.1 %)."""
-    hi = 1.0
-    while not run_feasible(spec, hi, duration_s, funnel_cfg, fraction)[0]:
-        hi *= 2.0
-        if hi > V_SEARCH_MAX:
-            return None
-    lo = hi / 2.0
-    while hi - lo > 1e-3 * hi:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if run_feasible(spec, mid, duration_s, funnel_cfg, fraction)[0] else (mid, hi)
+def _ratio(lhs: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(np.isinf(bound), 0.0, lhs / bound)
+    return np.where(np.isnan(r), np.where(lhs > 0, math.inf, 0.0), r)
+
+
+def _intervals(t: np.ndarray, mask: np.ndarray) -> list[list[float]]:
+    """[from_s, to_s] of each stretch where mask holds."""
+    out, start = [], None
+    for ti, m in zip(t, mask):
+        if m and start is None:
+            start = float(ti)
+        if not m and start is not None:
+            out.append([start, float(ti)])
+            start = None
+    if start is not None:
+        out.append([start, float(t[-1])])
+    return out
+
+
+def necessary_voltage(spec: RunSpec, grid: Grid, fcfg: FunnelConfig | None = None) -> float | None:
+    """The smallest voltage limit at which the necessary condition holds (None: none up
+    to V_SEARCH_MAX); bisection in log V, BISECTION_STEPS evaluations."""
+    holds = lambda v: necessary_check(spec, v, grid, fcfg)["holds"]
+    if not holds(V_SEARCH_MAX):
+        return None
+    lo, hi = 1e-3, V_SEARCH_MAX
+    if holds(lo):
+        return lo
+    for _ in range(BISECTION_STEPS):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (lo, mid) if holds(mid) else (mid, hi)
     return hi
 
 
-def least_change(spec: RunSpec, voltage_limit: float, duration_s: float) -> dict:
-    """The least demanding funnel this drive can keep: the smallest settling time
-    Ts (the funnel's shape otherwise unchanged), or None if no Ts helps because
-    the steady state itself is out of reach."""
-    f = spec.funnel
-    ts = f.settling_time_s
-    for _ in range(40):
-        trial = dataclasses.replace(f, settling_time_s=ts)
-        if run_feasible(spec, voltage_limit, max(duration_s, 2 * ts), trial)[0]:
-            break
-        ts *= 1.25
+# ----------------------------------------------------------- verification
+
+
+def verify(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithmetic = FLOAT,
+           fcfg: FunnelConfig | None = None, interior: int = DEFAULT_INTERIOR, seed: int = 0,
+           progress=None) -> dict:
+    """Every envelope sample of the run through the vectorised loop at once, behind the
+    run's drive, in ``arithmetic``; ``kept``: every one kept the prescribed funnel."""
+    from .sweep import runs_vectorized
+    from .vectorized import simulate as simulate_vectorized
+    if fcfg is not None:
+        spec = dataclasses.replace(spec, funnel=fcfg)
+    if not runs_vectorized(arithmetic, spec.drive):
+        raise ParameterError(f"the {arithmetic.name} arithmetic has no batch step for this "
+                             "drive; verify with --arith float or fixed")
+    samples = envelope_samples(spec, interior, seed)
+    ctrl = spec.drive_controller(fs_hz)
+    x0 = np.tile(np.asarray(spec.x0, float), (len(samples), 1))
+    result = simulate_vectorized(ctrl, [p for _, p in samples], spec.reference, x0, duration_s,
+                                 progress=progress, arithmetic=arithmetic,
+                                 drive=physical_drive(spec.drive))
+    ratios = [math.inf if m["max_funnel_ratio"] is None or m["diverged_at_s"] is not None
+              else m["max_funnel_ratio"] for m in result.metrics]
+    worst = int(np.argmax(ratios))
+    m = result.metrics[worst]
+    return {"kept": all(r["inside_funnel"] for r in result.metrics),
+            "samples": len(samples), "interior": interior,
+            "worst_sample": samples[worst][0],
+            "max_funnel_ratio": None if not math.isfinite(ratios[worst]) else ratios[worst],
+            "margin": None if not math.isfinite(ratios[worst]) else 1.0 - ratios[worst],
+            "funnel_recovered_s": m["funnel_recovered_s"], "diverged_at_s": m["diverged_at_s"],
+            "wall_s": round(result.wall_s, 2)}
+
+
+def verified_voltage(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithmetic,
+                     necessary_v: float, at_limit: dict | None, sims: int, interior: int,
+                     seed: int, progress=None) -> dict:
+    """The lowest voltage limit found verified with at most ``sims`` simulations.
+
+    A bracket [failing, verified] in V: verified at the drive's limit, it bisects
+    down towards the necessary voltage; otherwise it doubles from the larger of
+    the limit and the necessary voltage until one verifies, then bisects.  ``voltage``
+    None: none verified within the budget."""
+    at = lambda v: verify(dataclasses.replace(spec, drive=dataclasses.replace(
+        spec.drive, voltage_limit=v)), fs_hz, duration_s, arithmetic, interior=interior, seed=seed)
+    limit = spec.drive.voltage_limit
+    if at_limit is not None and at_limit["kept"]:
+        lo, hi, report = necessary_v, limit, at_limit
     else:
-        return {"settling_time_s": None}
-    lo, hi = ts / 1.25, ts
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        ok = run_feasible(spec, voltage_limit, max(duration_s, 2 * mid),
-                          dataclasses.replace(f, settling_time_s=mid))[0]
-        lo, hi = (lo, mid) if ok else (mid, hi)
-    return {"settling_time_s": hi}
+        lo, hi, report = max(limit, necessary_v), None, None
+    used = 0
+    while used < sims:
+        if hi is None:
+            v = 2.0 * lo if at_limit is not None or lo > necessary_v else lo * 1.25
+        elif hi <= lo * 1.05:          # bracketed to 5 %
+            break
+        else:
+            v = 0.5 * (lo + hi)
+        res, used = at(v), used + 1
+        if res["kept"]:
+            hi, report = v, res
+        else:
+            lo = v
+        if progress is not None:
+            progress(used / sims)
+    return {"voltage": hi, "worst_sample": None if report is None else report["worst_sample"],
+            "max_funnel_ratio": None if report is None else report["max_funnel_ratio"],
+            "simulations": used}
 
 
-def feasibility_report(scenario: Scenario, duration_s: float | None = None,
-                       drive_overrides: dict | None = None) -> dict:
+# ----------------------------------------------------------------- report
+
+
+def run_verdict(necessary: dict, verification: dict | None) -> str:
+    if not necessary["holds"]:
+        return "impossible"
+    return "verified" if verification is not None and verification["kept"] else "unknown"
+
+
+def closest_to_failing(necessary: dict, verification: dict | None) -> str:
+    """One line: which condition is nearest its edge."""
+    nec = (f"necessary condition ({necessary['condition']}, t = {necessary['at_s']:.3f} s) "
+           f"at {necessary['demand_ratio']:.3f} of its bound"
+           if necessary["condition"] else "necessary condition: no voltage limit")
+    if verification is None:
+        return nec
+    ratio = verification["max_funnel_ratio"]
+    sim = (f"simulation: '{verification['worst_sample']}' "
+           + ("diverged" if ratio is None else f"reached max mu|e| {ratio:.3f}"))
+    return f"{sim}; {nec}"
+
+
+def overall_verdict(verdicts: list[str]) -> str:
+    if "impossible" in verdicts:
+        return "impossible"
+    return "verified" if all(v == "verified" for v in verdicts) else "unknown"
+
+
+def check_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithmetic = FLOAT,
+              interior: int = DEFAULT_INTERIOR, search_sims: int = DEFAULT_SEARCH_SIMS,
+              seed: int = 0, progress=None) -> dict:
+    """The verdict of one run (its drive already set) and the two voltage bounds."""
+    grid = sample_grid(spec, duration_s, fs_hz)
+    limit = spec.drive.voltage_limit
+    necessary = necessary_check(spec, limit, grid)
+    share = 1.0 / (1 + search_sims) if limit is not None else 1.0
+    sub = None if progress is None else (lambda f: progress(share * f))
+    verification = (verify(spec, fs_hz, duration_s, arithmetic, interior=interior, seed=seed,
+                           progress=sub) if necessary["holds"] else None)
+    verdict = run_verdict(necessary, verification)
+    need = necessary_voltage(spec, grid) if limit is not None else None
+    if limit is not None and need is not None and search_sims > 0:
+        rest = None if progress is None else (lambda f: progress(share + (1 - share) * f))
+        found = verified_voltage(spec, fs_hz, duration_s, arithmetic, need, verification,
+                                 search_sims, interior, seed, rest)
+    else:
+        found = {"voltage": limit if verdict == "verified" else None,
+                 "worst_sample": verification["worst_sample"] if verdict == "verified" else None,
+                 "max_funnel_ratio": (verification["max_funnel_ratio"]
+                                      if verdict == "verified" else None), "simulations": 0}
+    if progress is not None:
+        progress(1.0)
+    row = {"label": spec.label, "verdict": verdict, "feasible": verdict == "verified",
+           "voltage_limit": limit,
+           "necessary": {k: necessary[k] for k in ("holds", "demand_ratio", "condition", "at_s")},
+           "verification": verification,
+           "min_voltage_limit": {"necessary": need, "verified": found["voltage"],
+                                 "verified_worst_sample": found["worst_sample"],
+                                 "verified_max_funnel_ratio": found["max_funnel_ratio"],
+                                 "search_simulations": found["simulations"]},
+           "reference_infeasible_intervals": necessary["infeasible_intervals"]}
+    if verdict == "unknown":
+        row["closest_to_failing"] = closest_to_failing(necessary, verification)
+    return row
+
+
+def feasibility_report(scenario: Scenario, fs_hz: float = 1000.0, duration_s: float | None = None,
+                       drive_overrides: dict | None = None, arithmetic: Arithmetic = FLOAT,
+                       interior: int = DEFAULT_INTERIOR, search_sims: int = DEFAULT_SEARCH_SIMS,
+                       seed: int = 0, progress=None) -> dict:
     """The JSON object of ``ppaftc feasibility``."""
     duration = duration_s or scenario.duration_s
-    runs = []
-    for spec in scenario.runs:
-        drive = spec.with_drive(drive_overrides).drive
-        limit = drive.voltage_limit
-        ok, margin = run_feasible(spec, limit, duration)
-        need = min_voltage_limit(spec, duration)
-        row = {"label": spec.label, "feasible": ok, "voltage_limit": limit,
-               "min_voltage_limit": need,
-               "profile_max_funnel_ratio": None if not math.isfinite(margin) else margin}
-        if not ok:
-            row["least_change"] = least_change(spec, limit, duration)
-        runs.append(row)
-    needs = [r["min_voltage_limit"] for r in runs]
-    return {"scenario": scenario.name, "feasible": all(r["feasible"] for r in runs),
-            "min_voltage_limit": None if any(n is None for n in needs) else max(needs),
-            "authority_fraction": AUTHORITY_FRACTION, "runs": runs}
+    runs, n = [], len(scenario.runs)
+    for i, spec in enumerate(scenario.runs):
+        sub = None if progress is None else (lambda f, i=i: progress((i + f) / n))
+        runs.append(check_run(spec.with_drive(drive_overrides), fs_hz, duration, arithmetic,
+                              interior, search_sims, seed, sub))
+    verdict = overall_verdict([r["verdict"] for r in runs])
 
+    def largest(key):
+        vals = [r["min_voltage_limit"][key] for r in runs]
+        return None if any(v is None for v in vals) else max(vals)
+    worst = max(runs, key=lambda r: r["min_voltage_limit"]["verified"] or math.inf)
+    return {"scenario": scenario.name, "verdict": verdict, "feasible": verdict == "verified",
+            "arith": arithmetic.name, "fs_hz": fs_hz, "duration_s": duration,
+            "interior_samples": interior, "seed": seed,
+            "min_voltage_limit": {"necessary": largest("necessary"),
+                                  "verified": largest("verified"),
+                                  "verified_worst_sample": worst["min_voltage_limit"]
+                                  ["verified_worst_sample"],
+                                  "verified_run": worst["label"]},
+            "runs": runs}
