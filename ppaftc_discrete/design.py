@@ -11,9 +11,9 @@ Per run, with the run's drive (docs/drive.md, "Choosing a funnel"):
    epsilon at which the necessary condition fails.
 
 The funnel forms start infinitely wide (mu(0) = 0), so the initial width is no lever.
-The controller keeps the gains the drive derives (``drive.controller_fields``); the
-designed scenario writes them out, so ``simulate``, ``hil run`` and ``export`` take it
-as it is.
+The controller keeps the gains the drive derives (``drive.controller_fields``): the
+designed scenario's [drive] table derives them again wherever it is read, so
+``simulate``, ``hil run`` and ``export`` take it as it is; the report lists them.
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ import tomllib
 from pathlib import Path
 
 from .arithmetic import FLOAT, Arithmetic
-from .drive import DRIVE_FACTS, controller_fields
+from .drive import DRIVE_FACTS, DriveConfig, controller_fields
 from .feasibility import (BISECTION_STEPS, DEFAULT_INTERIOR, necessary_check, overall_verdict,
                           sample_grid, verify)
 from .funnel import MIN_EPSILON, SETTLING_TIME_RANGE_S, FunnelConfig
@@ -97,6 +97,7 @@ def design_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arith
             progress(min(done[0] / total, 1.0))
         return res
     row = {"label": spec.label, "voltage_limit": spec.drive.voltage_limit,
+           "controller_gains": drive_gains(spec.drive),
            "necessary": {"settling_time_s": ts_need}, "funnel_given": dataclasses.asdict(f0)}
     if ts_need is None:
         row.update(verdict="impossible", funnel=dataclasses.asdict(f0), verification=None,
@@ -130,6 +131,11 @@ def design_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arith
                        f"{res['max_funnel_ratio']:.3f}" if res["max_funnel_ratio"] is not None
                        else ""))
     return row
+
+
+def drive_gains(drive: DriveConfig) -> dict:
+    """The gains and bounds the controller derives from the drive (not the drive's facts)."""
+    return {k: v for k, v in controller_fields(drive).items() if k not in DRIVE_FACTS}
 
 
 def _drive(spec: RunSpec) -> str:
@@ -168,15 +174,17 @@ def design_scenario_text(scenario: Scenario, report: dict, drive_overrides: dict
         run["x0"] = list(spec.x0)
         run.update(plant_tables(spec.plant, spec.drive))
         run["funnel"] = row["funnel"]
-        gains = {k: v for k, v in controller_fields(spec.drive).items() if k not in DRIVE_FACTS}
-        ctrl = {**gains, **spec.controller_overrides}
-        if ctrl:
+        if spec.controller_overrides:
             run["controller"] = {k: list(v) if isinstance(v, tuple) else v
-                                 for k, v in ctrl.items()}
+                                 for k, v in spec.controller_overrides.items()}
         runs.append(run)
+    gains = ", ".join(f"{k} = {v:g}" for k, v in drive_gains(
+        scenario.runs[0].with_drive(drive_overrides).drive).items())
     header = (f"Designed by ppaftc design from {scenario.source} ({report['arith']}, "
               f"{report['fs_hz']:g} Hz): {report['verdict']}.\n"
-              + "\n".join(f"{r['label']}: {r['traded']}" for r in report["runs"]))
+              + "\n".join(f"{r['label']}: {r['traded']}" for r in report["runs"])
+              + f"\nThe [drive] table derives the controller's gains ({gains or 'none'});\n"
+              "they follow the drive, so they are not pinned in a [controller] table.")
     return scenario_text(f"{scenario.name}-designed", f"{scenario.title} (designed funnel)",
                          duration_s or scenario.duration_s, runs, header)
 

@@ -56,6 +56,9 @@ MAX_GRID = 20000              # points of the necessary test, whatever the horiz
 BISECTION_STEPS = 40          # of the closed-form searches (voltage, Ts, epsilon)
 V_SEARCH_MAX = 1e6            # no answer above this voltage
 TOLERANCE = 1e-6              # relative slack of the necessary test (round-off, RK4)
+# verified needs max mu|e| <= 1 - this: the vectorised loop's float ulps (numpy's tanh,
+# sin) differ from the scalar one's, so a sample right at the edge is not called kept
+VERIFY_MARGIN = 1e-3
 DEFAULT_INTERIOR = 8          # random interior points of the envelope per run
 DEFAULT_SEARCH_SIMS = 3       # simulations of the verified-voltage search per run
 VERDICTS = ("verified", "unknown", "impossible")
@@ -272,7 +275,9 @@ def verify(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithmeti
            fcfg: FunnelConfig | None = None, interior: int = DEFAULT_INTERIOR, seed: int = 0,
            progress=None) -> dict:
     """Every envelope sample of the run through the vectorised loop at once, behind the
-    run's drive, in ``arithmetic``; ``kept``: every one kept the prescribed funnel."""
+    run's drive, in ``arithmetic``; ``kept``: every one kept the prescribed funnel, with
+    max mu|e| <= 1 - VERIFY_MARGIN.  The run's sensor noise is not simulated (the
+    vectorised loop has none)."""
     from .sweep import runs_vectorized
     from .vectorized import simulate as simulate_vectorized
     if fcfg is not None:
@@ -290,7 +295,8 @@ def verify(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithmeti
               else m["max_funnel_ratio"] for m in result.metrics]
     worst = int(np.argmax(ratios))
     m = result.metrics[worst]
-    return {"kept": all(r["inside_funnel"] for r in result.metrics),
+    return {"kept": bool(math.isfinite(ratios[worst]) and ratios[worst] <= 1.0 - VERIFY_MARGIN
+                         and all(r["inside_funnel"] for r in result.metrics)),
             "samples": len(samples), "interior": interior,
             "worst_sample": samples[worst][0],
             "max_funnel_ratio": None if not math.isfinite(ratios[worst]) else ratios[worst],

@@ -1,56 +1,232 @@
-"""ppaftc feasibility against simulation, in both directions (case 1 and 7, 1 kHz)."""
+"""ppaftc feasibility and design: the three verdicts against the closed loop they promise.
+
+``verified`` must imply that ``simulate`` (the scalar loop) of every sampled fault keeps
+the prescribed funnel; ``impossible`` that the closed loop leaves it (the necessary
+condition holds for every member of the envelope, so any sample will do).  Horizons are
+short (1-2 s at 1 kHz) to keep each example to a few simulations.
+"""
+import dataclasses
 import json
+import math
+import tomllib
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from ppaftc_discrete import feasibility
 from ppaftc_discrete.cli import main
-from ppaftc_discrete.feasibility import feasibility_report
-from ppaftc_discrete.scenario import load_case
+from ppaftc_discrete.design import design_report, design_scenario_text
+from ppaftc_discrete.drive import DriveConfig, controller_fields, DRIVE_FACTS
+from ppaftc_discrete.feasibility import (check_run, envelope_samples, necessary_check,
+                                         necessary_voltage, sample_grid, verify)
+from ppaftc_discrete.funnel import FunnelConfig
+from ppaftc_discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig,
+                                   PlantConfig)
+from ppaftc_discrete.reference import MoveReference, ReferenceConfig, SinesReference
+from ppaftc_discrete.runner import run_scenario
+from ppaftc_discrete.scenario import RunSpec, Scenario, load_case, parse_scenario
+
+FS = 1000.0
 
 
-def cli_json(capsys, command, *argv):
-    code = main([command, "--json", *argv] + (["--no-progress"] if command == "simulate" else []))
-    return code, json.loads(capsys.readouterr().out)
+def scalar_ratios(spec: RunSpec, plants: list[PlantConfig], duration: float) -> list[float]:
+    """max mu|e| of ``simulate`` (the scalar loop, behind the run's drive) per plant; inf
+    for a run that diverged (as ``inside_funnel``: kept iff below 1)."""
+    runs = tuple(dataclasses.replace(spec, plant=p, label=str(i)) for i, p in enumerate(plants))
+    results = run_scenario(Scenario("t", "", duration, runs, "t"), FS)
+    return [math.inf if r.metrics["diverged_at_s"] is not None or r.metrics["max_funnel_ratio"]
+            is None else r.metrics["max_funnel_ratio"] for r in results]
+
+# --------------------------------------------------------------- envelope
+
+
+def test_envelope_samples_are_the_vertices_and_the_stated_interior_points():
+    fault = FaultConfig(onset_s=1.5, gain_offset=0.8, gain_amplitude=0.1, bias_offset=0.2,
+                        bias_amplitude=0.3, bias_steps=((2.0, 1.0), (3.0, -2.5)))
+    dist = DisturbanceConfig(pulse_amplitude=1.0, pulse_period_s=2.0, cos_amplitude=0.05)
+    plant = PlantConfig(dead_zone=DeadZoneConfig(1.2, 0.3, -0.1), fault=fault, disturbance=dist)
+    spec = dataclasses.replace(load_case(1).runs[0], plant=plant)
+    samples = envelope_samples(spec, interior=5, seed=3)
+    assert samples[0] == ("as written", plant)
+    vertices = samples[1:-5]
+    assert len(vertices) == 2 * 2 * 3            # gain x bias sign x disturbance phase
+    gains = sorted({round(p.fault.gain_offset, 9) for _, p in vertices})
+    biases = sorted({round(p.fault.bias_offset, 9) for _, p in vertices})
+    # gain 0.7..0.9 and 1 before the late onset; bias levels 0.2, 1.2, -1.3 +- 0.3, 0 before
+    assert gains == [0.7, 1.0] and biases == [-1.6, 1.5]
+    assert all(p.fault.onset_s == 1.5 and p.fault.gain_amplitude == 0 for _, p in vertices)
+    assert all((p.dead_zone.b_left, p.dead_zone.b_right) == (0.3, -0.3) for _, p in vertices)
+    assert {p.disturbance.pulse_amplitude for _, p in vertices} == {1.0, -1.0}
+    assert {p.disturbance.pulse_start_s for _, p in vertices} == {0.0, 1.0}
+    assert envelope_samples(spec, 5, 3) == samples            # reproducible
+    assert len(envelope_samples(spec, 0, 3)) == 1 + 12
+
+
+# ----------------------------------------------------- necessary condition
+
+
+def test_the_necessary_condition_needs_more_voltage_the_farther_the_start():
+    spec = load_case(1).runs[1]                  # x0 = (-0.5, -0.1), sin t
+    grid = sample_grid(spec, 3.0, FS)
+    assert necessary_check(spec, None, grid)["holds"]
+    need = necessary_voltage(spec, grid)
+    assert need is not None
+    assert necessary_check(spec, 1.01 * need, grid)["holds"]
+    low = necessary_check(spec, 0.99 * need, grid)
+    assert not low["holds"] and low["condition"] == "start"
+    near = dataclasses.replace(spec, x0=(0.0, 1.0))   # on the reference: far less needed
+    assert necessary_voltage(near, grid) < 0.2 * need
+
+
+def test_a_reference_too_fast_for_the_drive_is_reported_over_time():
+    spec = dataclasses.replace(load_case(1).runs[0], x0=(0.0, 2.0),
+                               reference=ReferenceConfig(amplitude=0.5, omega_rad_s=4.0))
+    rep = necessary_check(spec, 5.0, sample_grid(spec, 6.0, FS))
+    assert not rep["holds"] and rep["condition"] == "reference"
+    intervals = rep["infeasible_intervals"]
+    assert intervals and all(0 <= a < b <= 6.0 for a, b in intervals)
+    assert necessary_check(spec, 500.0, sample_grid(spec, 6.0, FS))["infeasible_intervals"] == []
+
+
+def test_impossible_means_the_closed_loop_leaves_the_prescribed_funnel():
+    spec = load_case(1).runs[1].with_drive({"voltage_limit": 24.0})
+    row = check_run(spec, FS, 1.0, interior=0, search_sims=0)
+    assert row["verdict"] == "impossible" and row["feasible"] is False
+    plants = [p for _, p in envelope_samples(spec, 0)]
+    assert all(r >= 1.0 for r in scalar_ratios(spec, plants, 1.0))
+
+
+# ------------------------------------------------------------ verification
+
+
+def _vertices_skipped(spec, interior=feasibility.DEFAULT_INTERIOR, seed=0):
+    """The mutant: the run as written and the interior points, no vertex."""
+    return [s for s in envelope_samples(spec, interior, seed)
+            if s[0] == "as written" or s[0].startswith("interior")]
+
+
+def test_a_verification_without_the_vertices_calls_a_vertex_failure_verified(monkeypatch):
+    """Case 7's rational funnel at 24 V: as written the loop keeps it, but the weakest
+    gain held against the negative bias leaves it.  The real check says unknown; the
+    mutant that skips the vertices says verified, and the scalar loop of that vertex
+    shows it wrong."""
+    spec = load_case(7).runs[1].with_drive({"voltage_limit": 24.0})
+    real = verify(spec, FS, 1.0, interior=0)
+    assert not real["kept"] and real["worst_sample"].startswith("weakest gain")
+    vertex = dict(envelope_samples(spec, 0))[real["worst_sample"]]
+    assert scalar_ratios(spec, [vertex], 1.0)[0] >= 1.0
+    monkeypatch.setattr(feasibility, "envelope_samples", _vertices_skipped)
+    assert verify(spec, FS, 1.0, interior=0)["kept"]
+
+
+MOTORS = st.builds(lambda kj, dj, j: MotorConfig(torque_constant=kj * j, inertia=j,
+                                                 viscous_friction=dj * j),
+                   st.floats(0.1, 10.0), st.floats(0.2, 20.0), st.floats(0.5, 2.0))
+FAULTS = st.builds(lambda onset, g, ga, b, ba: FaultConfig(onset_s=onset, gain_offset=g,
+                                                           gain_amplitude=ga * g, bias_offset=b,
+                                                           bias_amplitude=ba),
+                   st.sampled_from([0.0, 0.5, 1.2]), st.floats(0.4, 1.0), st.floats(0.0, 0.5),
+                   st.floats(-0.5, 0.5), st.floats(0.0, 0.5))
+DEAD_ZONES = st.builds(lambda b, r: DeadZoneConfig(1.0, b, -b * r), st.floats(0.0, 1.0),
+                       st.floats(0.5, 1.5))
+REFERENCES = st.one_of(
+    st.builds(ReferenceConfig, st.floats(0.1, 1.0), st.floats(0.5, 30.0)),
+    st.builds(lambda a, w: SinesReference((ReferenceConfig(a, 1.0), ReferenceConfig(a / 3, w))),
+              st.floats(0.1, 0.8), st.floats(2.0, 10.0)),
+    st.builds(lambda x: MoveReference(target=x, max_velocity=2.0, max_acceleration=5.0,
+                                      max_jerk=50.0), st.floats(-1.0, 1.0)))
+DRIVES = st.builds(DriveConfig, st.floats(12.0, 100.0), st.sampled_from([0, 1024, 65536]),
+                   st.integers(0, 1))
+
+
+@settings(suppress_health_check=[HealthCheck.too_slow])
+@given(motor=MOTORS, fault=FAULTS, dz=DEAD_ZONES, ref=REFERENCES, drive=DRIVES,
+       x0=st.tuples(st.floats(-1.5, 1.5), st.floats(-2.0, 2.0)), ts=st.floats(0.3, 1.5))
+def test_verdicts_agree_with_the_scalar_loop(motor, fault, dz, ref, drive, x0, ts):
+    """verified => simulate of every sampled fault keeps the prescribed funnel;
+    impossible => the closed loop (the run as written, a member of the envelope) leaves it."""
+    duration = 1.5
+    spec = RunSpec("p", x0, PlantConfig(motor, dz, fault), FunnelConfig(settling_time_s=ts),
+                   ref, {}, drive=drive)
+    row = check_run(spec, FS, duration, interior=1, search_sims=0)
+    assert row["verdict"] in feasibility.VERDICTS
+    if row["verdict"] == "verified":
+        plants = [p for _, p in envelope_samples(spec, 1)]
+        assert all(r < 1.0 for r in scalar_ratios(spec, plants, duration))
+    elif row["verdict"] == "impossible":
+        assert scalar_ratios(spec, [spec.plant], duration)[0] >= 1.0
+
+
+# ------------------------------------------------------------------ design
+
+
+def test_the_designed_scenario_reads_back_with_its_funnel_drive_and_gains():
+    scenario = load_case(1)
+    drive = {"voltage_limit": 24.0, "encoder_cpr": 4096}
+    funnel = dataclasses.asdict(FunnelConfig(settling_time_s=1.6, epsilon=0.04))
+    report = {"arith": "float", "fs_hz": FS, "verdict": "verified",
+              "runs": [{"label": r.label, "funnel": funnel, "traded": "Ts 4 -> 1.6 s"}
+                       for r in scenario.runs]}
+    text = design_scenario_text(scenario, report, drive, 3.0)
+    back = parse_scenario(tomllib.loads(text), source="designed")
+    assert back.duration_s == 3.0 and len(back.runs) == len(scenario.runs)
+    gains = {k: v for k, v in controller_fields(DriveConfig(**drive)).items()
+             if k not in DRIVE_FACTS}
+    for old, new in zip(scenario.runs, back.runs):
+        assert new.funnel == FunnelConfig(**funnel)
+        assert new.drive == DriveConfig(**drive)
+        assert new.reference == old.reference and new.x0 == old.x0 and new.plant == old.plant
+        designed = dataclasses.replace(old.with_drive(drive), funnel=FunnelConfig(**funnel))
+        assert new.drive_controller(FS) == designed.drive_controller(FS)
+        assert all(getattr(new.drive_controller(FS), k) == v for k, v in gains.items())
 
 
 @pytest.mark.slow
-def test_json_keys_and_exit_codes(capsys):
-    code, rep = cli_json(capsys, "feasibility", "--case", "1", "--voltage-limit", "24")
-    assert code == 1 and rep["feasible"] is False
-    assert rep["min_voltage_limit"] > 24.0
+def test_design_returns_a_funnel_the_scalar_loop_keeps(capsys, tmp_path):
+    out = tmp_path / "designed.toml"
+    code = main(["design", "--case", "7", "--voltage-limit", "24", "--duration", "1",
+                 "--interior", "0", "--search-sims", "2", "--no-progress", "--json",
+                 "--out", str(out)])
+    rep = json.loads(capsys.readouterr().out)
+    assert code == 0 and rep["verdict"] == "verified", rep
     for run in rep["runs"]:
-        assert {"label", "feasible", "min_voltage_limit"} <= set(run)
-        assert run["least_change"]["settling_time_s"] > 4.0    # a slower funnel would do
-    code, rep = cli_json(capsys, "feasibility", "--case", "1", "--voltage-limit", "1000")
-    assert code == 0 and rep["feasible"] is True
+        assert run["funnel"]["settling_time_s"] >= run["necessary"]["settling_time_s"]
+    code = main(["simulate", "--scenario", str(out), "--json", "--no-progress"])
+    sim = json.loads(capsys.readouterr().out)
+    assert all(r["inside_funnel"] for r in sim["runs"]), sim["runs"]
 
 
-def test_no_limit_is_always_feasible():
-    assert feasibility_report(load_case(1))["feasible"] is True
+# --------------------------------------------------------------------- CLI
 
 
-@pytest.mark.parametrize("volts", [1000.0, "min"])
-def test_feasible_means_the_simulation_keeps_the_prescribed_funnel(capsys, volts):
-    rep = feasibility_report(load_case(1), drive_overrides={"voltage_limit": 1000.0})
-    limit = 1000.0 if volts == 1000.0 else 1.05 * rep["min_voltage_limit"]
-    assert feasibility_report(load_case(1), drive_overrides={"voltage_limit": limit})["feasible"]
-    code, sim = cli_json(capsys, "simulate", "--case", "1", "--duration", "3",
-                         "--voltage-limit", str(limit))
-    assert code == 0 and sim["inside_funnel"], sim["runs"]
+def test_cli_json_and_exit_code_of_an_impossible_case(capsys):
+    code = main(["feasibility", "--case", "1", "--voltage-limit", "24", "--duration", "0.5",
+                 "--interior", "0", "--search-sims", "0", "--json", "--no-progress"])
+    rep = json.loads(capsys.readouterr().out)
+    assert code == 1 and rep["verdict"] == "impossible" and rep["feasible"] is False
+    assert rep["min_voltage_limit"]["necessary"] > 24.0
+    assert [r["verdict"] for r in rep["runs"]][1] == "impossible"
+    for run in rep["runs"]:
+        assert {"label", "verdict", "feasible", "necessary", "verification",
+                "min_voltage_limit", "reference_infeasible_intervals"} <= set(run)
+        assert run["feasible"] == (run["verdict"] == "verified")
 
 
-def test_case7_is_feasible_at_24_volts_and_keeps_its_prescribed_funnel(capsys):
-    assert feasibility_report(load_case(7), drive_overrides={"voltage_limit": 24.0})["feasible"]
-    _, sim = cli_json(capsys, "simulate", "--case", "7", "--duration", "3", "--voltage-limit", "24")
-    assert sim["inside_funnel"], sim["runs"]
-
-
-@pytest.mark.slow
-def test_infeasible_run_does_leave_the_prescribed_funnel(capsys):
-    """The other direction: where the check says no by a wide margin, the simulation
-    does leave the prescribed funnel (the check is not vacuous)."""
-    rep = feasibility_report(load_case(1), drive_overrides={"voltage_limit": 50.0})
-    worst = rep["runs"][1]
-    assert not worst["feasible"]
-    _, sim = cli_json(capsys, "simulate", "--case", "1", "--duration", "3", "--voltage-limit", "50")
-    assert not sim["runs"][1]["inside_funnel"] and sim["runs"][1]["inside_effective_funnel"]
+@pytest.mark.parametrize("argv", [
+    ["--case", "1", "--interior", "-1"],
+    ["--case", "1", "--search-sims", "99"],
+    ["--case", "1", "--arith", "nope"],
+    ["--case", "1", "--duration", "0"],
+    ["--case", "1", "--pwm-bits", "8"],
+    ["--scenario", "/nonexistent.toml"],
+    ["--case", "9"],
+])
+@pytest.mark.parametrize("command", ["feasibility", "design"])
+def test_bad_input_is_one_line_and_exit_2(capsys, command, argv):
+    with pytest.raises(SystemExit) as exc:
+        code = main([command, *argv, "--no-progress"])
+        raise SystemExit(code)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "Traceback" not in err
