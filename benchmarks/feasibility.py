@@ -1,0 +1,151 @@
+"""How far ``ppaftc feasibility``'s verdicts can be trusted, against the scalar loop.
+
+    python -m benchmarks.feasibility [--n 300] [--seed 0] [--duration 2] [--interior 2]
+                                     [--no-case1]
+
+Over N random (plant, reference, drive) triples (each from ``default_rng([seed, i])``:
+k/J and D/J log-uniform over two decades, dead zones, gain and bias faults with late
+onsets, sines up to 30 rad/s, sums of sines, S-curve moves, far starts, 12-100 V,
+0-65,536 counts, delay 0-1), each checked as ``check_run`` does at 1 kHz over
+``--duration`` s, prints:
+
+- false verified: called ``verified`` but ``simulate`` (the scalar loop) of some
+  sampled fault of its envelope leaves the prescribed funnel;
+- false impossible: called ``impossible`` but the closed loop of the run as written
+  (a member of the envelope) keeps it;
+- the share called ``unknown``, and the time per check (mean, max);
+- case 1 at 24 V (3 s): the verified voltage ``feasibility`` finds (3 search
+  simulations) over the lowest voltage at which a bisection of 8 simulations
+  keeps every sampled fault.
+
+A benchmark prints; it asserts nothing (the tests check correctness).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from ppaftc_discrete.drive import DriveConfig
+from ppaftc_discrete.feasibility import (check_run, envelope_samples, necessary_voltage,
+                                         sample_grid, verify)
+from ppaftc_discrete.funnel import FunnelConfig
+from ppaftc_discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig,
+                                   PlantConfig)
+from ppaftc_discrete.reference import MoveReference, ReferenceConfig, SinesReference
+from ppaftc_discrete.runner import run_scenario
+from ppaftc_discrete.scenario import RunSpec, Scenario, load_case
+
+FS = 1000.0
+
+
+def draw_triple(seed: int, index: int) -> RunSpec:
+    rng = np.random.default_rng([seed, index])
+    u = lambda lo, hi: float(rng.uniform(lo, hi))
+    logu = lambda lo, hi: float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+    j = u(0.5, 2.0)
+    motor = MotorConfig(torque_constant=logu(0.1, 10.0) * j, inertia=j,
+                        viscous_friction=logu(0.2, 20.0) * j, coulomb_friction=u(0.0, 1.0) * j)
+    b = u(0.0, 1.0)
+    dz = DeadZoneConfig(slope=u(0.8, 1.5), b_left=b, b_right=-b * u(0.5, 1.5))
+    g = u(0.4, 1.0)
+    fault = FaultConfig(onset_s=float(rng.choice([0.0, u(0.2, 1.5)])), gain_offset=g,
+                        gain_amplitude=u(0.0, 0.5) * g, gain_omega=u(0.1, 3.0),
+                        bias_offset=u(-0.5, 0.5), bias_amplitude=u(0.0, 0.5),
+                        bias_steps=((u(0.5, 1.5), u(-1.0, 1.0)),) if rng.uniform() < 0.3 else ())
+    dist = DisturbanceConfig(pulse_amplitude=u(0.0, 1.0) if rng.uniform() < 0.3 else 0.0,
+                             cos_amplitude=u(0.0, 0.05))
+    kind = int(rng.integers(0, 3))
+    if kind == 0:
+        ref = ReferenceConfig(amplitude=u(0.1, 1.0), omega_rad_s=logu(0.5, 30.0))
+    elif kind == 1:
+        ref = SinesReference((ReferenceConfig(u(0.1, 0.8), u(0.5, 2.0)),
+                              ReferenceConfig(u(0.05, 0.3), logu(2.0, 15.0))))
+    else:
+        ref = MoveReference(target=u(-1.5, 1.5), max_velocity=u(0.5, 3.0),
+                            max_acceleration=u(1.0, 10.0), max_jerk=u(10.0, 100.0))
+    drive = DriveConfig(voltage_limit=u(12.0, 100.0),
+                        encoder_cpr=int(rng.choice([0, 1024, 4096, 65536])),
+                        delay_samples=int(rng.integers(0, 2)))
+    return RunSpec(f"triple {seed}/{index}", (u(-1.5, 1.5), u(-2.0, 2.0)),
+                   PlantConfig(motor, dz, fault, dist),
+                   FunnelConfig(settling_time_s=u(0.3, 2.0), epsilon=u(0.03, 0.1)), ref, {},
+                   drive=drive)
+
+
+def kept_by_scalar_loop(spec: RunSpec, plants: list[PlantConfig], duration: float) -> list[bool]:
+    runs = tuple(dataclasses.replace(spec, plant=p, label=str(i)) for i, p in enumerate(plants))
+    return [r.metrics["inside_funnel"]
+            for r in run_scenario(Scenario("b", "", duration, runs, "b"), FS)]
+
+
+def triples(n: int, seed: int, duration: float, interior: int) -> dict:
+    counts = {"verified": 0, "impossible": 0, "unknown": 0}
+    false_verified, false_impossible, times = [], [], []
+    for i in range(n):
+        spec = draw_triple(seed, i)
+        c0 = time.perf_counter()
+        row = check_run(spec, FS, duration, interior=interior, search_sims=0, seed=seed)
+        times.append(time.perf_counter() - c0)
+        counts[row["verdict"]] += 1
+        if row["verdict"] == "verified":
+            plants = [p for _, p in envelope_samples(spec, interior, seed)]
+            if not all(kept_by_scalar_loop(spec, plants, duration)):
+                false_verified.append(i)
+        elif row["verdict"] == "impossible":
+            if kept_by_scalar_loop(spec, [spec.plant], duration)[0]:
+                false_impossible.append(i)
+        print(f"  {i:4d} {row['verdict']:<10} {times[-1]:6.2f} s", flush=True)
+    return {"counts": counts, "false_verified": false_verified,
+            "false_impossible": false_impossible, "times": times}
+
+
+def case1_ratio(duration: float, interior: int) -> dict:
+    """Case 1's worst run at 24 V: feasibility's verified voltage over the lowest one a
+    finer bisection of simulations keeps."""
+    spec = load_case(1).runs[1].with_drive({"voltage_limit": 24.0})
+    row = check_run(spec, FS, duration, interior=interior, search_sims=3)
+    found = row["min_voltage_limit"]["verified"]
+    need = row["min_voltage_limit"]["necessary"]
+    if found is None:
+        return {"necessary": need, "verified": None, "lowest_kept": None}
+    lo, hi = need, found
+    for _ in range(8):
+        mid = 0.5 * (lo + hi)
+        ok = verify(spec.with_drive({"voltage_limit": mid}), FS, duration,
+                    interior=interior)["kept"]
+        lo, hi = (lo, mid) if ok else (mid, hi)
+    return {"necessary": need, "verified": found, "lowest_kept": hi}
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.feasibility")
+    p.add_argument("--n", type=int, default=300)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=2.0)
+    p.add_argument("--interior", type=int, default=2)
+    p.add_argument("--no-case1", action="store_true", help="skip the case 1 voltage ratio")
+    args = p.parse_args(argv)
+    res = triples(args.n, args.seed, args.duration, args.interior)
+    t = np.array(res["times"])
+    c = res["counts"]
+    print(f"\n{args.n} triples, seed {args.seed}, {args.duration:g} s at {FS:g} Hz, "
+          f"{args.interior} interior points")
+    print(f"verified {c['verified']}, impossible {c['impossible']}, unknown {c['unknown']} "
+          f"({100.0 * c['unknown'] / max(args.n, 1):.1f} %)")
+    print(f"false verified: {len(res['false_verified'])} {res['false_verified']}")
+    print(f"false impossible: {len(res['false_impossible'])} {res['false_impossible']}")
+    print(f"time per check: mean {t.mean():.2f} s, max {t.max():.2f} s")
+    if not args.no_case1:
+        r = case1_ratio(3.0, args.interior)
+        ratio = (r["verified"] / r["lowest_kept"]) if r["verified"] and r["lowest_kept"] else None
+        print(f"case 1 run 2 at 24 V (3 s): necessary {r['necessary']:.1f} V, verified "
+              f"{r['verified']} V, lowest kept {r['lowest_kept']} V, ratio "
+              f"{'-' if ratio is None else format(ratio, '.3f')}")
+
+
+if __name__ == "__main__":
+    main()
