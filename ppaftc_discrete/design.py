@@ -5,7 +5,8 @@ Per run, with the run's drive (docs/drive.md, "Choosing a funnel"):
 1. the smallest settling time Ts at which the necessary condition holds
    (``feasibility.necessary_check``, closed form, bisection): no controller does better;
 2. the smallest Ts found ``verified`` (``feasibility.verify``): from the scenario's Ts,
-   doubled until verified, then bisected in log Ts towards the bound of step 1, at most
+   doubled until verified (at most up to the horizon: the funnel must settle within
+   what is simulated), then bisected in log Ts towards the bound of step 1, at most
    ``search_sims`` simulations besides the first;
 3. at that Ts, the smallest epsilon found verified the same way, down towards the
    epsilon at which the necessary condition fails.
@@ -104,13 +105,19 @@ def design_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arith
                    traded=f"no Ts up to 1e4 s: the reference asks more than {_drive(spec)} gives "
                           f"(epsilon {f0.epsilon:g})")
         return row
-    ts, res, used = smallest_verified(spec, "settling_time_s", max(f0.settling_time_s, ts_need),
-                                      ts_need, 1e4, search_sims, check)
+    if ts_need > duration_s:
+        row.update(verdict="unknown", funnel=dataclasses.asdict(f0), verification=None,
+                   traded=f"necessary Ts >= {ts_need:.3g} s, beyond the {duration_s:g} s "
+                          "horizon: lengthen --duration to verify such a funnel")
+        return row
+    # the funnel must settle within the horizon that is verified
+    ts, res, used = smallest_verified(spec, "settling_time_s",
+                                      min(max(f0.settling_time_s, ts_need), duration_s),
+                                      ts_need, duration_s, search_sims, check)
     if ts is None:
         row.update(verdict="unknown", funnel=dataclasses.asdict(f0), verification=res,
-                   traded=f"none verified with {used} simulations (Ts up to "
-                          f"{max(f0.settling_time_s, ts_need) * 2 ** (used - 1):.3g} s; "
-                          f"necessary Ts >= {ts_need:.3g} s)")
+                   traded=f"none verified with {used} simulations (Ts up to the "
+                          f"{duration_s:g} s horizon; necessary Ts >= {ts_need:.3g} s)")
         return row
     spec_ts = dataclasses.replace(spec, funnel=dataclasses.replace(f0, settling_time_s=ts))
     eps_need = smallest_necessary(spec_ts, grid, "epsilon", MIN_EPSILON, f0.epsilon)

@@ -302,6 +302,9 @@ def verify(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithmeti
             "max_funnel_ratio": None if not math.isfinite(ratios[worst]) else ratios[worst],
             "margin": None if not math.isfinite(ratios[worst]) else 1.0 - ratios[worst],
             "funnel_recovered_s": m["funnel_recovered_s"], "diverged_at_s": m["diverged_at_s"],
+            "horizon_s": duration_s,
+            # shorter than Ts: the settled funnel (width eps) was not simulated
+            "horizon_covers_settling": duration_s >= spec.funnel.settling_time_s,
             "wall_s": round(result.wall_s, 2)}
 
 
