@@ -5,7 +5,7 @@
 
 Over N random (plant, reference, drive) triples (each from ``default_rng([seed, i])``:
 k/J and D/J log-uniform over two decades, dead zones, gain and bias faults with late
-onsets, sines up to 30 rad/s, sums of sines, S-curve moves, far starts, 12-100 V,
+onsets, sines of 0.3-20 rad/s, sums of sines, S-curve moves, far starts (30 %), 12-100 V,
 0-65,536 counts, delay 0-1), each checked as ``check_run`` does at 1 kHz over
 ``--duration`` s, prints:
 
@@ -60,7 +60,7 @@ def draw_triple(seed: int, index: int) -> RunSpec:
                              cos_amplitude=u(0.0, 0.05))
     kind = int(rng.integers(0, 3))
     if kind == 0:
-        ref = ReferenceConfig(amplitude=u(0.1, 1.0), omega_rad_s=logu(0.5, 30.0))
+        ref = ReferenceConfig(amplitude=u(0.1, 1.0), omega_rad_s=logu(0.3, 20.0))
     elif kind == 1:
         ref = SinesReference((ReferenceConfig(u(0.1, 0.8), u(0.5, 2.0)),
                               ReferenceConfig(u(0.05, 0.3), logu(2.0, 15.0))))
@@ -70,9 +70,11 @@ def draw_triple(seed: int, index: int) -> RunSpec:
     drive = DriveConfig(voltage_limit=u(12.0, 100.0),
                         encoder_cpr=int(rng.choice([0, 1024, 4096, 65536])),
                         delay_samples=int(rng.integers(0, 2)))
-    return RunSpec(f"triple {seed}/{index}", (u(-1.5, 1.5), u(-2.0, 2.0)),
+    far = rng.uniform() < 0.3           # a far start, else near the reference's start
+    x0 = (u(-1.5, 1.5), u(-2.0, 2.0)) if far else (u(-0.2, 0.2), u(-0.5, 0.5))
+    return RunSpec(f"triple {seed}/{index}", x0,
                    PlantConfig(motor, dz, fault, dist),
-                   FunnelConfig(settling_time_s=u(0.3, 2.0), epsilon=u(0.03, 0.1)), ref, {},
+                   FunnelConfig(settling_time_s=u(0.5, 2.0), epsilon=u(0.03, 0.1)), ref, {},
                    drive=drive)
 
 

@@ -3,7 +3,7 @@
 ``verified`` must imply that ``simulate`` (the scalar loop) of every sampled fault keeps
 the prescribed funnel; ``impossible`` that the closed loop leaves it (the necessary
 condition holds for every member of the envelope, so any sample will do).  Horizons are
-short (1-2 s at 1 kHz) to keep each example to a few simulations.
+short (1 s at 1 kHz) to keep each example to a few simulations.
 """
 import dataclasses
 import json
@@ -11,7 +11,7 @@ import math
 import tomllib
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from ppaftc_discrete import feasibility
@@ -131,7 +131,7 @@ FAULTS = st.builds(lambda onset, g, ga, b, ba: FaultConfig(onset_s=onset, gain_o
 DEAD_ZONES = st.builds(lambda b, r: DeadZoneConfig(1.0, b, -b * r), st.floats(0.0, 1.0),
                        st.floats(0.5, 1.5))
 REFERENCES = st.one_of(
-    st.builds(ReferenceConfig, st.floats(0.1, 1.0), st.floats(0.5, 30.0)),
+    st.builds(ReferenceConfig, st.floats(0.1, 1.0), st.floats(0.3, 30.0)),
     st.builds(lambda a, w: SinesReference((ReferenceConfig(a, 1.0), ReferenceConfig(a / 3, w))),
               st.floats(0.1, 0.8), st.floats(2.0, 10.0)),
     st.builds(lambda x: MoveReference(target=x, max_velocity=2.0, max_acceleration=5.0,
@@ -140,17 +140,33 @@ DRIVES = st.builds(DriveConfig, st.floats(12.0, 100.0), st.sampled_from([0, 1024
                    st.integers(0, 1))
 
 
+STARTS = st.one_of(st.tuples(st.floats(-0.3, 0.3), st.floats(-0.5, 0.5)),      # near
+                   st.tuples(st.floats(-1.5, 1.5), st.floats(-2.0, 2.0)))      # far
+
+
+def test_verified_means_every_sampled_fault_keeps_the_funnel_in_the_scalar_loop():
+    spec = load_case(7).runs[0].with_drive({"voltage_limit": 48.0})
+    row = check_run(spec, FS, 1.0, interior=1, search_sims=0)
+    assert row["verdict"] == "verified" and row["feasible"], row
+    assert 0.0 < row["verification"]["margin"] < 1.0
+    plants = [p for _, p in envelope_samples(spec, 1)]
+    ratios = scalar_ratios(spec, plants, 1.0)
+    assert max(ratios) < 1.0
+    assert max(ratios) == pytest.approx(row["verification"]["max_funnel_ratio"], rel=1e-3)
+
+
 @settings(suppress_health_check=[HealthCheck.too_slow])
-@given(motor=MOTORS, fault=FAULTS, dz=DEAD_ZONES, ref=REFERENCES, drive=DRIVES,
-       x0=st.tuples(st.floats(-1.5, 1.5), st.floats(-2.0, 2.0)), ts=st.floats(0.3, 1.5))
+@given(motor=MOTORS, fault=FAULTS, dz=DEAD_ZONES, ref=REFERENCES, drive=DRIVES, x0=STARTS,
+       ts=st.floats(0.5, 1.5))
 def test_verdicts_agree_with_the_scalar_loop(motor, fault, dz, ref, drive, x0, ts):
     """verified => simulate of every sampled fault keeps the prescribed funnel;
     impossible => the closed loop (the run as written, a member of the envelope) leaves it."""
-    duration = 1.5
+    duration = 1.0
     spec = RunSpec("p", x0, PlantConfig(motor, dz, fault), FunnelConfig(settling_time_s=ts),
                    ref, {}, drive=drive)
     row = check_run(spec, FS, duration, interior=1, search_sims=0)
     assert row["verdict"] in feasibility.VERDICTS
+    event(row["verdict"])
     if row["verdict"] == "verified":
         plants = [p for _, p in envelope_samples(spec, 1)]
         assert all(r < 1.0 for r in scalar_ratios(spec, plants, duration))
