@@ -17,7 +17,7 @@ from .cliargs import (EXIT_CODES, add_drive_arguments, drive_overrides, EXIT_INT
                       add_plot_argument, add_scenario_arguments, checked_duration, float_pair,
                       load_selected_scenario, make_output_dir, one_line,
                       print_report, progress_bar, show_progress,
-                      add_seed_argument, output_file, whole_number_in)
+                      add_seed_argument, output_file, whole_number_in, with_progress)
 from .controller import LAWS
 from .errors import InputFileError, ParameterError, RuntimeFailure
 
@@ -94,17 +94,20 @@ def _checked_verification_input(args: argparse.Namespace):
     return scenario, arithmetic
 
 
+def _verification_report(args: argparse.Namespace, make_report) -> tuple:
+    """(scenario, report): ``make_report`` (feasibility_report or design_report) of the
+    checked input under a progress bar."""
+    scenario, arithmetic = _checked_verification_input(args)
+    report = with_progress(args, f"{args.command} {scenario.name}", lambda update: make_report(
+        scenario, args.fs, args.duration, drive_overrides(args), arithmetic, args.interior,
+        args.search_sims, args.seed, progress=update))
+    report["case"] = args.case
+    return scenario, report
+
+
 def cmd_feasibility(args: argparse.Namespace) -> int:
     from .feasibility import feasibility_report
-    scenario, arithmetic = _checked_verification_input(args)
-    update, close = progress_bar(show_progress(args), f"feasibility {scenario.name}")
-    try:
-        report = feasibility_report(scenario, args.fs, args.duration, drive_overrides(args),
-                                    arithmetic, args.interior, args.search_sims, args.seed,
-                                    progress=update)
-    finally:
-        close()
-    report["case"] = args.case
+    _, report = _verification_report(args, feasibility_report)
     print_report(args, report, _print_feasibility)
     return VERDICT_EXIT[report["verdict"]]
 
@@ -141,19 +144,11 @@ def _print_feasibility(report: dict) -> None:
 
 def cmd_design(args: argparse.Namespace) -> int:
     from .design import design_report, design_scenario_text
-    scenario, arithmetic = _checked_verification_input(args)
-    update, close = progress_bar(show_progress(args), f"design {scenario.name}")
-    try:
-        report = design_report(scenario, args.fs, args.duration, drive_overrides(args),
-                               arithmetic, args.interior, args.search_sims, args.seed,
-                               progress=update)
-    finally:
-        close()
+    scenario, report = _verification_report(args, design_report)
     if args.out is not None:
         args.out.write_text(design_scenario_text(scenario, report, drive_overrides(args),
                                                  args.duration), encoding="utf-8")
         report["out"] = str(args.out)
-    report["case"] = args.case
     print_report(args, report, _print_design)
     return VERDICT_EXIT[report["verdict"]]
 

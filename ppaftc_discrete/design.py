@@ -25,8 +25,8 @@ from pathlib import Path
 
 from .arithmetic import FLOAT, Arithmetic
 from .drive import DRIVE_FACTS, DriveConfig, controller_fields
-from .feasibility import (BISECTION_STEPS, DEFAULT_INTERIOR, necessary_check, overall_verdict,
-                          sample_grid, verify)
+from .feasibility import (BISECTION_STEPS, DEFAULT_INTERIOR, each_run, necessary_check,
+                          overall_verdict, sample_grid, verify)
 from .funnel import MIN_EPSILON, SETTLING_TIME_RANGE_S, FunnelConfig
 from .scenario import RunSpec, Scenario, _merge_run, plant_tables, scenario_text
 
@@ -156,11 +156,9 @@ def design_report(scenario: Scenario, fs_hz: float = 1000.0, duration_s: float |
                   seed: int = 0, progress=None) -> dict:
     """The JSON object of ``ppaftc design``."""
     duration = duration_s or scenario.duration_s
-    runs, n = [], len(scenario.runs)
-    for i, spec in enumerate(scenario.runs):
-        sub = None if progress is None else (lambda f, i=i: progress((i + f) / n))
-        runs.append(design_run(spec.with_drive(drive_overrides), fs_hz, duration, arithmetic,
-                               interior, search_sims, seed, sub))
+    runs = each_run(scenario, drive_overrides, progress,
+                    lambda spec, sub: design_run(spec, fs_hz, duration, arithmetic, interior,
+                                                 search_sims, seed, sub))
     verdict = overall_verdict([r["verdict"] for r in runs])
     return {"scenario": scenario.name, "verdict": verdict, "arith": arithmetic.name,
             "fs_hz": fs_hz, "duration_s": duration, "interior_samples": interior, "seed": seed,

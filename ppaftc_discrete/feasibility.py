@@ -410,17 +410,25 @@ def check_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithm
     return row
 
 
+def each_run(scenario: Scenario, drive_overrides: dict | None, progress, check) -> list[dict]:
+    """``check(spec, progress)`` of every run with the drive overrides applied, the
+    progress spread over the runs."""
+    rows, n = [], len(scenario.runs)
+    for i, spec in enumerate(scenario.runs):
+        sub = None if progress is None else (lambda f, i=i: progress((i + f) / n))
+        rows.append(check(spec.with_drive(drive_overrides), sub))
+    return rows
+
+
 def feasibility_report(scenario: Scenario, fs_hz: float = 1000.0, duration_s: float | None = None,
                        drive_overrides: dict | None = None, arithmetic: Arithmetic = FLOAT,
                        interior: int = DEFAULT_INTERIOR, search_sims: int = DEFAULT_SEARCH_SIMS,
                        seed: int = 0, progress=None) -> dict:
     """The JSON object of ``ppaftc feasibility``."""
     duration = duration_s or scenario.duration_s
-    runs, n = [], len(scenario.runs)
-    for i, spec in enumerate(scenario.runs):
-        sub = None if progress is None else (lambda f, i=i: progress((i + f) / n))
-        runs.append(check_run(spec.with_drive(drive_overrides), fs_hz, duration, arithmetic,
-                              interior, search_sims, seed, sub))
+    runs = each_run(scenario, drive_overrides, progress,
+                    lambda spec, sub: check_run(spec, fs_hz, duration, arithmetic, interior,
+                                                search_sims, seed, sub))
     verdict = overall_verdict([r["verdict"] for r in runs])
 
     def largest(key):
