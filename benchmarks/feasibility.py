@@ -1,7 +1,7 @@
 """How far ``ppaftc feasibility``'s verdicts can be trusted, against the scalar loop.
 
     python -m benchmarks.feasibility [--n 300] [--seed 0] [--duration 2] [--interior 2]
-                                     [--no-case1]
+                                     [--no-case1] [--design]
 
 Over N random (plant, reference, drive) triples (each from ``default_rng([seed, i])``:
 k/J and D/J log-uniform over two decades, dead zones, gain and bias faults with late
@@ -16,7 +16,10 @@ onsets, sines of 0.3-20 rad/s, sums of sines, S-curve moves, far starts (30 %), 
 - the share called ``unknown``, and the time per check (mean, max);
 - case 1 at 24 V (3 s): the verified voltage ``feasibility`` finds (3 search
   simulations) over the lowest voltage at which a bisection of 8 simulations
-  keeps every sampled fault.
+  keeps every sampled fault;
+- with ``--design``: case 1's first run at 24 V, 4096 counts, 6 s: the Ts ``design``
+  returns over the smallest Ts a finer bisection of verifications finds, and whether
+  ``simulate`` keeps the designed funnel.
 
 A benchmark prints; it asserts nothing (the tests check correctness).
 """
@@ -29,9 +32,9 @@ import time
 
 import numpy as np
 
+from ppaftc_discrete.design import design_run
 from ppaftc_discrete.drive import DriveConfig
-from ppaftc_discrete.feasibility import (check_run, envelope_samples, necessary_voltage,
-                                         sample_grid, verify)
+from ppaftc_discrete.feasibility import check_run, envelope_samples, verify
 from ppaftc_discrete.funnel import FunnelConfig
 from ppaftc_discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig,
                                    PlantConfig)
@@ -123,6 +126,27 @@ def case1_ratio(duration: float, interior: int) -> dict:
     return {"necessary": need, "verified": found, "lowest_kept": hi}
 
 
+def case1_design(duration: float, interior: int, sims: int = 6) -> dict:
+    """Case 1's first run at 24 V with 4096 counts: design's Ts over the smallest Ts a
+    finer bisection (in log Ts) of ``sims`` verifications finds, and whether ``simulate``
+    of the designed run keeps the prescribed funnel."""
+    spec = load_case(1).runs[0].with_drive({"voltage_limit": 24.0, "encoder_cpr": 4096})
+    row = design_run(spec, FS, duration, interior=interior)
+    if row["verdict"] != "verified":
+        return {"design": row["traded"], "ts": None, "lowest_ts": None, "kept": None}
+    designed = FunnelConfig(**row["funnel"])
+    lo, hi = row["necessary"]["settling_time_s"], designed.settling_time_s
+    for _ in range(sims):
+        mid = math.sqrt(lo * hi)
+        ok = verify(spec, FS, duration, fcfg=dataclasses.replace(designed, settling_time_s=mid),
+                    interior=interior)["kept"]
+        lo, hi = (lo, mid) if ok else (mid, hi)
+    kept = kept_by_scalar_loop(dataclasses.replace(spec, funnel=designed), [spec.plant],
+                               duration)[0]
+    return {"design": row["traded"], "ts": designed.settling_time_s, "lowest_ts": hi,
+            "kept": kept}
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks.feasibility")
     p.add_argument("--n", type=int, default=300)
@@ -130,6 +154,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--duration", type=float, default=2.0)
     p.add_argument("--interior", type=int, default=2)
     p.add_argument("--no-case1", action="store_true", help="skip the case 1 voltage ratio")
+    p.add_argument("--design", action="store_true",
+                   help="also case 1 run 1 at 24 V, 4096 counts, 6 s: design's Ts against a "
+                        "finer bisection")
     args = p.parse_args(argv)
     res = triples(args.n, args.seed, args.duration, args.interior)
     t = np.array(res["times"])
@@ -147,6 +174,12 @@ def main(argv: list[str] | None = None) -> None:
         print(f"case 1 run 2 at 24 V (3 s): necessary {r['necessary']:.1f} V, verified "
               f"{r['verified']} V, lowest kept {r['lowest_kept']} V, ratio "
               f"{'-' if ratio is None else format(ratio, '.3f')}")
+    if args.design:
+        r = case1_design(6.0, args.interior)
+        ratio = r["ts"] / r["lowest_ts"] if r["ts"] and r["lowest_ts"] else None
+        print(f"case 1 run 1 design at 24 V, 4096 counts (6 s): {r['design']}; lowest verified "
+              f"Ts of a finer bisection {r['lowest_ts']}; ratio "
+              f"{'-' if ratio is None else format(ratio, '.3f')}; simulate keeps it: {r['kept']}")
 
 
 if __name__ == "__main__":
