@@ -72,8 +72,8 @@ def _print_summary(report: dict) -> None:
 
 
 EXIT_UNKNOWN = 4                 # feasibility / design: neither verified nor impossible
-FEASIBILITY_EXITS = ("Exit codes of feasibility and design: 0 verified, 1 impossible (no "
-                     "controller with this drive keeps the funnel), 4 unknown, 2 bad input.")
+FEASIBILITY_EXITS = ("Here exit 0 means verified, 1 impossible (no controller with this drive "
+                     "keeps the funnel), 4 unknown; in the general list:")
 VERDICT_EXIT = {"verified": EXIT_OK, "impossible": EXIT_VIOLATION, "unknown": EXIT_UNKNOWN}
 
 

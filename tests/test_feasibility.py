@@ -246,3 +246,20 @@ def test_bad_input_is_one_line_and_exit_2(capsys, command, argv):
     err = capsys.readouterr().err
     assert exc.value.code == 2 and len(err.strip().splitlines()) == 1, err
     assert "Traceback" not in err
+
+
+def test_an_unknown_case_exits_4_and_names_the_condition_closest_to_failing(capsys):
+    code = main(["feasibility", "--case", "7", "--voltage-limit", "24", "--duration", "1",
+                 "--interior", "0", "--search-sims", "0", "--json", "--no-progress"])
+    rep = json.loads(capsys.readouterr().out)
+    assert code == 4 and rep["verdict"] == "unknown"
+    assert [r["verdict"] for r in rep["runs"]] == ["verified", "unknown"]
+    assert rep["runs"][1]["closest_to_failing"].startswith("simulation: 'weakest gain")
+
+
+@pytest.mark.parametrize("command", ["feasibility", "design"])
+def test_help_documents_the_verdicts_exit_codes(capsys, command):
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "0 means verified, 1 impossible" in out and "4 unknown" in out
