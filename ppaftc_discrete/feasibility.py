@@ -89,15 +89,17 @@ def envelope_bounds(plant: PlantConfig) -> dict:
                                   + NOISE_SIGMAS * d.noise_std) / m.inertia}
 
 
-def best_acceleration(plant: PlantConfig, voltage_limit: float | None) -> float:
-    """A(V): no input within +-V gives |z'| more than this, for any plant of the envelope."""
-    if voltage_limit is None:
-        return math.inf
+def acceleration_interval(plant: PlantConfig, voltage_limit: float) -> tuple[float, float]:
+    """(a_minus, a_plus): no input within +-V gives z' = (k/J) u - F_f/J + Delta/J outside
+    [-a_minus, a_plus] for this plant (its gain and bias at their extremes over time,
+    friction and disturbance helping either way)."""
     env, m, dz = envelope_bounds(plant), plant.motor, plant.dead_zone
-    reach = dz.slope * (voltage_limit + max(-min(dz.b_left, -dz.b_right), 0.0))
-    bias = max(abs(env["bias_min"]), abs(env["bias_max"]))
-    return (m.torque_constant / m.inertia * (env["gain_max"] * reach + bias)
-            + env["friction_accel"] + env["disturbance_accel"])
+    kj = m.torque_constant / m.inertia
+    push = dz.slope * max(voltage_limit - dz.b_left, 0.0)      # the largest H(v) > 0
+    pull = dz.slope * max(voltage_limit + dz.b_right, 0.0)     # the largest -H(v)
+    free = env["friction_accel"] + env["disturbance_accel"]
+    return (kj * (env["gain_max"] * pull - env["bias_min"]) + free,
+            kj * (env["gain_max"] * push + env["bias_max"]) + free)
 
 
 def envelope_samples(spec: RunSpec, interior: int = DEFAULT_INTERIOR,
@@ -194,46 +196,65 @@ def _widths(fcfg: FunnelConfig, t: np.ndarray) -> np.ndarray:
 
 def necessary_check(spec: RunSpec, voltage_limit: float | None, grid: Grid,
                     fcfg: FunnelConfig | None = None) -> dict:
-    """The necessary condition of the module docstring at this voltage limit.
+    """The necessary condition of the module docstring at this voltage limit, for the run
+    as written and for each vertex of its envelope (``envelope_samples`` without interior
+    points): failing for one of them, no controller keeps the funnel over the envelope.
 
     ``demand_ratio``: the largest (what y_d asks) / (what the best input and the funnel's
-    width allow); above 1 (+ TOLERANCE) no controller keeps the funnel.  ``condition`` and
-    ``at_s`` say where that largest ratio is ("start": the decay from x0; "reference":
-    the reference's demand over a window)."""
+    width allow); above 1 (+ TOLERANCE) it fails.  ``sample`` names the plant, ``condition``
+    and ``at_s`` where ("start": the decay from x0; "reference": the reference's demand
+    over a window); ``infeasible_intervals`` the times where that plant cannot follow the
+    reference."""
     fcfg = fcfg or spec.funnel
-    a = best_acceleration(spec.plant, voltage_limit)
-    env = envelope_bounds(spec.plant)
-    c = env["damping"]
+    if voltage_limit is None:
+        return {"holds": True, "demand_ratio": 0.0, "sample": None, "condition": None,
+                "at_s": None, "infeasible_intervals": []}
+    w = _widths(fcfg, grid.t)
+    worst = None
+    for label, plant in envelope_samples(spec, interior=0):
+        one = _necessary_one(plant, spec.x0, voltage_limit, grid, w)
+        if worst is None or one["demand_ratio"] > worst["demand_ratio"]:
+            worst = {**one, "sample": label}
+    ref_ratio = worst.pop("reference_ratio")
+    return {**worst, "holds": worst["demand_ratio"] <= 1.0 + TOLERANCE,
+            "infeasible_intervals": _intervals(grid.t, ref_ratio > 1.0 + TOLERANCE)}
+
+
+def _necessary_one(plant: PlantConfig, x0, voltage_limit: float, grid: Grid,
+                   w: np.ndarray) -> dict:
+    """The two tests for one plant, with z' in [-a_minus, a_plus]."""
+    a_minus, a_plus = acceleration_interval(plant, voltage_limit)
+    c = envelope_bounds(plant)["damping"]
     t, yd = grid.t, grid.yd
-    w = _widths(fcfg, t)
-    if not math.isfinite(a):
-        return {"holds": True, "demand_ratio": 0.0, "condition": None, "at_s": None,
-                "infeasible_intervals": []}
-    x1, x2 = spec.x0
+    x1, x2 = x0
     F, G = _kernels(c, t)
-    start_lhs = np.abs(yd - np.exp(-c * t) * x1 - (x2 + c * x1) * F)
-    start_ratio = _ratio(start_lhs, a * G + w)
-    worst = {"ratio": float(np.max(start_ratio)), "condition": "start",
+    # y(tau) - e^{-c tau} x1 - z(0) F lies in [-a_minus G, a_plus G]; y = y_d + e, |e| < W
+    free = yd - np.exp(-c * t) * x1 - (x2 + c * x1) * F
+    start_ratio = np.maximum(_ratio(free, a_plus * G + w), _ratio(-free, a_minus * G + w))
+    worst = {"demand_ratio": float(np.max(start_ratio)), "condition": "start",
              "at_s": float(t[int(np.argmax(start_ratio))])}
     ref_ratio = np.zeros(len(t))
     j = 1
     while 2 * j < len(t):           # windows of j grid steps, j doubling
         tau = t[j] - t[0]
-        Fj, _ = _kernels(c, np.array([tau]))
+        Fj = _kernels(c, np.array([tau]))[0][0]
         q = math.exp(-c * tau)
-        lhs = np.abs(yd[2 * j:] - (1.0 + q) * yd[j:-j] + q * yd[:-2 * j])
-        bound = a * tau * Fj[0] + w[2 * j:] + (1.0 + q) * w[j:-j] + q * w[:-2 * j]
-        ref_ratio[j:-j] = np.maximum(ref_ratio[j:-j], _ratio(lhs, bound))
+        # y(t+tau) - (1 + q) y(t) + q y(t-tau) lies in [-a_minus tau F, a_plus tau F]
+        second = yd[2 * j:] - (1.0 + q) * yd[j:-j] + q * yd[:-2 * j]
+        slack = w[2 * j:] + (1.0 + q) * w[j:-j] + q * w[:-2 * j]
+        ratio = np.maximum(_ratio(second, a_plus * tau * Fj + slack),
+                           _ratio(-second, a_minus * tau * Fj + slack))
+        ref_ratio[j:-j] = np.maximum(ref_ratio[j:-j], ratio)
         j *= 2
-    if ref_ratio.size and float(np.max(ref_ratio)) > worst["ratio"]:
-        worst = {"ratio": float(np.max(ref_ratio)), "condition": "reference",
+    if ref_ratio.size and float(np.max(ref_ratio)) > worst["demand_ratio"]:
+        worst = {"demand_ratio": float(np.max(ref_ratio)), "condition": "reference",
                  "at_s": float(t[int(np.argmax(ref_ratio))])}
-    return {"holds": worst["ratio"] <= 1.0 + TOLERANCE, "demand_ratio": worst["ratio"],
-            "condition": worst["condition"], "at_s": worst["at_s"],
-            "infeasible_intervals": _intervals(t, ref_ratio > 1.0 + TOLERANCE)}
+    return {**worst, "reference_ratio": ref_ratio}
 
 
 def _ratio(lhs: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """lhs / bound where lhs > 0 (0 elsewhere, and where the bound is infinite)."""
+    lhs = np.maximum(lhs, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(np.isinf(bound), 0.0, lhs / bound)
     return np.where(np.isnan(r), np.where(lhs > 0, math.inf, 0.0), r)
@@ -265,6 +286,8 @@ def necessary_voltage(spec: RunSpec, grid: Grid, fcfg: FunnelConfig | None = Non
     for _ in range(BISECTION_STEPS):
         mid = math.sqrt(lo * hi)
         lo, hi = (lo, mid) if holds(mid) else (mid, hi)
+        if hi <= lo * 1.001:
+            break
     return hi
 
 
@@ -355,8 +378,8 @@ def run_verdict(necessary: dict, verification: dict | None) -> str:
 
 def closest_to_failing(necessary: dict, verification: dict | None) -> str:
     """One line: which condition is nearest its edge."""
-    nec = (f"necessary condition ({necessary['condition']}, t = {necessary['at_s']:.3f} s) "
-           f"at {necessary['demand_ratio']:.3f} of its bound"
+    nec = (f"necessary condition ({necessary['condition']}, t = {necessary['at_s']:.3f} s, "
+           f"'{necessary['sample']}') at {necessary['demand_ratio']:.3f} of its bound"
            if necessary["condition"] else "necessary condition: no voltage limit")
     if verification is None:
         return nec
@@ -398,7 +421,8 @@ def check_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithm
         progress(1.0)
     row = {"label": spec.label, "verdict": verdict, "feasible": verdict == "verified",
            "voltage_limit": limit,
-           "necessary": {k: necessary[k] for k in ("holds", "demand_ratio", "condition", "at_s")},
+           "necessary": {k: necessary[k] for k in ("holds", "demand_ratio", "sample",
+                                                    "condition", "at_s")},
            "verification": verification,
            "min_voltage_limit": {"necessary": need, "verified": found["voltage"],
                                  "verified_worst_sample": found["worst_sample"],

@@ -1,8 +1,8 @@
 """ppaftc feasibility and design: the three verdicts against the closed loop they promise.
 
 ``verified`` must imply that ``simulate`` (the scalar loop) of every sampled fault keeps
-the prescribed funnel; ``impossible`` that the closed loop leaves it (the necessary
-condition holds for every member of the envelope, so any sample will do).  Horizons are
+the prescribed funnel; ``impossible`` that the closed loop leaves it with the plant of
+the envelope whose necessary condition fails.  Horizons are
 short (1 s at 1 kHz) to keep each example to a few simulations.
 """
 import dataclasses
@@ -93,8 +93,8 @@ def test_impossible_means_the_closed_loop_leaves_the_prescribed_funnel():
     spec = load_case(1).runs[1].with_drive({"voltage_limit": 24.0})
     row = check_run(spec, FS, 1.0, interior=0, search_sims=0)
     assert row["verdict"] == "impossible" and row["feasible"] is False
-    plants = [p for _, p in envelope_samples(spec, 0)]
-    assert all(r >= 1.0 for r in scalar_ratios(spec, plants, 1.0))
+    failing = dict(envelope_samples(spec, 0))[row["necessary"]["sample"]]
+    assert scalar_ratios(spec, [failing], 1.0)[0] >= 1.0
 
 
 # ------------------------------------------------------------ verification
@@ -160,7 +160,7 @@ def test_verified_means_every_sampled_fault_keeps_the_funnel_in_the_scalar_loop(
        ts=st.floats(0.5, 1.5))
 def test_verdicts_agree_with_the_scalar_loop(motor, fault, dz, ref, drive, x0, ts):
     """verified => simulate of every sampled fault keeps the prescribed funnel;
-    impossible => the closed loop (the run as written, a member of the envelope) leaves it."""
+    impossible => the closed loop with the plant of the envelope it names leaves it."""
     duration = 1.0
     spec = RunSpec("p", x0, PlantConfig(motor, dz, fault), FunnelConfig(settling_time_s=ts),
                    ref, {}, drive=drive)
@@ -170,8 +170,9 @@ def test_verdicts_agree_with_the_scalar_loop(motor, fault, dz, ref, drive, x0, t
     if row["verdict"] == "verified":
         plants = [p for _, p in envelope_samples(spec, 1)]
         assert all(r < 1.0 for r in scalar_ratios(spec, plants, duration))
-    elif row["verdict"] == "impossible":
-        assert scalar_ratios(spec, [spec.plant], duration)[0] >= 1.0
+    elif row["verdict"] == "impossible":       # for the plant it names
+        failing = dict(envelope_samples(spec, 0))[row["necessary"]["sample"]]
+        assert scalar_ratios(spec, [failing], duration)[0] >= 1.0
 
 
 # ------------------------------------------------------------------ design
