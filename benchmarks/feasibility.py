@@ -17,7 +17,7 @@ onsets, sines of 0.3-20 rad/s, sums of sines, S-curve moves, far starts (30 %), 
 - case 1 at 24 V (3 s): the verified voltage ``feasibility`` finds (3 search
   simulations) over the lowest voltage at which a bisection of 8 simulations
   keeps every sampled fault;
-- with ``--design``: case 1's first run at 24 V, 4096 counts, 6 s: the Ts ``design``
+- with ``--design``: case 1's first run at 24 V, 4096 counts, 10 s: the Ts ``design``
   returns over the smallest Ts a finer bisection of verifications finds, and whether
   ``simulate`` keeps the designed funnel.
 
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--interior", type=int, default=2)
     p.add_argument("--no-case1", action="store_true", help="skip the case 1 voltage ratio")
     p.add_argument("--design", action="store_true",
-                   help="also case 1 run 1 at 24 V, 4096 counts, 6 s: design's Ts against a "
+                   help="also case 1 run 1 at 24 V, 4096 counts, 10 s: design's Ts against a "
                         "finer bisection")
     args = p.parse_args(argv)
     res = triples(args.n, args.seed, args.duration, args.interior)
@@ -175,9 +175,9 @@ def main(argv: list[str] | None = None) -> None:
               f"{r['verified']} V, lowest kept {r['lowest_kept']} V, ratio "
               f"{'-' if ratio is None else format(ratio, '.3f')}")
     if args.design:
-        r = case1_design(6.0, args.interior)
+        r = case1_design(10.0, args.interior)
         ratio = r["ts"] / r["lowest_ts"] if r["ts"] and r["lowest_ts"] else None
-        print(f"case 1 run 1 design at 24 V, 4096 counts (6 s): {r['design']}; lowest verified "
+        print(f"case 1 run 1 design at 24 V, 4096 counts (10 s): {r['design']}; lowest verified "
               f"Ts of a finer bisection {r['lowest_ts']}; ratio "
               f"{'-' if ratio is None else format(ratio, '.3f')}; simulate keeps it: {r['kept']}")
 

@@ -11,22 +11,24 @@ Three verdicts per run (docs/drive.md, "Feasibility"):
 * ``unknown``: neither.
 
 **The necessary condition.**  With z = y' + (D/J) y the plant is
-z' = (k/J)(B H(v) + Jb) - F_f/J + Delta/J, so |z'| <= A(V), the most favourable
-acceleration over the envelope (strongest gain, the dead zone's far side, the
-largest bias, friction and disturbance all helping; the noise at
-``NOISE_SIGMAS`` sigma).  Integrating z' <= A exactly (c = D/J):
+z' = (k/J)(B H(v) + Jb) - F_f/J + Delta/J, so z' lies in [-a_minus, a_plus]
+(``acceleration_interval``: the gain and bias at their extremes over time, the
+dead zone's break points, friction and disturbance helping either way, the
+noise at ``NOISE_SIGMAS`` sigma).  Integrating that bound exactly (c = D/J):
 
-* from the start: |y(tau) - e^{-c tau} x1(0) - z(0) F(tau)| <= A G(tau), with
-  F = (1 - e^{-c tau})/c and G = int_0^tau (tau - u) e^{-c u} du;
-* over any window: |y(t+tau) - (1 + e^{-c tau}) y(t) + e^{-c tau} y(t-tau)|
-  <= A tau F(tau).
+* from the start: y(tau) - e^{-c tau} x1(0) - z(0) F(tau) lies in
+  [-a_minus G(tau), a_plus G(tau)], with F = (1 - e^{-c tau})/c and
+  G = int_0^tau (tau - u) e^{-c u} du;
+* over any window: y(t+tau) - (1 + e^{-c tau}) y(t) + e^{-c tau} y(t-tau) lies
+  in [-a_minus tau F(tau), a_plus tau F(tau)].
 
 With y = y_d + e and |e| < W = 1/mu at every sample, each is a test on y_d and the
 funnel alone: if y_d violates it by more than the funnel's width allows, no input
 keeps |e| < W.  The start test is the funnel's decay against the best possible
 deceleration, the window test the reference's demand against the authority.
-Both are checked on the sample grid (at most ``MAX_GRID`` points, window lengths
-doubling from one sample), so the cost is bounded whatever the horizon.
+Both are checked for the run as written and each vertex of its envelope, on the
+sample grid (at most ``MAX_GRID`` points, window lengths doubling from one
+sample), so the cost is bounded whatever the horizon.
 
 **The searches** are capped: the necessary voltage and settling time by
 ``BISECTION_STEPS`` evaluations of that closed form; everything that simulates by
