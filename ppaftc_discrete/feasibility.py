@@ -2,8 +2,9 @@
 
 Three verdicts per run (docs/drive.md, "Feasibility"):
 
-* ``impossible``: a necessary condition fails, so no controller with this
-  voltage limit keeps the prescribed funnel for this plant (``necessary_check``).
+* ``impossible``: a necessary condition fails for the run as written or a vertex
+  of its envelope, so no controller with this voltage limit keeps the prescribed
+  funnel for that plant (``necessary_check``).
 * ``verified``: the closed loop of this controller, behind this drive and in the
   arithmetic that ships, keeps the prescribed funnel for every sample of the
   run's fault envelope (``envelope_samples``), simulated all at once through the
