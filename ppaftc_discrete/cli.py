@@ -133,8 +133,9 @@ def _print_feasibility(report: dict) -> None:
                   f"max mu|e| {ratio}")
         else:
             n = r["necessary"]
-            print(f"    no controller can: the {n['condition']} demand at t = {n['at_s']:.3f} s "
-                  f"is {n['demand_ratio']:.2f} x what the drive and the funnel allow")
+            print(f"    no controller can, for '{n['sample']}': the {n['condition']} demand at "
+                  f"t = {n['at_s']:.3f} s is {n['demand_ratio']:.2f} x what the drive and the "
+                  "funnel allow")
         if "closest_to_failing" in r:
             print(f"    closest to failing: {r['closest_to_failing']}")
         for t0, t1 in r["reference_infeasible_intervals"][:5]:
