@@ -132,11 +132,11 @@ def design_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arith
     designed = dataclasses.replace(f0, settling_time_s=ts, epsilon=eps)
     row["necessary"]["epsilon"] = eps_need
     row.update(verdict="verified", funnel=dataclasses.asdict(designed), verification=res,
+               # (verified: every sample finite, so max_funnel_ratio is a number)
                traded=(f"Ts {f0.settling_time_s:g} -> {ts:.3g} s, epsilon {f0.epsilon:g} -> "
                        f"{eps:.3g} for {_drive(spec)} (necessary: Ts >= {ts_need:.3g} s); "
                        f"worst '{res['worst_sample']}' at max mu|e| "
-                       f"{res['max_funnel_ratio']:.3f}" if res["max_funnel_ratio"] is not None
-                       else ""))
+                       f"{res['max_funnel_ratio']:.3f}"))
     return row
 
 
