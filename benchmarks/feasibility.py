@@ -11,8 +11,9 @@ onsets, sines of 0.3-20 rad/s, sums of sines, S-curve moves, far starts (30 %), 
 
 - false verified: called ``verified`` but ``simulate`` (the scalar loop) of some
   sampled fault of its envelope leaves the prescribed funnel;
-- false impossible: called ``impossible`` but the closed loop of the run as written
-  (a member of the envelope) keeps it;
+- false impossible: called ``impossible`` but the closed loop keeps the funnel with the
+  plant of the envelope the verdict names (the run as written or a vertex); and, apart,
+  how many of those impossible for a vertex the run as written keeps;
 - the share called ``unknown``, and the time per check (mean, max);
 - case 1 at 24 V (3 s): the verified voltage ``feasibility`` finds (3 search
   simulations) over the lowest voltage at which a bisection of 8 simulations
@@ -89,7 +90,7 @@ def kept_by_scalar_loop(spec: RunSpec, plants: list[PlantConfig], duration: floa
 
 def triples(n: int, seed: int, duration: float, interior: int) -> dict:
     counts = {"verified": 0, "impossible": 0, "unknown": 0}
-    false_verified, false_impossible, times = [], [], []
+    false_verified, false_impossible, written_kept, times = [], [], [], []
     for i in range(n):
         spec = draw_triple(seed, i)
         c0 = time.perf_counter()
@@ -101,11 +102,16 @@ def triples(n: int, seed: int, duration: float, interior: int) -> dict:
             if not all(kept_by_scalar_loop(spec, plants, duration)):
                 false_verified.append(i)
         elif row["verdict"] == "impossible":
-            if kept_by_scalar_loop(spec, [spec.plant], duration)[0]:
+            named = dict(envelope_samples(spec, 0))[row["necessary"]["sample"]]
+            kept = kept_by_scalar_loop(spec, [named, spec.plant], duration)
+            if kept[0]:
                 false_impossible.append(i)
+            if kept[1]:
+                written_kept.append(i)
         print(f"  {i:4d} {row['verdict']:<10} {times[-1]:6.2f} s", flush=True)
     return {"counts": counts, "false_verified": false_verified,
-            "false_impossible": false_impossible, "times": times}
+            "false_impossible": false_impossible, "written_kept": written_kept,
+            "times": times}
 
 
 def case1_ratio(duration: float, interior: int) -> dict:
@@ -167,6 +173,8 @@ def main(argv: list[str] | None = None) -> None:
           f"({100.0 * c['unknown'] / max(args.n, 1):.1f} %)")
     print(f"false verified: {len(res['false_verified'])} {res['false_verified']}")
     print(f"false impossible: {len(res['false_impossible'])} {res['false_impossible']}")
+    print(f"impossible for a vertex, but the run as written kept: {len(res['written_kept'])} "
+          f"{res['written_kept']}")
     print(f"time per check: mean {t.mean():.2f} s, max {t.max():.2f} s")
     if not args.no_case1:
         r = case1_ratio(3.0, args.interior)
