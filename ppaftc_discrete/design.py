@@ -52,18 +52,21 @@ def smallest_necessary(spec: RunSpec, grid, field: str, lo: float, hi: float) ->
 
 
 def smallest_verified(spec: RunSpec, field: str, start: float, floor: float, ceiling: float,
-                      sims: int, check) -> tuple[float | None, dict | None, int]:
+                      sims: int, check, known: dict | None = None
+                      ) -> tuple[float | None, dict | None, int]:
     """(value, its verification, simulations used): the smallest value of ``field`` found
     verified, from ``start`` (doubled while not verified, up to ``ceiling``) bisected in log
-    towards ``floor`` (where the necessary condition holds), ``1 + sims`` simulations at most."""
+    towards ``floor`` (where the necessary condition holds), ``1 + sims`` simulations at most
+    (``sims`` when ``known``, the verification at ``start``, is given)."""
     trial = lambda x: check(dataclasses.replace(spec.funnel, **{field: x}))
-    res, used = trial(start), 1
+    res, used = (known, 0) if known is not None else (trial(start), 1)
+    budget = sims if known is not None else 1 + sims
     lo, hi, best = floor, None, None
     if res["kept"]:
         hi, best = start, res
     else:
         lo = start
-    while used <= sims:
+    while used < budget:
         if hi is None:
             x = min(2.0 * lo, ceiling)
             if x <= lo:
@@ -121,14 +124,11 @@ def design_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arith
         return row
     spec_ts = dataclasses.replace(spec, funnel=dataclasses.replace(f0, settling_time_s=ts))
     eps_need = smallest_necessary(spec_ts, grid, "epsilon", MIN_EPSILON, f0.epsilon)
-    eps, eps_res, _ = (smallest_verified(spec_ts, "epsilon", f0.epsilon, eps_need, f0.epsilon,
-                                         search_sims - 1, check)
-                       if eps_need is not None and eps_need < f0.epsilon / BRACKET
-                       and search_sims > 0 else (f0.epsilon, None, 0))
-    if eps is None or eps_res is None:       # the epsilon search verified nothing new
-        eps = f0.epsilon
-    else:
-        res = eps_res
+    # (the verification at this Ts and f0.epsilon is known: the search only goes lower)
+    eps, res, _ = (smallest_verified(spec_ts, "epsilon", f0.epsilon, eps_need, f0.epsilon,
+                                     search_sims, check, known=res)
+                   if eps_need is not None and eps_need < f0.epsilon / BRACKET
+                   else (f0.epsilon, res, 0))
     designed = dataclasses.replace(f0, settling_time_s=ts, epsilon=eps)
     row["necessary"]["epsilon"] = eps_need
     row.update(verdict="verified", funnel=dataclasses.asdict(designed), verification=res,

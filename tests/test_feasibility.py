@@ -202,13 +202,13 @@ def test_the_designed_scenario_reads_back_with_its_funnel_drive_and_gains():
 @pytest.mark.slow
 def test_design_returns_a_funnel_the_scalar_loop_keeps(capsys, tmp_path):
     out = tmp_path / "designed.toml"
-    code = main(["design", "--case", "7", "--voltage-limit", "24", "--duration", "1",
+    code = main(["design", "--case", "7", "--voltage-limit", "48", "--duration", "2",
                  "--interior", "0", "--search-sims", "2", "--no-progress", "--json",
                  "--out", str(out)])
     rep = json.loads(capsys.readouterr().out)
     assert code == 0 and rep["verdict"] == "verified", rep
-    for run in rep["runs"]:
-        assert run["funnel"]["settling_time_s"] >= run["necessary"]["settling_time_s"]
+    for run in rep["runs"]:       # tighter than the case's Ts 4 s, not below the bound
+        assert run["necessary"]["settling_time_s"] <= run["funnel"]["settling_time_s"] < 4.0
     code = main(["simulate", "--scenario", str(out), "--json", "--no-progress"])
     sim = json.loads(capsys.readouterr().out)
     assert all(r["inside_funnel"] for r in sim["runs"]), sim["runs"]
