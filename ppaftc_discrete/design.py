@@ -25,8 +25,8 @@ from pathlib import Path
 
 from .arithmetic import FLOAT, Arithmetic
 from .drive import DRIVE_FACTS, DriveConfig, controller_fields
-from .feasibility import (BISECTION_STEPS, DEFAULT_INTERIOR, each_run, necessary_check,
-                          overall_verdict, sample_grid, verify)
+from .feasibility import (DEFAULT_INTERIOR, necessary_check, sample_grid, scenario_report,
+                          smallest_holding, verify)
 from .funnel import MIN_EPSILON, SETTLING_TIME_RANGE_S, FunnelConfig
 from .scenario import RunSpec, Scenario, _merge_run, plant_tables, scenario_text
 
@@ -37,18 +37,9 @@ BRACKET = 1.05        # a search stops once its bracket is this narrow
 def smallest_necessary(spec: RunSpec, grid, field: str, lo: float, hi: float) -> float | None:
     """The smallest value of the funnel field (settling_time_s or epsilon; the funnel
     widens as either grows) at which the necessary condition holds; None: not even at hi."""
-    holds = lambda x: necessary_check(spec, spec.drive.voltage_limit, grid,
-                                      dataclasses.replace(spec.funnel, **{field: x}))["holds"]
-    if not holds(hi):
-        return None
-    if holds(lo):
-        return lo
-    for _ in range(BISECTION_STEPS):
-        mid = math.sqrt(lo * hi)
-        lo, hi = (lo, mid) if holds(mid) else (mid, hi)
-        if hi <= lo * 1.001:
-            break
-    return hi
+    return smallest_holding(
+        lambda x: necessary_check(spec, spec.drive.voltage_limit, grid,
+                                  dataclasses.replace(spec.funnel, **{field: x}))["holds"], lo, hi)
 
 
 def smallest_verified(spec: RunSpec, field: str, start: float, floor: float, ceiling: float,
@@ -150,19 +141,9 @@ def _drive(spec: RunSpec) -> str:
     return "an unlimited drive" if v is None else f"+-{v:g} V"
 
 
-def design_report(scenario: Scenario, fs_hz: float = 1000.0, duration_s: float | None = None,
-                  drive_overrides: dict | None = None, arithmetic: Arithmetic = FLOAT,
-                  interior: int = DEFAULT_INTERIOR, search_sims: int = DEFAULT_DESIGN_SIMS,
-                  seed: int = 0, progress=None) -> dict:
-    """The JSON object of ``ppaftc design``."""
-    duration = duration_s or scenario.duration_s
-    runs = each_run(scenario, drive_overrides, progress,
-                    lambda spec, sub: design_run(spec, fs_hz, duration, arithmetic, interior,
-                                                 search_sims, seed, sub))
-    verdict = overall_verdict([r["verdict"] for r in runs])
-    return {"scenario": scenario.name, "verdict": verdict, "arith": arithmetic.name,
-            "fs_hz": fs_hz, "duration_s": duration, "interior_samples": interior, "seed": seed,
-            "runs": runs}
+def design_report(scenario: Scenario, *args, **kwargs) -> dict:
+    """The JSON object of ``ppaftc design`` (arguments: ``feasibility.scenario_report``'s)."""
+    return scenario_report(design_run, scenario, *args, **kwargs)
 
 
 def design_scenario_text(scenario: Scenario, report: dict, drive_overrides: dict | None,

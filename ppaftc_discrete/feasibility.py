@@ -50,7 +50,7 @@ from .drive import physical_drive
 from .errors import ParameterError
 from .funnel import FunnelConfig, funnel
 from .ops import ARRAY
-from .plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, PlantConfig
+from .plant import DeadZoneConfig, FaultConfig, PlantConfig
 from .reference import reference
 from .scenario import RunSpec, Scenario
 
@@ -277,13 +277,11 @@ def _intervals(t: np.ndarray, mask: np.ndarray) -> list[list[float]]:
     return out
 
 
-def necessary_voltage(spec: RunSpec, grid: Grid, fcfg: FunnelConfig | None = None) -> float | None:
-    """The smallest voltage limit at which the necessary condition holds (None: none up
-    to V_SEARCH_MAX); bisection in log V, BISECTION_STEPS evaluations."""
-    holds = lambda v: necessary_check(spec, v, grid, fcfg)["holds"]
-    if not holds(V_SEARCH_MAX):
+def smallest_holding(holds, lo: float, hi: float) -> float | None:
+    """The smallest x in [lo, hi] with holds(x), for a condition that holds from some x on
+    (None: not even at hi); bisection in log x to 0.1 %, BISECTION_STEPS evaluations at most."""
+    if not holds(hi):
         return None
-    lo, hi = 1e-3, V_SEARCH_MAX
     if holds(lo):
         return lo
     for _ in range(BISECTION_STEPS):
@@ -292,6 +290,13 @@ def necessary_voltage(spec: RunSpec, grid: Grid, fcfg: FunnelConfig | None = Non
         if hi <= lo * 1.001:
             break
     return hi
+
+
+def necessary_voltage(spec: RunSpec, grid: Grid, fcfg: FunnelConfig | None = None) -> float | None:
+    """The smallest voltage limit at which the necessary condition holds (None: none up
+    to V_SEARCH_MAX)."""
+    return smallest_holding(lambda v: necessary_check(spec, v, grid, fcfg)["holds"], 1e-3,
+                            V_SEARCH_MAX)
 
 
 # ----------------------------------------------------------- verification
@@ -437,37 +442,37 @@ def check_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithm
     return row
 
 
-def each_run(scenario: Scenario, drive_overrides: dict | None, progress, check) -> list[dict]:
-    """``check(spec, progress)`` of every run with the drive overrides applied, the
-    progress spread over the runs."""
-    rows, n = [], len(scenario.runs)
+def scenario_report(per_run, scenario: Scenario, fs_hz: float = 1000.0,
+                    duration_s: float | None = None, drive_overrides: dict | None = None,
+                    arithmetic: Arithmetic = FLOAT, interior: int = DEFAULT_INTERIOR,
+                    search_sims: int = DEFAULT_SEARCH_SIMS, seed: int = 0,
+                    progress=None) -> dict:
+    """``per_run`` (``check_run`` or ``design.design_run``) of every run, the drive
+    overrides applied and the progress spread over the runs, with the overall verdict."""
+    duration = duration_s or scenario.duration_s
+    runs, n = [], len(scenario.runs)
     for i, spec in enumerate(scenario.runs):
         sub = None if progress is None else (lambda f, i=i: progress((i + f) / n))
-        rows.append(check(spec.with_drive(drive_overrides), sub))
-    return rows
+        runs.append(per_run(spec.with_drive(drive_overrides), fs_hz, duration, arithmetic,
+                            interior, search_sims, seed, sub))
+    return {"scenario": scenario.name, "verdict": overall_verdict([r["verdict"] for r in runs]),
+            "arith": arithmetic.name, "fs_hz": fs_hz, "duration_s": duration,
+            "interior_samples": interior, "seed": seed, "runs": runs}
 
 
-def feasibility_report(scenario: Scenario, fs_hz: float = 1000.0, duration_s: float | None = None,
-                       drive_overrides: dict | None = None, arithmetic: Arithmetic = FLOAT,
-                       interior: int = DEFAULT_INTERIOR, search_sims: int = DEFAULT_SEARCH_SIMS,
-                       seed: int = 0, progress=None) -> dict:
-    """The JSON object of ``ppaftc feasibility``."""
-    duration = duration_s or scenario.duration_s
-    runs = each_run(scenario, drive_overrides, progress,
-                    lambda spec, sub: check_run(spec, fs_hz, duration, arithmetic, interior,
-                                                search_sims, seed, sub))
-    verdict = overall_verdict([r["verdict"] for r in runs])
+def feasibility_report(scenario: Scenario, *args, **kwargs) -> dict:
+    """The JSON object of ``ppaftc feasibility`` (arguments: ``scenario_report``'s)."""
+    report = scenario_report(check_run, scenario, *args, **kwargs)
+    runs = report["runs"]
 
     def largest(key):
         vals = [r["min_voltage_limit"][key] for r in runs]
         return None if any(v is None for v in vals) else max(vals)
     worst = max(runs, key=lambda r: r["min_voltage_limit"]["verified"] or math.inf)
-    return {"scenario": scenario.name, "verdict": verdict, "feasible": verdict == "verified",
-            "arith": arithmetic.name, "fs_hz": fs_hz, "duration_s": duration,
-            "interior_samples": interior, "seed": seed,
-            "min_voltage_limit": {"necessary": largest("necessary"),
-                                  "verified": largest("verified"),
-                                  "verified_worst_sample": worst["min_voltage_limit"]
-                                  ["verified_worst_sample"],
-                                  "verified_run": worst["label"]},
-            "runs": runs}
+    report["feasible"] = report["verdict"] == "verified"
+    report["min_voltage_limit"] = {"necessary": largest("necessary"),
+                                   "verified": largest("verified"),
+                                   "verified_worst_sample": worst["min_voltage_limit"]
+                                   ["verified_worst_sample"],
+                                   "verified_run": worst["label"]}
+    return report

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from ppaftc_discrete import feasibility
 from ppaftc_discrete.cli import main
-from ppaftc_discrete.design import design_report, design_scenario_text
+from ppaftc_discrete.design import design_scenario_text
 from ppaftc_discrete.drive import DriveConfig, controller_fields, DRIVE_FACTS
 from ppaftc_discrete.feasibility import (check_run, envelope_samples, necessary_check,
                                          necessary_voltage, sample_grid, verify)
