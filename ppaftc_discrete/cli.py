@@ -6,7 +6,6 @@ stderr, never a traceback, and is found before any work starts.
 from __future__ import annotations
 
 import argparse
-import json
 from importlib.metadata import entry_points
 import sys
 from pathlib import Path
