@@ -334,6 +334,8 @@ def verify(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithmeti
             "margin": None if not math.isfinite(ratios[worst]) else 1.0 - ratios[worst],
             "funnel_recovered_s": m["funnel_recovered_s"], "diverged_at_s": m["diverged_at_s"],
             "horizon_s": duration_s,
+            # the vectorised loop has no sensor noise: a run's noise is left out
+            "sensor_noise_std_left_out": spec.sensor_noise_std,
             # shorter than Ts: the settled funnel (width eps) was not simulated
             "horizon_covers_settling": duration_s >= spec.funnel.settling_time_s,
             "wall_s": round(result.wall_s, 2)}

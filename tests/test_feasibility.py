@@ -264,3 +264,13 @@ def test_help_documents_the_verdicts_exit_codes(capsys, command):
         main([command, "--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "0 means verified, 1 impossible" in out and "4 unknown" in out
+
+
+def test_the_verification_runs_in_the_fixed_point_arithmetic_that_ships():
+    from ppaftc_discrete.arithmetic import get_arithmetic
+    spec = load_case(7).runs[0].with_drive({"voltage_limit": 48.0})
+    fixed = verify(spec, FS, 0.5, get_arithmetic("fixed"), interior=1)
+    floating = verify(spec, FS, 0.5, interior=1)
+    assert fixed["kept"] and fixed["samples"] == floating["samples"]
+    assert fixed["max_funnel_ratio"] == pytest.approx(floating["max_funnel_ratio"], rel=0.05)
+    assert fixed["max_funnel_ratio"] != floating["max_funnel_ratio"]    # the integer kernel ran
