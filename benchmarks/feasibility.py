@@ -1,6 +1,6 @@
 """How far ``ppaftc feasibility``'s verdicts can be trusted, against the scalar loop.
 
-    python -m benchmarks.feasibility [--n 300] [--seed 0] [--duration 2] [--interior 2]
+    python -m benchmarks.feasibility [--n 300] [--seed 0] [--first 0] [--duration 2] [--interior 2]
                                      [--no-case1] [--design]
 
 Over N random (plant, reference, drive) triples (each from ``default_rng([seed, i])``:
@@ -88,10 +88,10 @@ def kept_by_scalar_loop(spec: RunSpec, plants: list[PlantConfig], duration: floa
             for r in run_scenario(Scenario("b", "", duration, runs, "b"), FS)]
 
 
-def triples(n: int, seed: int, duration: float, interior: int) -> dict:
+def triples(n: int, seed: int, duration: float, interior: int, first: int = 0) -> dict:
     counts = {"verified": 0, "impossible": 0, "unknown": 0}
     false_verified, false_impossible, written_kept, times = [], [], [], []
-    for i in range(n):
+    for i in range(first, first + n):
         spec = draw_triple(seed, i)
         c0 = time.perf_counter()
         row = check_run(spec, FS, duration, interior=interior, search_sims=0, seed=seed)
@@ -157,6 +157,8 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks.feasibility")
     p.add_argument("--n", type=int, default=300)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--first", type=int, default=0,
+                   help="index of the first triple (triple i is the same whatever N)")
     p.add_argument("--duration", type=float, default=2.0)
     p.add_argument("--interior", type=int, default=2)
     p.add_argument("--no-case1", action="store_true", help="skip the case 1 voltage ratio")
@@ -164,10 +166,10 @@ def main(argv: list[str] | None = None) -> None:
                    help="also case 1 run 1 at 24 V, 4096 counts, 10 s: design's Ts against a "
                         "finer bisection")
     args = p.parse_args(argv)
-    res = triples(args.n, args.seed, args.duration, args.interior)
+    res = triples(args.n, args.seed, args.duration, args.interior, args.first)
     t = np.array(res["times"])
     c = res["counts"]
-    print(f"\n{args.n} triples, seed {args.seed}, {args.duration:g} s at {FS:g} Hz, "
+    print(f"\n{args.n} triples from {args.first}, seed {args.seed}, {args.duration:g} s at {FS:g} Hz, "
           f"{args.interior} interior points")
     print(f"verified {c['verified']}, impossible {c['impossible']}, unknown {c['unknown']} "
           f"({100.0 * c['unknown'] / max(args.n, 1):.1f} %)")
