@@ -1,13 +1,16 @@
 """The goals of ``ppaftc identify`` on emulator-like records.
 
     python -m benchmarks.identify [--n 100] [--seed 0] [--duration 20]
+                                  [--experiment pd|voltage|hil] [--angle-range RAD]
 
 Each trial draws a motor (``random_plant``: k/J 0.3-30 (rad/s^2)/V and D/J 0.2-20 1/s,
 log-uniform; f_c/J 2-15 % of the limit's acceleration, at most 20 rad/s^2, the
 stiffest friction the plant's RK4 integrates at 1 kHz; break points up to 30 % of
-the limit on each side, asymmetric; a bias up to 1 % of the limit), records the
-excitation experiment (``identify.excitation_for``, a weak PD loop around a
-multisine) in process behind 24 V, a 4096-count encoder and a one-sample delay, with
+the limit on each side, asymmetric; a bias up to 1 % of the limit), records an
+excitation experiment (``--experiment pd``: ``excitation.excitation_for``, a weak PD
+loop around a multisine, sized from the known motor; ``voltage``: the probe of
+``ppaftc hil identify`` with its defaults for the whole record; ``hil``: what ``hil
+identify`` does, that probe for 8 s, then the PD loop sized from its fit) in process behind 24 V, a 4096-count encoder and a one-sample delay, with
 1 mrad of sensor noise, 20 s at 1 kHz, and fits it.  Printed: the fraction within
 tolerance (k/J, D/J within 2 %; f_c/J and the break points within 10 % or 0.05 V
 (f_c/J: 0.05 V times k/J); the bias within 0.05 V), the fraction of 95 % intervals
@@ -26,9 +29,11 @@ import time
 import numpy as np
 
 from ppaftc_discrete.drive import DriveConfig
+from ppaftc_discrete.excitation import (RangeGuard, VoltageExcitation, excitation_for,
+                                        simulated_record)
 from ppaftc_discrete.identify import (PHYSICAL, IdentificationError, _simulate_sensitivity,
-                                      excitation_for, healthy_fault, identify,
-                                      simulate_angle, simulated_record, true_parameters)
+                                      healthy_fault, identified_plant, identify,
+                                      simulate_angle, true_parameters)
 from ppaftc_discrete.plant import DeadZoneConfig, MotorConfig, PlantConfig
 
 DRIVE = DriveConfig(voltage_limit=24.0, encoder_cpr=4096, delay_samples=1)
@@ -59,16 +64,44 @@ def within(name: str, estimate: float, truth: dict) -> bool:
     return abs(estimate - truth[name]) <= max(RELATIVE[name] * abs(truth[name]), slack)
 
 
-def trial(seed: int, duration_s: float) -> dict:
+PROBE_S = 8.0            # hil identify's default probe
+
+
+def voltage_experiment(seed: int, duration_s: float, angle_range: float) -> RangeGuard:
+    """``hil identify``'s probe with its defaults, which know nothing of the plant (half
+    the limit, PRBS up to 5 Hz), inside its range guard."""
+    return RangeGuard(VoltageExcitation(0.5 * DRIVE.voltage_limit, duration_s, angle_range,
+                                        "prbs", 5.0, seed=seed + 1), angle_range)
+
+
+def record_for(experiment: str, plant: PlantConfig, seed: int, duration_s: float,
+               angle_range: float):
+    """pd: the PD loop sized from the known plant; voltage: the probe alone for the whole
+    record; hil: what ``hil identify`` does, the probe (PROBE_S), then the PD loop
+    sized from the probe's fit (``duration_s``)."""
+    def record(exp, seconds, offset=0):
+        return simulated_record(plant, DRIVE, exp, seconds, 1000.0, SENSOR_NOISE_RAD,
+                                seed=seed + offset)
+    if experiment == "pd":
+        return record(excitation_for(plant, DRIVE, seed=seed), duration_s)
+    if experiment == "voltage":
+        return record(voltage_experiment(seed, duration_s, angle_range), duration_s)
+    probe = identify(record(voltage_experiment(seed, PROBE_S, angle_range), PROBE_S), DRIVE)
+    designed = excitation_for(identified_plant(probe), DRIVE, angle_rad=angle_range,
+                              seed=seed + 1)
+    return record(RangeGuard(designed, angle_range), duration_s, 1000)
+
+
+def trial(seed: int, duration_s: float, experiment: str = "pd", angle_range: float = 1.0) -> dict:
     rng = np.random.default_rng(seed)
     plant = random_plant(rng, DRIVE.voltage_limit)
-    record = simulated_record(plant, DRIVE, excitation_for(plant, DRIVE, seed=seed),
-                              duration_s, 1000.0, SENSOR_NOISE_RAD, seed=seed)
-    wall, cpu = time.perf_counter(), time.process_time()
     truth = true_parameters(plant)
-    try:
+    wall, cpu = time.perf_counter(), time.process_time()
+    try:           # a probe or a record refused counts as a miss everywhere
+        record = record_for(experiment, plant, seed, duration_s, angle_range)
+        wall, cpu = time.perf_counter(), time.process_time()       # the last fit only
         fit = identify(record, DRIVE)
-    except IdentificationError as exc:       # a record refused counts as a miss everywhere
+    except IdentificationError as exc:
         return {"seed": seed, "wall_s": time.perf_counter() - wall,
                 "cpu_s": time.process_time() - cpu, "nrmse": float("nan"), "refused": str(exc),
                 "within": dict.fromkeys(PHYSICAL, False), "covered": dict.fromkeys(PHYSICAL, False)}
@@ -92,16 +125,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, default=100, help="random motors (default 100)")
     parser.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     parser.add_argument("--duration", type=float, default=20.0, help="record length, s")
+    parser.add_argument("--experiment", choices=("pd", "voltage", "hil"), default="pd",
+                        help="pd: the PD loop sized from the known motor (default); voltage: "
+                             "hil identify's probe for the whole record; hil: its probe, "
+                             "then the PD loop sized from the probe's fit")
+    parser.add_argument("--angle-range", type=float, default=1.0,
+                        help="the guard's angle range of voltage and hil, rad (default 1)")
     args = parser.parse_args(argv)
     compile_fit()       # once, outside the timings
     rows = []
     for i in range(args.n):
-        rows.append(trial(args.seed + i, args.duration))
+        rows.append(trial(args.seed + i, args.duration, args.experiment, args.angle_range))
         print(f"  motor {i + 1}/{args.n}: NRMSE {rows[-1]['nrmse']:.4f}, "
               f"{rows[-1]['wall_s']:.2f} s", file=sys.stderr)
     n = len(rows)
-    print(f"## identify: {n} random motors, {args.duration:g} s at 1 kHz behind 24 V, "
-          f"4096 counts, 1-sample delay, {SENSOR_NOISE_RAD * 1e3:g} mrad noise\n")
+    print(f"## identify: {n} random motors, {args.experiment} experiment"
+          f"{f' (range {args.angle_range:g} rad)' if args.experiment != 'pd' else ''}, "
+          f"{args.duration:g} s at 1 kHz behind 24 V, 4096 counts, 1-sample delay, "
+          f"{SENSOR_NOISE_RAD * 1e3:g} mrad noise\n")
     print("| parameter | within tolerance | 95 % interval covers |")
     print("| --- | --- | --- |")
     for name in PHYSICAL:

@@ -204,12 +204,15 @@ def serve_controller(cfg, stats: Path | None) -> int:
     import dataclasses
     import math as _math
     from ppaftc_discrete.arithmetic import get_arithmetic
-    from .controller_node import ControllerNodeConfig, run_controller
+    from .controller_node import ControllerNodeConfig, controller_law, run_law
+    from .identify import experiment_law
     from .nodes import config_hash, node_bus, node_link
     from .protocol import CONTROLLER_READS, MAX_SEQ_JUMP_S
     spec = cfg.spec()
-    arithmetic = get_arithmetic(cfg.arith)
     ctrl = spec.controller(cfg.fs_hz, cfg.law)
+    law = (experiment_law(cfg.excitation, ctrl, spec.drive.voltage_limit)
+           if cfg.excitation is not None else
+           controller_law(ctrl, spec.reference, get_arithmetic(cfg.arith)))
     link = node_link(cfg)
     node = ControllerNodeConfig(watchdog_periods=cfg.watchdog_periods,
                                 idle_timeout_s=cfg.idle_timeout_s,
@@ -219,8 +222,7 @@ def serve_controller(cfg, stats: Path | None) -> int:
     _interrupt_on_sigterm()
     bus = node_bus(cfg, 2, CONTROLLER_READS)
     try:
-        counts = run_controller(node, ctrl, spec.reference, arithmetic, bus, link,
-                                _stderr_log("controller"))
+        counts = run_law(node, law, bus, link, _stderr_log("controller"))
         drops = socket_drops(bus)
     finally:
         close_bus(bus)
@@ -316,6 +318,69 @@ def record_file(text: str) -> Path:
     return path
 
 
+def add_identify_command(sub) -> None:
+    """``ppaftc hil identify`` (hil/identify.py does the work)."""
+    from ppaftc_discrete.excitation import SIGNALS
+    from .identify import (DEFAULT_AMPLITUDE_SHARE, HIL_IDENTIFY_DESCRIPTION, add_fit_arguments,
+                           cmd_hil_identify)
+    p = add_command(sub, "identify", cmd_hil_identify,
+                    "run the identification experiment over the bus and fit it",
+                    HIL_IDENTIFY_DESCRIPTION,
+                    "Exit 2 for bad input or a record that identifies nothing (one line), 3 "
+                    "when a node fails, 128 + the signal when interrupted (the log is kept).")
+    add_scenario_arguments(p)
+    p.add_argument("--run", type=positive_int, default=1, metavar="I",
+                   help="which run of the scenario the emulator plays (1-based, default 1)")
+    g = p.add_argument_group("the experiment: a probe (the signal around a P loop), then a PD "
+                             "loop sized from the probe's fit")
+    g.add_argument("--signal", choices=SIGNALS, default="prbs",
+                   help="prbs: a maximal-length binary sequence (default); chirp: a log "
+                        "sweep over two decades up to the bandwidth; multisine: 12 "
+                        "log-spaced sines with Schroeder phases")
+    g.add_argument("--amplitude", type=positive_float, metavar="V",
+                   help=f"the signal's peak, volts (default {DEFAULT_AMPLITUDE_SHARE:g} of "
+                        "the voltage limit; needed without one): above the dead zone, at most "
+                        "the limit")
+    g.add_argument("--bandwidth", type=positive_float, default=5.0, metavar="HZ",
+                   help="the signal's highest frequency (default 5); above the motor's "
+                        "mechanical pole D/(2 pi J) for a good D/J")
+    g.add_argument("--probe-duration", type=positive_float, default=8.0, metavar="S",
+                   help="length of the probe in plant time (default 8)")
+    g.add_argument("--duration", type=positive_float, default=20.0, metavar="S",
+                   help="length of the designed experiment (or, with --probe-only, of the "
+                        "probe) in plant time (default 20)")
+    g.add_argument("--probe-only", action="store_true",
+                   help="fit the probe, without the designed experiment")
+    g.add_argument("--angle-range", type=positive_float, default=1.0, metavar="RAD",
+                   help="how far from its start the angle may go (default 1 rad); past it "
+                        "the drive brakes, past twice it the experiment ends at 0 V")
+    g.add_argument("--kp", type=positive_float, metavar="V_PER_RAD",
+                   help="gain of the P loop (default 2 A / range: a held signal moves the "
+                        "angle by half the range)")
+    add_seed_argument(g, "--excitation-seed", "seed of the PRBS register and of the designed "
+                      "multisine's phases (default 1)", default=1)
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: one period per command (default); realtime: paced at fs")
+    add_fit_arguments(p)
+    add_out_dir_argument(p, "directory of the log, the scenario, the report and the plot "
+                            "(default out/)", default=Path("out"))
+    p.add_argument("--log", type=record_file, metavar="FILE",
+                   help="the CAN log, .asc or .blf (default DIR/identify-NAME.asc)")
+    p.add_argument("--log-limit", type=positive_float, default=64.0, metavar="MIB",
+                   help="stop writing the CAN log at this size (default 64 MiB)")
+    p.add_argument("--start-timeout", type=positive_float, default=30.0, metavar="S",
+                   help="how long the emulator waits for the node's heartbeat (default 30)")
+    p.add_argument("--no-plot", action="store_true", help="write no plot")
+    add_dbc_argument(p)
+    add_common_arguments(p)
+    add_auth_arguments(p, RUN_KEY_FILE_HELP)
+    add_json_argument(p, "print the report JSON instead of a table")
+    add_no_progress_argument(p)
+    # what the launcher's session reads and this experiment does not offer
+    p.set_defaults(arith="float", law="discrete", kill_controller_at=None,
+                   restart_controller_after=None)
+
+
 def register(subparsers) -> None:
     hil = subparsers.add_parser("hil", description=HIL_DESCRIPTION, epilog=EXIT_CODES,
                                 help="hardware-in-the-loop over CAN: emulator, controller "
@@ -352,6 +417,8 @@ def register(subparsers) -> None:
                    help="how long the emulator waits for the controller's heartbeat (default 30)")
     add_common_arguments(p)
     add_auth_arguments(p, RUN_KEY_FILE_HELP)
+
+    add_identify_command(sub)
 
     p = add_node_command(sub, "emulator", cmd_emulator, "the plant emulator node (one run of a "
                                                         "scenario)",

@@ -31,8 +31,9 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any, Callable
 
-from ppaftc_discrete.arithmetic import Arithmetic
+from ppaftc_discrete.arithmetic import Arithmetic, Telemetry
 from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.errors import RuntimeFailure
 from ppaftc_discrete.reference import ReferenceConfig, reference
@@ -83,10 +84,34 @@ class ControllerCounts:
         return 1e6 * self.step_time_s / self.steps if self.steps else 0.0
 
 
+@dataclass(frozen=True)
+class NodeLaw:
+    """What the node steps: ``init()`` makes the state (before the first heartbeat),
+    ``step(state, k, y_k)`` returns v_k and the next state, ``telemetry(state)`` is
+    what the telemetry frames carry.  The controller (``controller_law``) is one; the
+    identification experiment (``hil identify``) another."""
+
+    init: Callable[[], Any]
+    step: Callable[[Any, int, float], tuple[float, Any]]
+    telemetry: Callable[[Any], Telemetry]
+    period_s: float
+    encoder_count_rad: float = 0.0       # > 0: the sensor frames carry encoder counts
+    figures: Callable[[Any], dict] | None = None
+
+
+def controller_law(ctrl: ControllerConfig, ref: ReferenceConfig,
+                   arithmetic: Arithmetic) -> NodeLaw:
+    """The controller in ``arithmetic``, tracking ``ref`` at step k's time."""
+    return NodeLaw(init=lambda: arithmetic.init(ctrl),
+                   step=lambda st, k, y: arithmetic.step(ctrl, st, y,
+                                                         reference(ref, k * ctrl.period_s)),
+                   telemetry=arithmetic.telemetry, period_s=ctrl.period_s,
+                   encoder_count_rad=ctrl.encoder_count_rad, figures=arithmetic.figures)
+
+
 class _ControllerNode:
-    def __init__(self, cfg: ControllerNodeConfig, ctrl: ControllerConfig, ref: ReferenceConfig,
-                 arithmetic: Arithmetic, bus, link: Link, log):
-        self.cfg, self.ctrl, self.ref, self.arith = cfg, ctrl, ref, arithmetic
+    def __init__(self, cfg: ControllerNodeConfig, law: NodeLaw, bus, link: Link, log):
+        self.cfg, self.law = cfg, law
         self.bus, self.link, self.log = bus, link, log
         self.config_seen = False
         self.mismatch: P.ConfigMismatch | None = None
@@ -118,7 +143,7 @@ class _ControllerNode:
 
     def send_status(self) -> None:
         c = self.counts
-        stale = time.monotonic() - self.last_sensor_wall > self.cfg.watchdog_periods * self.ctrl.period_s
+        stale = time.monotonic() - self.last_sensor_wall > self.cfg.watchdog_periods * self.law.period_s
         state = P.CTRL_WAITING if self.state is None else (P.CTRL_STALE if stale else P.CTRL_RUNNING)
         self.send(self.link.encode("CtrlStatus", {
             "CtrlStatus_State": state, "CtrlStatus_Lost": min(c.lost, 65535),
@@ -129,7 +154,7 @@ class _ControllerNode:
                                                                   self.cfg.config_hash)))
 
     def send_telemetry(self, k: int) -> None:
-        tel = self.arith.telemetry(self.state)
+        tel = self.law.telemetry(self.state)
         self.send(self.link.encode("TelemError", {
             "TelemError_Seq": k % P.SEQ_MODULO, "TelemError_Z1": tel.z1,
             "TelemError_SatCount": self.saturated}))
@@ -143,7 +168,7 @@ class _ControllerNode:
         if not self.config_seen:
             self.counts.before_config += 1       # the emulator will send it again
             return
-        y = P.sensor_reading(frame, self.ctrl.encoder_count_rad)
+        y = P.sensor_reading(frame, self.law.encoder_count_rad)
         if y is None:                    # an angle for a counter or a count for an angle sensor
             self.counts.rejected["range"] += 1
             return
@@ -167,17 +192,16 @@ class _ControllerNode:
             self.state, self.initial_state = self.initial_state, None
             flags |= P.COMMAND_RESTARTED
             if k > 0:
-                self.log(f"starting at step {k} (t = {k * self.ctrl.period_s:.3f} s)")
+                self.log(f"starting at step {k} (t = {k * self.law.period_s:.3f} s)")
         elif k > self.last_k + 1:
             self.counts.lost += k - self.last_k - 1
             flags |= P.COMMAND_SENSOR_LOST
         self.last_k = k
-        r = reference(self.ref, k * self.ctrl.period_s)
         c0 = time.perf_counter()
-        v, self.state = self.arith.step(self.ctrl, self.state, y, r)
+        v, self.state = self.law.step(self.state, k, y)
         self.counts.step_time_s += time.perf_counter() - c0
         self.counts.steps += 1
-        tel = self.arith.telemetry(self.state)
+        tel = self.law.telemetry(self.state)
         if tel.saturated:
             self.saturated += 1
             flags |= P.COMMAND_SATURATED
@@ -215,7 +239,7 @@ class _ControllerNode:
 
     def run(self) -> ControllerCounts:
         """Serve until the emulator says Done/Stopped, or until interrupted."""
-        self.initial_state = self.arith.init(self.ctrl)
+        self.initial_state = self.law.init()
         next_status = 0.0
         last_frame = time.monotonic()
         try:
@@ -254,8 +278,8 @@ class _ControllerNode:
         except RuntimeFailure as exc:
             self.counts.failure = str(exc)
             self.log(f"{exc}; ending without a command (the emulator's watchdog drives zero)")
-        if self.arith.figures is not None and self.state is not None:
-            self.counts.target = self.arith.figures(self.state)
+        if self.law.figures is not None and self.state is not None:
+            self.counts.target = self.law.figures(self.state)
         try:
             self.send_status()
         except Exception:          # the bus may already be gone on Ctrl-C
@@ -266,9 +290,15 @@ class _ControllerNode:
 def run_controller(cfg: ControllerNodeConfig, ctrl: ControllerConfig, ref: ReferenceConfig,
                    arithmetic: Arithmetic, bus, link: Link | Protocol,
                    log=lambda text: None) -> ControllerCounts:
-    """Serve the bus until the run ends; raises ``ConfigMismatch`` when the
-    emulator runs another configuration."""
-    node = _ControllerNode(cfg, ctrl, ref, arithmetic, bus, as_link(link), log)
+    """Serve the bus with the controller until the run ends; raises
+    ``ConfigMismatch`` when the emulator runs another configuration."""
+    return run_law(cfg, controller_law(ctrl, ref, arithmetic), bus, link, log)
+
+
+def run_law(cfg: ControllerNodeConfig, law: NodeLaw, bus, link: Link | Protocol,
+            log=lambda text: None) -> ControllerCounts:
+    """Serve the bus with ``law`` until the run ends (``run_controller``)."""
+    node = _ControllerNode(cfg, law, bus, as_link(link), log)
     counts = node.run()
     if node.mismatch is not None:
         raise node.mismatch

@@ -21,6 +21,7 @@ of the run are written, with the failure, before the launcher exits with 3.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import signal
@@ -28,6 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -357,9 +359,14 @@ def _session_key_file(workdir: Path) -> Path:
     return path
 
 
-def run_launcher(args) -> int:
+def interrupt_on_signals() -> None:
+    """SIGTERM and SIGHUP stop a session as Ctrl-C does: the log is kept."""
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _raise_interrupted)
+
+
+def run_launcher(args) -> int:
+    interrupt_on_signals()
     try:
         return _launch(args)
     except KeyboardInterrupt as exc:          # before or between the sessions
@@ -382,46 +389,69 @@ def _check_args(args, scenario) -> None:
         raise ParameterError(f"--log must end in .asc or .blf, got {args.log.name}")
 
 
+@contextmanager
+def session_bus(args, command: str = "hil run"):
+    """The bus of the launcher's sessions (a hub started here unless one is
+    configured), the session key file and a private run directory."""
+    bus = resolve_bus(args.interface, args.channel)
+    hub = None
+    try:
+        if bus.default_hub:
+            hub, port = start_hub(rt_priority=args.rt_priority)
+            bus = BusSpec("remote", hub_channel(port))
+        print(f"{command}: bus {bus.describe()} (attach with: python -m can.logger "
+              f"-i {bus.interface} -c {bus.channel})", file=sys.stderr, flush=True)
+        with tempfile.TemporaryDirectory(prefix="ppaftc-hil-") as tmp:
+            key_file = (None if args.no_auth else
+                        args.key_file.resolve() if args.key_file else _session_key_file(Path(tmp)))
+            yield bus, key_file, Path(tmp)
+    finally:
+        if hub is not None:
+            stop_process(hub)
+
+
+def session_failure(outcome: SessionOutcome) -> tuple[int, str] | None:
+    """(exit code, message) of a session whose emulator or controller failed; None if
+    neither did or it was interrupted."""
+    if outcome.signum is not None:
+        return None
+    if outcome.controller_code is not None:
+        return (EXIT_USAGE if outcome.controller_code == EXIT_USAGE else EXIT_RUNTIME,
+                _controller_failure(outcome.controller_code))
+    if outcome.emulator_code != EXIT_OK:
+        code = outcome.emulator_code
+        return (EXIT_USAGE if code == EXIT_USAGE else EXIT_RUNTIME, _emulator_failure(code))
+    return None
+
+
 def _launch(args) -> int:
     from .runconfig import parse_scenario_text, read_scenario
     scenario_source = read_scenario(args)
     scenario = parse_scenario_text(*scenario_source)
     _check_args(args, scenario)
     args.out.mkdir(parents=True, exist_ok=True)
-    bus = resolve_bus(args.interface, args.channel)
-    hub = None
     show = not args.no_progress and sys.stderr.isatty()
     update, close = progress_bar(show, f"hil {scenario.name} ({args.mode})")
     results, bus_stats = [], []
     signum, failure = None, None
     controller_failure = None        # during a run whose results are still reported
     try:
-        if bus.default_hub:
-            hub, port = start_hub(rt_priority=args.rt_priority)
-            bus = BusSpec("remote", hub_channel(port))
-        print(f"hil run: bus {bus.describe()} (attach with: python -m can.logger "
-              f"-i {bus.interface} -c {bus.channel})", file=sys.stderr, flush=True)
-        with tempfile.TemporaryDirectory(prefix="ppaftc-hil-") as tmp:
-            key_file = (None if args.no_auth else
-                        args.key_file.resolve() if args.key_file else _session_key_file(Path(tmp)))
+        with session_bus(args) as (bus, key_file, tmp):
             for i, spec in enumerate(scenario.runs):
                 cfg = run_config_from_args(args, bus, i + 1, scenario_source,
                                            key_file=key_file and str(key_file),
                                            idle_timeout_s=CONTROLLER_IDLE_S)
                 spec = cfg.spec()                       # with the command line's drive
-                session = _Session(args, scenario, cfg, i, Path(tmp), update)
+                session = _Session(args, scenario, cfg, i, tmp, update)
                 outcome = session.run()
                 signum = outcome.signum
                 code = outcome.emulator_code
                 if signum is None and outcome.controller_code is not None:
-                    controller_failure = (EXIT_USAGE if outcome.controller_code == EXIT_USAGE
-                                          else EXIT_RUNTIME,
-                                          _controller_failure(outcome.controller_code))
+                    controller_failure = session_failure(outcome)
                     if code != EXIT_OK:       # stopped before the first period
                         failure, controller_failure = controller_failure, None
                 if failure is None and signum is None and code != EXIT_OK:
-                    failure = (EXIT_USAGE if code == EXIT_USAGE else EXIT_RUNTIME,
-                               _emulator_failure(code))
+                    failure = session_failure(dataclasses.replace(outcome, controller_code=None))
                 if failure is not None or not session.files.trace.exists():
                     failure = failure or (EXIT_RUNTIME, _emulator_failure(code))
                     break
@@ -444,8 +474,6 @@ def _launch(args) -> int:
                     break
     finally:
         close()
-        if hub is not None:
-            stop_process(hub)
     if failure is not None and signum is None:
         print(f"ppaftc hil run: error: {failure[1]}", file=sys.stderr)
         return failure[0]
@@ -534,3 +562,32 @@ def _print_summary(report: dict, results_path: Path, plot_path: Path | None) -> 
         for e in b["events"]:
             print(f"  event: {e}")
     print(f"results {results_path}" + (f", plot {plot_path}" if plot_path else ""))
+
+
+def record_experiment(args, experiment: dict, bus: BusSpec, key_file: Path | None,
+                      workdir: Path):
+    """One session of ``hil identify`` on the bus of ``session_bus``: the controller
+    node runs the identification experiment ``experiment`` (``guarded_experiment``'s
+    arguments) against the emulator of run ``args.run``, and the bus is recorded.
+    Returns the run (with the command line's drive), the log's path and the outcome."""
+    from .runconfig import parse_scenario_text, read_scenario
+    scenario_source = read_scenario(args)
+    scenario = parse_scenario_text(*scenario_source)
+    _check_args(args, scenario)
+    args.out.mkdir(parents=True, exist_ok=True)
+    update, close = progress_bar(not args.no_progress and sys.stderr.isatty(),
+                                 f"hil identify {experiment['kind']}")
+    runs = len(scenario.runs)
+    try:
+        cfg = run_config_from_args(args, bus, args.run, scenario_source,
+                                   key_file=key_file and str(key_file),
+                                   idle_timeout_s=CONTROLLER_IDLE_S, excitation=experiment)
+        stage_dir = workdir / experiment["kind"]      # each session's files apart
+        stage_dir.mkdir(mode=0o700)
+        # the session reports its progress as a share of the scenario's runs
+        session = _Session(args, scenario, cfg, args.run - 1, stage_dir, update and (
+            lambda share: update(share * runs - (args.run - 1))))
+        outcome = session.run()
+    finally:
+        close()
+    return cfg.spec(), session.files.log, outcome

@@ -51,6 +51,9 @@ class RunConfig:
     start_timeout_s: float = 30.0
     idle_timeout_s: float = 0.0
     drive: dict = field(default_factory=dict)   # DriveConfig fields over the run's [drive]
+    # VoltageExcitation fields: the controller node runs this identification experiment
+    # instead of the controller (``hil identify``); the emulator does not read it
+    excitation: dict | None = None
 
     def scenario(self) -> Scenario:
         return parse_scenario_text(self.scenario_text, self.scenario_source)

@@ -42,7 +42,7 @@ import numpy as np
 
 from .drive import DriveConfig, applied_voltage
 from .errors import InputFileError
-from .loop import PlantProcess, default_substeps, sample_count
+from .loop import default_substeps
 from .ops import ARRAY
 from .plant import DeadZoneConfig, FaultConfig, MotorConfig, PlantConfig
 from .validation import read_regular_file
@@ -606,74 +606,3 @@ def read_csv_record(path, fs_hz: float | None = None, count_rad: float = 0.0,
                                       f"{dt.min():.3g} to {dt.max():.3g} s); resample first")
         fs_hz = 1.0 / period
     return Record(v=v, y=y, fs_hz=float(fs_hz), source=str(path))
-
-# ------------------------------------------------------ excitation and synthetic records
-
-
-@dataclass(frozen=True)
-class Excitation:
-    """A weak PD loop around a multisine angle reference: v = kp (r - y) - kd y'_est.
-
-    The loop keeps the angle within about ``angle_rad`` of its start while the motor
-    moves both ways at several speeds (the dead zone and Coulomb friction need both);
-    open loop, a zero-mean voltage still lets the angle drift without bound.
-    y'_est is the difference over ``speed_window`` samples (an encoder's flicker
-    through kd stays small)."""
-
-    kp: float                      # V/rad
-    kd: float                      # V s/rad
-    angle_rad: float = 1.0         # sum of the reference's amplitudes
-    omega_rad_s: float = 5.0       # the reference's highest frequency
-    sines: int = 6                 # frequencies omega / 2^i ... omega (log-spaced)
-    seed: int = 0                  # phases of the sines
-    speed_window: int = 5
-
-    def reference(self, t: np.ndarray) -> np.ndarray:
-        rng = np.random.default_rng(self.seed)
-        omegas = self.omega_rad_s * np.logspace(-1.3, 0.0, self.sines)
-        phases = rng.uniform(0, 2 * np.pi, self.sines)
-        return (self.angle_rad / self.sines) * np.sum(
-            np.sin(np.multiply.outer(t, omegas) + phases), axis=-1)
-
-
-def excitation_for(plant: PlantConfig, drive: DriveConfig, angle_rad: float = 1.0,
-                   seed: int = 0) -> Excitation:
-    """An ``Excitation`` sized for a known plant (synthetic records, benchmarks): the
-    reference's top frequency omega0 asks 30 % of the limit's acceleration over the angle
-    range, the PD loop closes at 2 omega0 with damping 0.7."""
-    p = true_parameters(plant)
-    limit = drive.voltage_limit if drive.voltage_limit is not None else 24.0
-    omega0 = math.sqrt(0.3 * p["input_gain"] * limit / angle_rad)
-    wn = 2.0 * omega0
-    return Excitation(kp=wn * wn / p["input_gain"],
-                      kd=max(1.4 * wn - p["damping"], 0.0) / p["input_gain"],
-                      angle_rad=angle_rad, omega_rad_s=omega0, seed=seed)
-
-
-def simulated_record(plant: PlantConfig, drive: DriveConfig, excitation: Excitation,
-                     duration_s: float = 20.0, fs_hz: float = 1000.0,
-                     sensor_noise_std: float = 0.0, seed: int = 0,
-                     x0: tuple[float, float] = (0.0, 0.0)) -> Record:
-    """The record of the excitation experiment run in process against ``plant`` behind
-    ``drive`` (``loop.PlantProcess``, the plant side of every run): v as commanded, y as
-    the sensor reads it."""
-    n = sample_count(duration_s, fs_hz)
-    sensor = np.random.default_rng(seed).normal(0.0, sensor_noise_std, n).tolist() \
-        if sensor_noise_std > 0 else [0.0] * n
-    zeros = [0.0] * n
-    proc = PlantProcess(plant, x0, fs_hz, n, default_substeps(fs_hz), zeros.__getitem__,
-                        sensor.__getitem__, drive)
-    r = excitation.reference(np.arange(n) / fs_hz).tolist()
-    v_out, y_out = np.empty(n), np.empty(n)
-    window, kp, kd = excitation.speed_window, excitation.kp, excitation.kd
-    limit = drive.voltage_limit
-    for k in range(n):
-        y = proc.measure()
-        y_out[k] = y
-        back = y_out[max(k - window, 0)]
-        v = kp * (r[k] - y) - kd * (y - back) * fs_hz / window
-        if limit is not None:
-            v = min(max(v, -limit), limit)
-        v_out[k] = v
-        proc.advance(proc.actuate(v))
-    return Record(v=v_out, y=y_out, fs_hz=fs_hz, source="simulated")

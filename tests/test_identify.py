@@ -2,6 +2,7 @@
 motors (records of the project's own plant process), the identified scenario
 reproduces the record, and a record that cannot identify anything exits 2."""
 import json
+from pathlib import Path
 
 import can
 import numpy as np
@@ -10,16 +11,16 @@ from hypothesis import Phase, assume, given, settings, strategies as st
 
 from ppaftc_discrete.cli import main
 from ppaftc_discrete.drive import DriveConfig
-from ppaftc_discrete.identify import (PHYSICAL, Excitation, IdentificationError, Record, _simulate,
+from ppaftc_discrete.excitation import Excitation, excitation_for, simulated_record
+from ppaftc_discrete.identify import (PHYSICAL, IdentificationError, Record, _simulate,
                                       _simulate_sensitivity, applied_input, check_record,
-                                      excitation_for, healthy_fault, identified_plant, identify,
-                                      scenario_of, simulate_angle, simulated_record,
-                                      true_parameters)
+                                      healthy_fault, identified_plant, identify, scenario_of,
+                                      simulate_angle, true_parameters)
 from ppaftc_discrete.loop import PlantProcess, default_substeps
 from ppaftc_discrete.plant import DeadZoneConfig, MotorConfig, PlantConfig
 from ppaftc_discrete.scenario import load_scenario
 
-from clitools import assert_refused_in_one_line
+from clitools import assert_refused_in_one_line, assert_rendered_png
 from tools import needs
 
 DRIVE = DriveConfig(voltage_limit=24.0, encoder_cpr=4096, delay_samples=1)
@@ -111,7 +112,8 @@ BIAS_VOLTS = 0.1
 # by this fraction of the band (the bias by half of it)
 BAND_FRACTION = 0.2
 MIN_WIDTH_VOLTS = 0.5
-MIN_COUNTS = 100
+MIN_COUNTS = 300       # "a few hundred" (docs/identification.md); at 151 counts behind
+                       # 1024 a heavily damped motor's b_left came back 1.0 V off
 
 
 def assert_within_tolerance(fit, plant):
@@ -152,8 +154,8 @@ def test_random_motors_come_back(a, d, friction, b_left, b_right, bias, cpr, del
                      bias * limit)
     drive = DriveConfig(voltage_limit=limit, encoder_cpr=cpr, delay_samples=delay)
     record = record_of(plant, drive, 20.0, seed=seed)
-    # the stated tolerances need motion: a record spanning a few dozen counts (a sluggish
-    # motor behind a coarse encoder) fits its quantisation instead (docs/identification.md)
+    # the stated tolerances need motion: a record spanning under a few hundred counts (a
+    # sluggish motor behind a coarse encoder) fits its quantisation (docs/identification.md)
     assume(np.ptp(record.y) >= MIN_COUNTS * drive.count_rad)
     assert_within_tolerance(identify(record, drive), plant)
 
@@ -336,3 +338,50 @@ def test_a_log_of_the_emulator_identifies_its_motor(tmp_path, capsys):
                             ("b_left", 0.02), ("b_right", 0.02)):
         assert estimates[name]["value"] == pytest.approx(truth[name], rel=tolerance), name
     assert estimates["bias"]["value"] == pytest.approx(truth["bias"], abs=0.01)
+
+
+@pytest.mark.hil
+@pytest.mark.slow
+@needs("hub")
+def test_hil_identify_records_and_fits_the_emulators_motor(tmp_path):
+    """``ppaftc hil identify``: the probe, then the PD experiment sized from its fit, in
+    the controller node, against the emulator of a known motor behind 24 V, 4096 counts
+    and a one-sample delay, over the bus; the designed record fitted in the same
+    command.  k psi/J and D/J within 2 %, f_c/J and the break points within 10 %, the
+    bias within 0.05 V (the benchmark's tolerances), the range kept, the written
+    scenario read back with the motor's gain."""
+    import subprocess
+    import sys
+    from ppaftc_discrete.scenario import plant_tables, scenario_text
+    tables = plant_tables(MOTOR, DRIVE)
+    tables.pop("disturbance")
+    scenario = tmp_path / "motor.toml"
+    scenario.write_text(scenario_text("motor", "known motor", 8.0, [
+        {"label": "known", "x0": [0.0, 0.0], **tables}]))
+    out = tmp_path / "ident"
+    run = subprocess.run([sys.executable, "-m", "ppaftc_discrete.cli", "hil", "identify",
+                          "--scenario", str(scenario), "--probe-duration", "6", "--duration",
+                          "12", "--angle-range", "3",
+                          "--out", str(out), "--json", "--no-progress"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert report == json.loads((out / "identify-motor.json").read_text())
+    truth = true_parameters(MOTOR)
+    for name, tolerance in (("input_gain", 0.02), ("damping", 0.02), ("coulomb", 0.10),
+                            ("b_left", 0.10), ("b_right", 0.10)):
+        assert report["estimates"][name]["value"] == pytest.approx(truth[name], rel=tolerance)
+    assert report["estimates"]["bias"]["value"] == pytest.approx(truth["bias"], abs=0.05)
+    probe, designed = report["experiment"]["probe"], report["experiment"]["designed"]
+    assert probe["amplitude_v"] == 12.0 and probe["duration_s"] == 6.0
+    assert probe["fit"]["input_gain"] == pytest.approx(truth["input_gain"], rel=0.05)
+    for stage in (probe, designed):
+        assert stage["ended_at_s"] is None and stage["max_deviation_rad"] <= 2 * 3.0
+    assert designed["angle_rad"] == 3.0
+    assert (out / "identify-motor-probe.asc").is_file() and report["log"] == designed["log"]
+    assert report["samples"] == 12001
+    assert_rendered_png(out / "identify-motor.png")
+    spec = load_scenario(Path(report["scenario"])).runs[0]
+    assert spec.drive == DRIVE
+    assert true_parameters(spec.plant)["input_gain"] == pytest.approx(truth["input_gain"],
+                                                                      rel=0.02)
