@@ -327,7 +327,7 @@ def add_identify_command(sub) -> None:
                     "run the identification experiment over the bus and fit it",
                     HIL_IDENTIFY_DESCRIPTION,
                     "Exit 2 for bad input or a record that identifies nothing (one line), 3 "
-                    "when a node fails, 128 + the signal when interrupted (the log is kept).")
+                    "when a node fails, 128 + the signal when interrupted (the logs are kept).")
     add_scenario_arguments(p)
     p.add_argument("--run", type=positive_int, default=1, metavar="I",
                    help="which run of the scenario the emulator plays (1-based, default 1)")
@@ -338,9 +338,8 @@ def add_identify_command(sub) -> None:
                         "sweep over two decades up to the bandwidth; multisine: 12 "
                         "log-spaced sines with Schroeder phases")
     g.add_argument("--amplitude", type=positive_float, metavar="V",
-                   help=f"the signal's peak, volts (default {DEFAULT_AMPLITUDE_SHARE:g} of "
-                        "the voltage limit; needed without one): above the dead zone, at most "
-                        "the limit")
+                   help=f"the probe signal's peak, volts (default {DEFAULT_AMPLITUDE_SHARE:g} "
+                        "of the voltage limit): above the dead zone, at most the limit")
     g.add_argument("--bandwidth", type=positive_float, default=5.0, metavar="HZ",
                    help="the signal's highest frequency (default 5); above the motor's "
                         "mechanical pole D/(2 pi J) for a good D/J")
@@ -359,13 +358,14 @@ def add_identify_command(sub) -> None:
                         "angle by half the range)")
     add_seed_argument(g, "--excitation-seed", "seed of the PRBS register and of the designed "
                       "multisine's phases (default 1)", default=1)
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+    p.add_argument("--mode", choices=MODES, default="lockstep",
                    help="lockstep: one period per command (default); realtime: paced at fs")
     add_fit_arguments(p)
     add_out_dir_argument(p, "directory of the log, the scenario, the report and the plot "
                             "(default out/)", default=Path("out"))
     p.add_argument("--log", type=record_file, metavar="FILE",
-                   help="the CAN log, .asc or .blf (default DIR/identify-NAME.asc)")
+                   help="the designed experiment's CAN log, .asc or .blf (default "
+                        "DIR/identify-NAME.asc; the probe's gets -probe before the suffix)")
     p.add_argument("--log-limit", type=positive_float, default=64.0, metavar="MIB",
                    help="stop writing the CAN log at this size (default 64 MiB)")
     p.add_argument("--start-timeout", type=positive_float, default=30.0, metavar="S",
