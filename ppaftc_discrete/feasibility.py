@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +49,9 @@ import numpy as np
 from .arithmetic import FLOAT, Arithmetic
 from .drive import physical_drive
 from .errors import ParameterError
+from .feasibility_lp import LP_TOLERANCE, best_ratio
 from .funnel import FunnelConfig, funnel
+from .loop import sample_count
 from .ops import ARRAY
 from .plant import DeadZoneConfig, FaultConfig, PlantConfig
 from .reference import reference
@@ -92,14 +95,21 @@ def envelope_bounds(plant: PlantConfig) -> dict:
                                   + NOISE_SIGMAS * d.noise_std) / m.inertia}
 
 
+def dead_zone_range(dz: DeadZoneConfig, voltage_limit: float) -> tuple[float, float]:
+    """[H(-V), H(V)]: every dead-zone output a command within +-V gives (H is continuous
+    and monotone, so each value in between is reached)."""
+    return (-dz.slope * max(voltage_limit + dz.b_right, 0.0),
+            dz.slope * max(voltage_limit - dz.b_left, 0.0))
+
+
 def acceleration_interval(plant: PlantConfig, voltage_limit: float) -> tuple[float, float]:
     """(a_minus, a_plus): no input within +-V gives z' = (k/J) u - F_f/J + Delta/J outside
     [-a_minus, a_plus] for this plant (its gain and bias at their extremes over time,
     friction and disturbance helping either way)."""
-    env, m, dz = envelope_bounds(plant), plant.motor, plant.dead_zone
+    env, m = envelope_bounds(plant), plant.motor
     kj = m.torque_constant / m.inertia
-    push = dz.slope * max(voltage_limit - dz.b_left, 0.0)      # the largest H(v) > 0
-    pull = dz.slope * max(voltage_limit + dz.b_right, 0.0)     # the largest -H(v)
+    low, push = dead_zone_range(plant.dead_zone, voltage_limit)
+    pull = -low
     free = env["friction_accel"] + env["disturbance_accel"]
     return (kj * (env["gain_max"] * pull - env["bias_min"]) + free,
             kj * (env["gain_max"] * push + env["bias_max"]) + free)
@@ -210,8 +220,8 @@ def necessary_check(spec: RunSpec, voltage_limit: float | None, grid: Grid,
     reference."""
     fcfg = fcfg or spec.funnel
     if voltage_limit is None:
-        return {"holds": True, "demand_ratio": 0.0, "sample": None, "condition": None,
-                "at_s": None, "infeasible_intervals": []}
+        return {"holds": True, "test": "closed form", "demand_ratio": 0.0, "sample": None,
+                "condition": None, "at_s": None, "infeasible_intervals": []}
     w = _widths(fcfg, grid.t)
     worst = None
     for label, plant in envelope_samples(spec, interior=0):
@@ -219,7 +229,7 @@ def necessary_check(spec: RunSpec, voltage_limit: float | None, grid: Grid,
         if worst is None or one["demand_ratio"] > worst["demand_ratio"]:
             worst = {**one, "sample": label}
     ref_ratio = worst.pop("reference_ratio")
-    return {**worst, "holds": worst["demand_ratio"] <= 1.0 + TOLERANCE,
+    return {**worst, "holds": worst["demand_ratio"] <= 1.0 + TOLERANCE, "test": "closed form",
             "infeasible_intervals": _intervals(grid.t, ref_ratio > 1.0 + TOLERANCE)}
 
 
@@ -297,6 +307,47 @@ def necessary_voltage(spec: RunSpec, grid: Grid, fcfg: FunnelConfig | None = Non
     to V_SEARCH_MAX)."""
     return smallest_holding(lambda v: necessary_check(spec, v, grid, fcfg)["holds"], 1e-3,
                             V_SEARCH_MAX)
+
+
+# ------------------------------------------------------------------ the LP test
+
+
+def lp_check(spec: RunSpec, voltage_limit: float, fs_hz: float, duration_s: float,
+             fcfg: FunnelConfig | None = None, first: str | None = None) -> dict:
+    """The LP test (``feasibility_lp``) for the run as written and each vertex of its
+    envelope (the plants of ``necessary_check``), ``first`` (a label) first, stopping at
+    the first plant no input keeps in the funnel.
+
+    Per plant the relaxation's best max mu|e| (``ratio``) and its certified lower bound;
+    ``holds`` fails when a bound exceeds 1 + LP_TOLERANCE, and ``sample`` / ``at_s`` name
+    that plant (else the plant with the largest ratio) and where it is tight."""
+    fcfg = fcfg or spec.funnel
+    periods = sample_count(duration_s, fs_hz) - 1
+    plants = envelope_samples(spec, interior=0)
+    plants.sort(key=lambda s: s[0] != first)           # stable: the rest in order
+    c0 = time.perf_counter()
+    worst, solved = None, 0
+    for label, plant in plants:
+        m, d = plant.motor, plant.disturbance
+        one = best_ratio(plant, spec.x0, dead_zone_range(plant.dead_zone, voltage_limit),
+                         (m.coulomb_friction + NOISE_SIGMAS * d.noise_std) / m.inertia,
+                         fs_hz, periods, lambda t: _reference_at(spec, t),
+                         lambda t: _widths(fcfg, t))
+        solved += 1
+        fails = one["lower_bound"] is not None and one["lower_bound"] > 1.0 + LP_TOLERANCE
+        if worst is None or fails or (one["ratio"] or 0.0) > (worst["ratio"] or 0.0):
+            worst = {**one, "sample": label}
+        if fails:
+            break
+    holds = not (worst["lower_bound"] is not None and worst["lower_bound"] > 1.0 + LP_TOLERANCE)
+    return {"holds": holds, "ratio": worst["ratio"], "lower_bound": worst["lower_bound"],
+            "sample": worst["sample"], "at_s": worst["at_s"], "plants_solved": solved,
+            "blocks": worst["blocks"], "periods_per_block": worst["periods_per_block"],
+            "variables": worst["variables"], "wall_s": round(time.perf_counter() - c0, 2)}
+
+
+def _reference_at(spec: RunSpec, t: np.ndarray) -> np.ndarray:
+    return np.array([reference(spec.reference, float(s))[0] for s in t])
 
 
 # ----------------------------------------------------------- verification
@@ -416,6 +467,13 @@ def check_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithm
     sub = None if progress is None else (lambda f: progress(share * f))
     verification = (verify(spec, fs_hz, duration_s, arithmetic, interior=interior, seed=seed,
                            progress=sub) if necessary["holds"] else None)
+    # the LP only where it can change the verdict: passed the closed form, not verified
+    lp = (lp_check(spec, limit, fs_hz, duration_s, first=verification["worst_sample"])
+          if verification is not None and not verification["kept"] and limit is not None
+          else None)
+    if lp is not None and not lp["holds"]:
+        necessary = {**necessary, "holds": False, "test": "lp", "demand_ratio": lp["lower_bound"],
+                     "sample": lp["sample"], "condition": "lp", "at_s": lp["at_s"]}
     verdict = run_verdict(necessary, verification)
     need = necessary_voltage(spec, grid) if limit is not None else None
     if limit is not None and need is not None and search_sims > 0:
@@ -431,9 +489,9 @@ def check_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithm
         progress(1.0)
     row = {"label": spec.label, "verdict": verdict, "feasible": verdict == "verified",
            "voltage_limit": limit,
-           "necessary": {k: necessary[k] for k in ("holds", "demand_ratio", "sample",
+           "necessary": {k: necessary[k] for k in ("holds", "test", "demand_ratio", "sample",
                                                     "condition", "at_s")},
-           "verification": verification,
+           "verification": verification, "lp": lp,
            "min_voltage_limit": {"necessary": need, "verified": found["voltage"],
                                  "verified_worst_sample": found["worst_sample"],
                                  "verified_max_funnel_ratio": found["max_funnel_ratio"],
