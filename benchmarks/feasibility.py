@@ -14,7 +14,9 @@ onsets, sines of 0.3-20 rad/s, sums of sines, S-curve moves, far starts (30 %), 
 - false impossible: called ``impossible`` but the closed loop keeps the funnel with the
   plant of the envelope the verdict names (the run as written or a vertex); and, apart,
   how many of those impossible for a vertex the run as written keeps;
-- the share called ``unknown``, and the time per check (mean, max);
+- the share called ``unknown``, and the time per check (mean, max); per triple, where
+  the LP test ran, the best max mu|e| any input reaches for its worst plant (above 1:
+  impossible; below: the drive could, this controller did not verify);
 - case 1 at 24 V (3 s): the verified voltage ``feasibility`` finds (3 search
   simulations) over the lowest voltage at which a bisection of 8 simulations
   keeps every sampled fault;
@@ -108,7 +110,9 @@ def triples(n: int, seed: int, duration: float, interior: int, first: int = 0) -
                 false_impossible.append(i)
             if kept[1]:
                 written_kept.append(i)
-        print(f"  {i:4d} {row['verdict']:<10} {times[-1]:6.2f} s", flush=True)
+        lp = row["lp"]            # the LP's best max mu|e| for its worst plant, when it ran
+        lp_text = "" if lp is None or lp["ratio"] is None else f"  LP best {lp['ratio']:.3f}"
+        print(f"  {i:4d} {row['verdict']:<10} {times[-1]:6.2f} s{lp_text}", flush=True)
     return {"counts": counts, "false_verified": false_verified,
             "false_impossible": false_impossible, "written_kept": written_kept,
             "times": times}

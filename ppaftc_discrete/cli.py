@@ -125,13 +125,15 @@ def _print_feasibility(report: dict) -> None:
         lim = r["min_voltage_limit"]
         print(f"  {r['label'][:38]:<38} {r['verdict']:<10} necessary >= {_volts(lim['necessary'])}"
               f", verified at {_volts(lim['verified'])}")
-        v = r["verification"]
+        v, n = r["verification"], r["necessary"]
         if v is not None:
             ratio = "diverged" if v["max_funnel_ratio"] is None else f"{v['max_funnel_ratio']:.3f}"
             print(f"    {v['samples']} envelope samples simulated; worst '{v['worst_sample']}', "
                   f"max mu|e| {ratio}")
-        else:
-            n = r["necessary"]
+        if not n["holds"] and n["test"] == "lp":
+            print(f"    no controller can, for '{n['sample']}': no input within the limit keeps "
+                  f"max mu|e| below {n['demand_ratio']:.3f} (LP, tight at t = {n['at_s']:.3f} s)")
+        elif not n["holds"]:
             print(f"    no controller can, for '{n['sample']}': the {n['condition']} demand at "
                   f"t = {n['at_s']:.3f} s is {n['demand_ratio']:.2f} x what the drive and the "
                   "funnel allow")
@@ -212,9 +214,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = add_command(
         sub, "feasibility", cmd_feasibility,
         "can this drive keep the prescribed funnel? impossible / verified / unknown",
-        "For each run of a case or scenario: 'impossible' when a necessary condition fails (the "
-        "reference's demand or the funnel's decay against the best acceleration any input within "
-        "the voltage limit can give, over the fault envelope: no controller can keep the funnel); "
+        "For each run of a case or scenario: 'impossible' when a necessary condition fails for "
+        "the run or a vertex of its fault envelope, so no controller can keep the funnel: a "
+        "closed form (the reference's demand or the funnel's decay against the best "
+        "acceleration any input within the voltage limit can give) and, where the simulation "
+        "did not verify, a linear programme over every input sequence within the limit; "
         "'verified' when the closed loop of this controller, behind the drive and in --arith, "
         "keeps the prescribed funnel for every sample of the fault envelope (its vertices and "
         "--interior random points, simulated at once); 'unknown' otherwise, with the condition "

@@ -4,7 +4,8 @@ Three verdicts per run (docs/drive.md, "Feasibility"):
 
 * ``impossible``: a necessary condition fails for the run as written or a vertex
   of its envelope, so no controller with this voltage limit keeps the prescribed
-  funnel for that plant (``necessary_check``).
+  funnel for that plant: the closed form (``necessary_check``) or, where the
+  simulation did not verify, the LP test (``lp_check``).
 * ``verified``: the closed loop of this controller, behind this drive and in the
   arithmetic that ships, keeps the prescribed funnel for every sample of the
   run's fault envelope (``envelope_samples``), simulated all at once through the
@@ -30,6 +31,19 @@ deceleration, the window test the reference's demand against the authority.
 Both are checked for the run as written and each vertex of its envelope, on the
 sample grid (at most ``MAX_GRID`` points, window lengths doubling from one
 sample), so the cost is bounded whatever the horizon.
+
+**The LP test** (``lp_check``, ``feasibility_lp``) is the tighter one, run only where
+it can change the verdict: after the closed form holds and the simulation did not
+verify (a verified run costs nothing more).  For the run as written and each vertex
+(the worst simulated sample first, stopping at the first failure) a linear programme
+over every input sequence within the limit (held per control period, friction and
+noise free within their bounds, no delay, encoder or PWM) finds the smallest max
+mu|e| any of them reaches; a lower bound certified from its duals above
+1 + LP_TOLERANCE makes the run impossible.  It is one problem over the whole
+horizon, where the closed form bounds each window apart.  At most LP_MAX_BLOCKS
+funnel-checked blocks per problem (2 state variables each); the closed form stays
+the cheap first test, and the voltage and settling-time bounds (``necessary_voltage``,
+``design``) are the closed form's.
 
 **The searches** are capped: the necessary voltage and settling time by
 ``BISECTION_STEPS`` evaluations of that closed form; everything that simulates by
@@ -190,7 +204,7 @@ def sample_grid(spec: RunSpec, duration_s: float, fs_hz: float) -> Grid:
     n = int(math.floor(duration_s * fs_hz + 1e-9)) + 1
     stride = max(1, math.ceil(n / MAX_GRID))
     t = np.arange(0, n, stride) / fs_hz
-    return Grid(t, np.array([reference(spec.reference, float(s))[0] for s in t]))
+    return Grid(t, _reference_at(spec, t))
 
 
 def _kernels(c: float, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -437,11 +451,15 @@ def run_verdict(necessary: dict, verification: dict | None) -> str:
     return "verified" if verification is not None and verification["kept"] else "unknown"
 
 
-def closest_to_failing(necessary: dict, verification: dict | None) -> str:
+def closest_to_failing(necessary: dict, verification: dict | None,
+                       lp: dict | None = None) -> str:
     """One line: which condition is nearest its edge."""
     nec = (f"necessary condition ({necessary['condition']}, t = {necessary['at_s']:.3f} s, "
            f"'{necessary['sample']}') at {necessary['demand_ratio']:.3f} of its bound"
            if necessary["condition"] else "necessary condition: no voltage limit")
+    if lp is not None and lp["ratio"] is not None:
+        nec += (f"; LP: the best input reaches max mu|e| {lp['ratio']:.3f} for "
+                f"'{lp['sample']}' (t = {lp['at_s']:.3f} s)")
     if verification is None:
         return nec
     ratio = verification["max_funnel_ratio"]
@@ -498,7 +516,7 @@ def check_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithm
                                  "search_simulations": found["simulations"]},
            "reference_infeasible_intervals": necessary["infeasible_intervals"]}
     if verdict == "unknown":
-        row["closest_to_failing"] = closest_to_failing(necessary, verification)
+        row["closest_to_failing"] = closest_to_failing(necessary, verification, lp)
     return row
 
 

@@ -10,6 +10,7 @@ import json
 import math
 import tomllib
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
@@ -97,6 +98,68 @@ def test_impossible_means_the_closed_loop_leaves_the_prescribed_funnel():
     assert scalar_ratios(spec, [failing], 1.0)[0] >= 1.0
 
 
+# ---------------------------------------------------------------- the LP test
+
+
+def test_the_lp_dynamics_are_the_loops_rk4_for_a_held_command():
+    """Friction off, the LP's per-period responses reproduce plant_step (RK4) for any
+    held command sequence: the discretisation is exact up to round-off."""
+    from ppaftc_discrete.feasibility_lp import _decay, period_responses
+    from ppaftc_discrete.loop import default_substeps
+    from ppaftc_discrete.plant import dead_zone, plant_params, plant_step
+    fault = FaultConfig(onset_s=0.2, gain_offset=0.7, gain_amplitude=0.2, gain_omega=9.0,
+                        bias_offset=0.3, bias_amplitude=0.4, bias_omega=7.0,
+                        bias_steps=((0.3305, -0.8),))
+    plant = PlantConfig(MotorConfig(coulomb_friction=0.0), DeadZoneConfig(1.1, 0.3, -0.2),
+                        fault, DisturbanceConfig(pulse_amplitude=0.5, pulse_period_s=0.1,
+                                                 pulse_width_s=0.0333, cos_amplitude=0.2))
+    n, h = 400, 1.0 / FS
+    unit, known, c = period_responses(plant, FS, n)
+    commands = 10.0 * np.sin(np.arange(n) * 0.05) + 3.0
+    F, E = _decay(c, np.array([h]))
+    lp_x = np.array([0.1, -0.4])
+    x1, x2 = 0.1, -0.4
+    for k in range(n):
+        w = dead_zone(plant_params(plant), float(commands[k]))
+        lp_x = np.array([lp_x[0] + F[0] * lp_x[1], E[0] * lp_x[1]]) + w * unit[k] + known[k]
+        x1, x2 = plant_step(plant, k * h, x1, x2, float(commands[k]), h, default_substeps(FS))
+        assert lp_x == pytest.approx([x1, x2], abs=1e-12)
+
+
+def _fast_sine_spec():
+    """Case 1's first run on a 0.5 sin 4t reference, started on it."""
+    return dataclasses.replace(load_case(1).runs[0], x0=(0.0, 2.0),
+                               reference=ReferenceConfig(amplitude=0.5, omega_rad_s=4.0))
+
+
+def test_the_lp_finds_impossible_where_the_closed_form_passes():
+    """Just above the closed form's necessary voltage the closed form holds, but no input
+    keeps a vertex in the funnel (certified bound > 1); the scalar loop with that vertex
+    does leave it."""
+    spec, duration = _fast_sine_spec(), 1.5
+    grid = sample_grid(spec, duration, FS)
+    volts = 1.05 * necessary_voltage(spec, grid)
+    assert necessary_check(spec, volts, grid)["holds"]
+    lp = feasibility.lp_check(spec, volts, FS, duration)
+    assert not lp["holds"] and lp["lower_bound"] > 1.0 + feasibility.LP_TOLERANCE
+    assert lp["lower_bound"] == pytest.approx(lp["ratio"], rel=1e-6)
+    vertex = dict(envelope_samples(spec, 0))[lp["sample"]]
+    driven = spec.with_drive({"voltage_limit": volts})
+    assert scalar_ratios(driven, [vertex], duration)[0] >= lp["lower_bound"] / (
+        1.0 + feasibility.LP_TOLERANCE)
+
+
+def test_the_lp_is_feasible_with_a_generous_voltage_and_tightens_as_it_drops():
+    spec, duration = _fast_sine_spec(), 1.5
+    ratios = []
+    for volts in (60.0, 30.0, 22.0):
+        lp = feasibility.lp_check(spec, volts, FS, duration)
+        assert lp["holds"] and lp["plants_solved"] == len(envelope_samples(spec, 0))
+        assert lp["lower_bound"] <= lp["ratio"] + 1e-9
+        ratios.append(lp["ratio"])
+    assert ratios[0] <= ratios[1] <= ratios[2] < 1.0 and ratios[2] > 0.0
+
+
 # ------------------------------------------------------------ verification
 
 
@@ -173,6 +236,12 @@ def test_verdicts_agree_with_the_scalar_loop(motor, fault, dz, ref, drive, x0, t
     elif row["verdict"] == "impossible":       # for the plant it names
         failing = dict(envelope_samples(spec, 0))[row["necessary"]["sample"]]
         assert scalar_ratios(spec, [failing], duration)[0] >= 1.0
+    lp = row["lp"]
+    if lp is not None and lp["lower_bound"] is not None:   # no controller beats the LP
+        named = dict(envelope_samples(spec, 0))[lp["sample"]]
+        event(f"lp {'holds' if lp['holds'] else 'fails'}")
+        assert scalar_ratios(spec, [named], duration)[0] >= lp["lower_bound"] / (
+            1.0 + feasibility.LP_TOLERANCE)
 
 
 # ------------------------------------------------------------------ design
