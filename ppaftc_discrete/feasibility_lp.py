@@ -31,8 +31,9 @@ add to the state is a zonotope (one segment per period's input, one box per
 period's friction): it is replaced by the polygon of its support in
 2 + LP_DIRECTIONS directions (the axes and the normals of evenly spaced input
 segments), which contains it.  Each period keeps its own input: nothing is held
-over more than one period.  With one period per block (the benchmark's 2 s at
-1 kHz) the polygon is the zonotope itself, a hexagon.
+over more than one period.  With one period per block (up to 0.5 s at 1 kHz) the
+polygon is the zonotope itself, a hexagon; merged, it is barely looser (the LP
+optimum of a 1.5 s test moves by 1e-4 from 1500 blocks to 100) and far cheaper.
 
 **The certificate.**  The LP is min r subject to the block constraints, the
 funnel rows (x1_b - y_d) / W_b within +-r, and |x| <= DIVERGENCE_LIMIT (beyond
@@ -52,7 +53,7 @@ from scipy.optimize import linprog
 from .loop import DIVERGENCE_LIMIT, default_substeps
 from .plant import PlantConfig, plant_params, stage_times, time_terms
 
-LP_MAX_BLOCKS = 2000      # funnel-checked block ends per LP (2 state variables each)
+LP_MAX_BLOCKS = 500       # funnel-checked block ends per LP (2 state variables each)
 LP_DIRECTIONS = 8         # input-segment normals per merged block (besides the 2 axes)
 # impossible needs the certified bound above 1 + this: Simpson against the loop's RK4
 # (which mirrors it to O((c h)^4) per sub-step) and the float sums of a long horizon

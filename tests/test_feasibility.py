@@ -160,6 +160,20 @@ def test_the_lp_is_feasible_with_a_generous_voltage_and_tightens_as_it_drops():
     assert ratios[0] <= ratios[1] <= ratios[2] < 1.0 and ratios[2] > 0.0
 
 
+def test_merged_blocks_relax_the_lp_only_a_little(monkeypatch):
+    """Fewer, longer blocks (the polygon of each block's zonotope, the funnel at block
+    ends only) can only lower the LP's optimum, and here by less than 1 %."""
+    from ppaftc_discrete import feasibility_lp
+    spec, duration = _fast_sine_spec(), 1.5
+    monkeypatch.setattr(feasibility_lp, "LP_MAX_BLOCKS", 1500)
+    full = feasibility.lp_check(spec, 22.0, FS, duration)
+    monkeypatch.setattr(feasibility_lp, "LP_MAX_BLOCKS", 30)
+    merged = feasibility.lp_check(spec, 22.0, FS, duration)
+    assert (full["periods_per_block"], merged["periods_per_block"]) == (1, 50)
+    assert merged["sample"] == full["sample"]
+    assert 0.99 * full["ratio"] <= merged["ratio"] <= full["ratio"] + 1e-9
+
+
 # ------------------------------------------------------------ verification
 
 
