@@ -49,7 +49,7 @@ the cheap first test, and the voltage and settling-time bounds (``necessary_volt
 ``BISECTION_STEPS`` evaluations of that closed form; everything that simulates by
 a count of simulations the caller gives (``search_sims``), each one vectorised
 loop over every envelope sample at once.  A run costs (1 + search_sims)
-simulations of the run's horizon.
+simulations of the run's horizon and, when not verified, at most one LP per vertex.
 """
 from __future__ import annotations
 
@@ -458,8 +458,9 @@ def closest_to_failing(necessary: dict, verification: dict | None,
            f"'{necessary['sample']}') at {necessary['demand_ratio']:.3f} of its bound"
            if necessary["condition"] else "necessary condition: no voltage limit")
     if lp is not None and lp["ratio"] is not None:
+        where = "" if lp["at_s"] is None else f" (t = {lp['at_s']:.3f} s)"
         nec += (f"; LP: the best input reaches max mu|e| {lp['ratio']:.3f} for "
-                f"'{lp['sample']}' (t = {lp['at_s']:.3f} s)")
+                f"'{lp['sample']}'{where}")
     if verification is None:
         return nec
     ratio = verification["max_funnel_ratio"]
