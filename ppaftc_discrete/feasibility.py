@@ -42,8 +42,10 @@ mu|e| any of them reaches; a lower bound certified from its duals above
 1 + LP_TOLERANCE makes the run impossible.  It is one problem over the whole
 horizon, where the closed form bounds each window apart.  At most LP_MAX_BLOCKS
 funnel-checked blocks per problem (2 state variables each); the closed form stays
-the cheap first test, and the voltage and settling-time bounds (``necessary_voltage``,
-``design``) are the closed form's.
+the cheap first test.  The settling-time bounds of ``design`` and the necessary
+voltage (``necessary_voltage``) are the closed form's, except where the LP fails at
+the limit: then the necessary voltage is the LP's for the plant it names
+(``lp_voltage``, LP_SEARCH_STEPS problems at most).
 
 **The searches** are capped: the necessary voltage and settling time by
 ``BISECTION_STEPS`` evaluations of that closed form; everything that simulates by
@@ -74,6 +76,7 @@ from .scenario import RunSpec, Scenario
 NOISE_SIGMAS = 6.0            # the white noise's share of the best acceleration
 MAX_GRID = 20000              # points of the necessary test, whatever the horizon
 BISECTION_STEPS = 40          # of the closed-form searches (voltage, Ts, epsilon)
+LP_SEARCH_STEPS = 16          # LPs of the necessary-voltage search after an LP failure
 V_SEARCH_MAX = 1e6            # no answer above this voltage
 TOLERANCE = 1e-6              # relative slack of the necessary test (round-off, RK4)
 # verified needs max mu|e| <= 1 - this: the vectorised loop's float ulps (numpy's tanh,
@@ -335,29 +338,56 @@ def lp_check(spec: RunSpec, voltage_limit: float, fs_hz: float, duration_s: floa
     Per plant the relaxation's best max mu|e| (``ratio``) and its certified lower bound;
     ``holds`` fails when a bound exceeds 1 + LP_TOLERANCE, and ``sample`` / ``at_s`` name
     that plant (else the plant with the largest ratio) and where it is tight."""
-    fcfg = fcfg or spec.funnel
-    periods = sample_count(duration_s, fs_hz) - 1
     plants = envelope_samples(spec, interior=0)
     plants.sort(key=lambda s: s[0] != first)           # stable: the rest in order
     c0 = time.perf_counter()
     worst, solved = None, 0
     for label, plant in plants:
-        m, d = plant.motor, plant.disturbance
-        one = best_ratio(plant, spec.x0, dead_zone_range(plant.dead_zone, voltage_limit),
-                         (m.coulomb_friction + NOISE_SIGMAS * d.noise_std) / m.inertia,
-                         fs_hz, periods, lambda t: _reference_at(spec, t),
-                         lambda t: _widths(fcfg, t))
+        one = _lp_plant(spec, plant, voltage_limit, fs_hz, duration_s, fcfg)
         solved += 1
-        fails = one["lower_bound"] is not None and one["lower_bound"] > 1.0 + LP_TOLERANCE
-        if worst is None or fails or (one["ratio"] or 0.0) > (worst["ratio"] or 0.0):
+        if worst is None or _lp_fails(one) or (one["ratio"] or 0.0) > (worst["ratio"] or 0.0):
             worst = {**one, "sample": label}
-        if fails:
+        if _lp_fails(one):
             break
-    holds = not (worst["lower_bound"] is not None and worst["lower_bound"] > 1.0 + LP_TOLERANCE)
-    return {"holds": holds, "ratio": worst["ratio"], "lower_bound": worst["lower_bound"],
-            "sample": worst["sample"], "at_s": worst["at_s"], "plants_solved": solved,
-            "blocks": worst["blocks"], "periods_per_block": worst["periods_per_block"],
-            "variables": worst["variables"], "wall_s": round(time.perf_counter() - c0, 2)}
+    return {"holds": not _lp_fails(worst), "ratio": worst["ratio"],
+            "lower_bound": worst["lower_bound"], "sample": worst["sample"],
+            "at_s": worst["at_s"], "plants_solved": solved, "blocks": worst["blocks"],
+            "periods_per_block": worst["periods_per_block"], "variables": worst["variables"],
+            "wall_s": round(time.perf_counter() - c0, 2)}
+
+
+def lp_voltage(spec: RunSpec, label: str, failing_v: float, fs_hz: float, duration_s: float,
+               fcfg: FunnelConfig | None = None) -> float | None:
+    """The smallest voltage limit at which the LP test holds for the plant of the envelope
+    named ``label``, above ``failing_v`` where it fails (its optimum falls as V grows):
+    doubling, then bisection in log V to 0.1 %, LP_SEARCH_STEPS problems at most (None:
+    none held within them)."""
+    plant = dict(envelope_samples(spec, interior=0))[label]
+    holds = lambda v: not _lp_fails(_lp_plant(spec, plant, v, fs_hz, duration_s, fcfg))
+    lo, hi = failing_v, None
+    for _ in range(LP_SEARCH_STEPS):
+        if hi is not None and hi <= lo * 1.001:
+            break
+        v = 2.0 * lo if hi is None else math.sqrt(lo * hi)
+        lo, hi = (lo, v) if holds(v) else (v, hi)
+    return hi
+
+
+def _lp_plant(spec: RunSpec, plant: PlantConfig, voltage_limit: float, fs_hz: float,
+              duration_s: float, fcfg: FunnelConfig | None) -> dict:
+    """``feasibility_lp.best_ratio`` for one plant of the run's envelope: its dead zone's
+    range at this limit, friction and noise (at NOISE_SIGMAS sigma) as the free bound."""
+    fcfg = fcfg or spec.funnel
+    m, d = plant.motor, plant.disturbance
+    return best_ratio(plant, spec.x0, dead_zone_range(plant.dead_zone, voltage_limit),
+                      (m.coulomb_friction + NOISE_SIGMAS * d.noise_std) / m.inertia, fs_hz,
+                      sample_count(duration_s, fs_hz) - 1, lambda t: _reference_at(spec, t),
+                      lambda t: _widths(fcfg, t))
+
+
+def _lp_fails(one: dict) -> bool:
+    """The certified bound says no input keeps the funnel (no verdict from a failed solve)."""
+    return one["lower_bound"] is not None and one["lower_bound"] > 1.0 + LP_TOLERANCE
 
 
 def _reference_at(spec: RunSpec, t: np.ndarray) -> np.ndarray:
@@ -495,6 +525,8 @@ def check_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithm
                      "sample": lp["sample"], "condition": "lp", "at_s": lp["at_s"]}
     verdict = run_verdict(necessary, verification)
     need = necessary_voltage(spec, grid) if limit is not None else None
+    if lp is not None and not lp["holds"]:       # the closed form's need lies below the limit
+        need = lp_voltage(spec, lp["sample"], limit, fs_hz, duration_s)
     if limit is not None and need is not None and search_sims > 0:
         rest = None if progress is None else (lambda f: progress(share + (1 - share) * f))
         found = verified_voltage(spec, fs_hz, duration_s, arithmetic, need, verification,

@@ -147,6 +147,11 @@ def test_the_lp_finds_impossible_where_the_closed_form_passes():
     driven = spec.with_drive({"voltage_limit": volts})
     assert scalar_ratios(driven, [vertex], duration)[0] >= lp["lower_bound"] / (
         1.0 + feasibility.LP_TOLERANCE)
+    # the LP's own necessary voltage for that vertex: above the limit, and the edge
+    need = feasibility.lp_voltage(spec, lp["sample"], volts, FS, duration)
+    at = lambda v: feasibility._lp_fails(feasibility._lp_plant(spec, vertex, v, FS, duration,
+                                                                None))
+    assert need > volts and not at(need) and at(need / 1.002)
 
 
 def test_the_lp_is_feasible_with_a_generous_voltage_and_tightens_as_it_drops():
