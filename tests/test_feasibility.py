@@ -134,21 +134,24 @@ def _fast_sine_spec():
 
 def test_the_lp_finds_impossible_where_the_closed_form_passes():
     """Just above the closed form's necessary voltage the closed form holds, but no input
-    keeps a vertex in the funnel (certified bound > 1); the scalar loop with that vertex
-    does leave it."""
+    keeps a vertex in the funnel (certified bound > 1): the run is impossible by the LP,
+    the scalar loop with that vertex leaves the funnel, and the necessary voltage is the
+    LP's edge for that vertex, above the limit."""
     spec, duration = _fast_sine_spec(), 1.5
     grid = sample_grid(spec, duration, FS)
     volts = 1.05 * necessary_voltage(spec, grid)
     assert necessary_check(spec, volts, grid)["holds"]
-    lp = feasibility.lp_check(spec, volts, FS, duration)
-    assert not lp["holds"] and lp["lower_bound"] > 1.0 + feasibility.LP_TOLERANCE
+    driven = spec.with_drive({"voltage_limit": volts})
+    row = check_run(driven, FS, duration, interior=0, search_sims=0)
+    lp = row["lp"]
+    assert row["verdict"] == "impossible" and row["necessary"]["test"] == "lp"
+    assert lp["lower_bound"] > 1.0 + feasibility.LP_TOLERANCE
+    assert row["necessary"]["demand_ratio"] == lp["lower_bound"]
     assert lp["lower_bound"] == pytest.approx(lp["ratio"], rel=1e-6)
     vertex = dict(envelope_samples(spec, 0))[lp["sample"]]
-    driven = spec.with_drive({"voltage_limit": volts})
     assert scalar_ratios(driven, [vertex], duration)[0] >= lp["lower_bound"] / (
         1.0 + feasibility.LP_TOLERANCE)
-    # the LP's own necessary voltage for that vertex: above the limit, and the edge
-    need = feasibility.lp_voltage(spec, lp["sample"], volts, FS, duration)
+    need = row["min_voltage_limit"]["necessary"]
     at = lambda v: feasibility._lp_fails(feasibility._lp_plant(spec, vertex, v, FS, duration,
                                                                 None))
     assert need > volts and not at(need) and at(need / 1.002)
