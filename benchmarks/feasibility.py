@@ -14,6 +14,9 @@ onsets, sines of 0.3-20 rad/s, sums of sines, S-curve moves, far starts (30 %), 
 - false impossible: called ``impossible`` but the closed loop keeps the funnel with the
   plant of the envelope the verdict names (the run as written or a vertex); and, apart,
   how many of those impossible for a vertex the run as written keeps;
+- wherever the LP test ran (impossible by it or unknown): whether ``simulate`` with the
+  plant it names reaches a max mu|e| below the LP's certified bound, which no controller
+  may (the LP would not be a relaxation);
 - the share called ``unknown``, and the time per check (mean, max); per triple, where
   the LP test ran, the best max mu|e| any input reaches for its worst plant (above 1:
   impossible; below: the drive could, this controller did not verify);
@@ -37,7 +40,7 @@ import numpy as np
 
 from ppaftc_discrete.design import design_run
 from ppaftc_discrete.drive import DriveConfig
-from ppaftc_discrete.feasibility import check_run, envelope_samples, verify
+from ppaftc_discrete.feasibility import LP_TOLERANCE, check_run, envelope_samples, verify
 from ppaftc_discrete.funnel import FunnelConfig
 from ppaftc_discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig,
                                    PlantConfig)
@@ -84,15 +87,28 @@ def draw_triple(seed: int, index: int) -> RunSpec:
                    drive=drive)
 
 
-def kept_by_scalar_loop(spec: RunSpec, plants: list[PlantConfig], duration: float) -> list[bool]:
+def scalar_metrics(spec: RunSpec, plants: list[PlantConfig], duration: float) -> list[dict]:
     runs = tuple(dataclasses.replace(spec, plant=p, label=str(i)) for i, p in enumerate(plants))
-    return [r.metrics["inside_funnel"]
-            for r in run_scenario(Scenario("b", "", duration, runs, "b"), FS)]
+    return [r.metrics for r in run_scenario(Scenario("b", "", duration, runs, "b"), FS)]
+
+
+def kept_by_scalar_loop(spec: RunSpec, plants: list[PlantConfig], duration: float) -> list[bool]:
+    return [m["inside_funnel"] for m in scalar_metrics(spec, plants, duration)]
+
+
+def below_lp_bound(spec: RunSpec, lp: dict, duration: float) -> bool:
+    """The scalar loop with the plant the LP names reaches a max mu|e| below the LP's
+    certified bound for it (beyond LP_TOLERANCE): the LP would not be a relaxation."""
+    m = scalar_metrics(spec, [dict(envelope_samples(spec, 0))[lp["sample"]]], duration)[0]
+    if m["diverged_at_s"] is not None or m["max_funnel_ratio"] is None:
+        return False
+    return m["max_funnel_ratio"] < lp["lower_bound"] / (1.0 + LP_TOLERANCE)
 
 
 def triples(n: int, seed: int, duration: float, interior: int, first: int = 0) -> dict:
     counts = {"verified": 0, "impossible": 0, "unknown": 0}
     false_verified, false_impossible, written_kept, times = [], [], [], []
+    lp_checked, lp_unsound = 0, []
     for i in range(first, first + n):
         spec = draw_triple(seed, i)
         c0 = time.perf_counter()
@@ -111,11 +127,15 @@ def triples(n: int, seed: int, duration: float, interior: int, first: int = 0) -
             if kept[1]:
                 written_kept.append(i)
         lp = row["lp"]            # the LP's best max mu|e| for its worst plant, when it ran
+        if lp is not None and lp["lower_bound"] is not None:
+            lp_checked += 1
+            if below_lp_bound(spec, lp, duration):
+                lp_unsound.append(i)
         lp_text = "" if lp is None or lp["ratio"] is None else f"  LP best {lp['ratio']:.3f}"
         print(f"  {i:4d} {row['verdict']:<10} {times[-1]:6.2f} s{lp_text}", flush=True)
     return {"counts": counts, "false_verified": false_verified,
             "false_impossible": false_impossible, "written_kept": written_kept,
-            "times": times}
+            "lp_checked": lp_checked, "lp_unsound": lp_unsound, "times": times}
 
 
 def case1_ratio(duration: float, interior: int) -> dict:
@@ -181,6 +201,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"false impossible: {len(res['false_impossible'])} {res['false_impossible']}")
     print(f"impossible for a vertex, but the run as written kept: {len(res['written_kept'])} "
           f"{res['written_kept']}")
+    print(f"LP bound above simulate's max mu|e| for the plant it names: "
+          f"{len(res['lp_unsound'])} of {res['lp_checked']} {res['lp_unsound']}")
     print(f"time per check: mean {t.mean():.2f} s, max {t.max():.2f} s")
     if not args.no_case1:
         r = case1_ratio(3.0, args.interior)
