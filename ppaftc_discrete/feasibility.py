@@ -4,7 +4,8 @@ Three verdicts per run (docs/drive.md, "Feasibility"):
 
 * ``impossible``: a necessary condition fails for the run as written or a vertex
   of its envelope, so no controller with this voltage limit keeps the prescribed
-  funnel for that plant (``necessary_check``).
+  funnel for that plant: the closed form (``necessary_check``) or, where the
+  simulation did not verify, the LP test (``lp_check``).
 * ``verified``: the closed loop of this controller, behind this drive and in the
   arithmetic that ships, keeps the prescribed funnel for every sample of the
   run's fault envelope (``envelope_samples``), simulated all at once through the
@@ -31,16 +32,32 @@ Both are checked for the run as written and each vertex of its envelope, on the
 sample grid (at most ``MAX_GRID`` points, window lengths doubling from one
 sample), so the cost is bounded whatever the horizon.
 
+**The LP test** (``lp_check``, ``feasibility_lp``) is the tighter one, run only where
+it can change the verdict: after the closed form holds and the simulation did not
+verify (a verified run costs nothing more).  For the run as written and each vertex
+(the worst simulated sample first, stopping at the first failure) a linear programme
+over every input sequence within the limit (held per control period, friction and
+noise free within their bounds, no delay, encoder or PWM) finds the smallest max
+mu|e| any of them reaches; a lower bound certified from its duals above
+1 + LP_TOLERANCE makes the run impossible.  It is one problem over the whole
+horizon, where the closed form bounds each window apart.  At most LP_MAX_BLOCKS
+funnel-checked blocks per problem (2 state variables each); the closed form stays
+the cheap first test.  The settling-time bounds of ``design`` and the necessary
+voltage (``necessary_voltage``) are the closed form's, except where the LP fails at
+the limit: then the necessary voltage is the LP's for the plant it names
+(``lp_voltage``, LP_SEARCH_STEPS problems at most).
+
 **The searches** are capped: the necessary voltage and settling time by
 ``BISECTION_STEPS`` evaluations of that closed form; everything that simulates by
 a count of simulations the caller gives (``search_sims``), each one vectorised
 loop over every envelope sample at once.  A run costs (1 + search_sims)
-simulations of the run's horizon.
+simulations of the run's horizon and, when not verified, at most one LP per vertex.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +65,9 @@ import numpy as np
 from .arithmetic import FLOAT, Arithmetic
 from .drive import physical_drive
 from .errors import ParameterError
+from .feasibility_lp import LP_TOLERANCE, best_ratio
 from .funnel import FunnelConfig, funnel
+from .loop import sample_count
 from .ops import ARRAY
 from .plant import DeadZoneConfig, FaultConfig, PlantConfig
 from .reference import reference
@@ -57,6 +76,7 @@ from .scenario import RunSpec, Scenario
 NOISE_SIGMAS = 6.0            # the white noise's share of the best acceleration
 MAX_GRID = 20000              # points of the necessary test, whatever the horizon
 BISECTION_STEPS = 40          # of the closed-form searches (voltage, Ts, epsilon)
+LP_SEARCH_STEPS = 16          # LPs of the necessary-voltage search after an LP failure
 V_SEARCH_MAX = 1e6            # no answer above this voltage
 TOLERANCE = 1e-6              # relative slack of the necessary test (round-off, RK4)
 # verified needs max mu|e| <= 1 - this: the vectorised loop's float ulps (numpy's tanh,
@@ -92,14 +112,21 @@ def envelope_bounds(plant: PlantConfig) -> dict:
                                   + NOISE_SIGMAS * d.noise_std) / m.inertia}
 
 
+def dead_zone_range(dz: DeadZoneConfig, voltage_limit: float) -> tuple[float, float]:
+    """[H(-V), H(V)]: every dead-zone output a command within +-V gives (H is continuous
+    and monotone, so each value in between is reached)."""
+    return (-dz.slope * max(voltage_limit + dz.b_right, 0.0),
+            dz.slope * max(voltage_limit - dz.b_left, 0.0))
+
+
 def acceleration_interval(plant: PlantConfig, voltage_limit: float) -> tuple[float, float]:
     """(a_minus, a_plus): no input within +-V gives z' = (k/J) u - F_f/J + Delta/J outside
     [-a_minus, a_plus] for this plant (its gain and bias at their extremes over time,
     friction and disturbance helping either way)."""
-    env, m, dz = envelope_bounds(plant), plant.motor, plant.dead_zone
+    env, m = envelope_bounds(plant), plant.motor
     kj = m.torque_constant / m.inertia
-    push = dz.slope * max(voltage_limit - dz.b_left, 0.0)      # the largest H(v) > 0
-    pull = dz.slope * max(voltage_limit + dz.b_right, 0.0)     # the largest -H(v)
+    low, push = dead_zone_range(plant.dead_zone, voltage_limit)
+    pull = -low
     free = env["friction_accel"] + env["disturbance_accel"]
     return (kj * (env["gain_max"] * pull - env["bias_min"]) + free,
             kj * (env["gain_max"] * push + env["bias_max"]) + free)
@@ -180,7 +207,7 @@ def sample_grid(spec: RunSpec, duration_s: float, fs_hz: float) -> Grid:
     n = int(math.floor(duration_s * fs_hz + 1e-9)) + 1
     stride = max(1, math.ceil(n / MAX_GRID))
     t = np.arange(0, n, stride) / fs_hz
-    return Grid(t, np.array([reference(spec.reference, float(s))[0] for s in t]))
+    return Grid(t, _reference_at(spec, t))
 
 
 def _kernels(c: float, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -210,8 +237,8 @@ def necessary_check(spec: RunSpec, voltage_limit: float | None, grid: Grid,
     reference."""
     fcfg = fcfg or spec.funnel
     if voltage_limit is None:
-        return {"holds": True, "demand_ratio": 0.0, "sample": None, "condition": None,
-                "at_s": None, "infeasible_intervals": []}
+        return {"holds": True, "test": "closed form", "demand_ratio": 0.0, "sample": None,
+                "condition": None, "at_s": None, "infeasible_intervals": []}
     w = _widths(fcfg, grid.t)
     worst = None
     for label, plant in envelope_samples(spec, interior=0):
@@ -219,7 +246,7 @@ def necessary_check(spec: RunSpec, voltage_limit: float | None, grid: Grid,
         if worst is None or one["demand_ratio"] > worst["demand_ratio"]:
             worst = {**one, "sample": label}
     ref_ratio = worst.pop("reference_ratio")
-    return {**worst, "holds": worst["demand_ratio"] <= 1.0 + TOLERANCE,
+    return {**worst, "holds": worst["demand_ratio"] <= 1.0 + TOLERANCE, "test": "closed form",
             "infeasible_intervals": _intervals(grid.t, ref_ratio > 1.0 + TOLERANCE)}
 
 
@@ -297,6 +324,74 @@ def necessary_voltage(spec: RunSpec, grid: Grid, fcfg: FunnelConfig | None = Non
     to V_SEARCH_MAX)."""
     return smallest_holding(lambda v: necessary_check(spec, v, grid, fcfg)["holds"], 1e-3,
                             V_SEARCH_MAX)
+
+
+# ------------------------------------------------------------------ the LP test
+
+
+def lp_check(spec: RunSpec, voltage_limit: float, fs_hz: float, duration_s: float,
+             fcfg: FunnelConfig | None = None, first: str | None = None) -> dict:
+    """The LP test (``feasibility_lp``) for the run as written and each vertex of its
+    envelope (the plants of ``necessary_check``), ``first`` (a label) first, stopping at
+    the first plant no input keeps in the funnel.
+
+    Per plant the relaxation's best max mu|e| (``ratio``) and its certified lower bound;
+    ``holds`` fails when a bound exceeds 1 + LP_TOLERANCE, and ``sample`` / ``at_s`` name
+    that plant (else the plant with the largest ratio) and where it is tight."""
+    plants = envelope_samples(spec, interior=0)
+    plants.sort(key=lambda s: s[0] != first)           # stable: the rest in order
+    c0 = time.perf_counter()
+    worst, solved = None, 0
+    for label, plant in plants:
+        one = _lp_plant(spec, plant, voltage_limit, fs_hz, duration_s, fcfg)
+        solved += 1
+        if worst is None or _lp_fails(one) or (one["ratio"] or 0.0) > (worst["ratio"] or 0.0):
+            worst = {**one, "sample": label}
+        if _lp_fails(one):
+            break
+    return {"holds": not _lp_fails(worst), "ratio": worst["ratio"],
+            "lower_bound": worst["lower_bound"], "sample": worst["sample"],
+            "at_s": worst["at_s"], "plants_solved": solved, "blocks": worst["blocks"],
+            "periods_per_block": worst["periods_per_block"], "variables": worst["variables"],
+            "wall_s": round(time.perf_counter() - c0, 2)}
+
+
+def lp_voltage(spec: RunSpec, label: str, failing_v: float, fs_hz: float, duration_s: float,
+               fcfg: FunnelConfig | None = None) -> float | None:
+    """The smallest voltage limit at which the LP test holds for the plant of the envelope
+    named ``label``, above ``failing_v`` where it fails (its optimum falls as V grows):
+    doubling, then bisection in log V to 0.1 %, LP_SEARCH_STEPS problems at most (None:
+    none held within them)."""
+    plant = dict(envelope_samples(spec, interior=0))[label]
+    holds = lambda v: not _lp_fails(_lp_plant(spec, plant, v, fs_hz, duration_s, fcfg))
+    lo, hi = failing_v, None
+    for _ in range(LP_SEARCH_STEPS):
+        if hi is not None and hi <= lo * 1.001:
+            break
+        v = 2.0 * lo if hi is None else math.sqrt(lo * hi)
+        lo, hi = (lo, v) if holds(v) else (v, hi)
+    return hi
+
+
+def _lp_plant(spec: RunSpec, plant: PlantConfig, voltage_limit: float, fs_hz: float,
+              duration_s: float, fcfg: FunnelConfig | None) -> dict:
+    """``feasibility_lp.best_ratio`` for one plant of the run's envelope: its dead zone's
+    range at this limit, friction and noise (at NOISE_SIGMAS sigma) as the free bound."""
+    fcfg = fcfg or spec.funnel
+    m, d = plant.motor, plant.disturbance
+    return best_ratio(plant, spec.x0, dead_zone_range(plant.dead_zone, voltage_limit),
+                      (m.coulomb_friction + NOISE_SIGMAS * d.noise_std) / m.inertia, fs_hz,
+                      sample_count(duration_s, fs_hz) - 1, lambda t: _reference_at(spec, t),
+                      lambda t: _widths(fcfg, t))
+
+
+def _lp_fails(one: dict) -> bool:
+    """The certified bound says no input keeps the funnel (no verdict from a failed solve)."""
+    return one["lower_bound"] is not None and one["lower_bound"] > 1.0 + LP_TOLERANCE
+
+
+def _reference_at(spec: RunSpec, t: np.ndarray) -> np.ndarray:
+    return np.array([reference(spec.reference, float(s))[0] for s in t])
 
 
 # ----------------------------------------------------------- verification
@@ -386,11 +481,16 @@ def run_verdict(necessary: dict, verification: dict | None) -> str:
     return "verified" if verification is not None and verification["kept"] else "unknown"
 
 
-def closest_to_failing(necessary: dict, verification: dict | None) -> str:
+def closest_to_failing(necessary: dict, verification: dict | None,
+                       lp: dict | None = None) -> str:
     """One line: which condition is nearest its edge."""
     nec = (f"necessary condition ({necessary['condition']}, t = {necessary['at_s']:.3f} s, "
            f"'{necessary['sample']}') at {necessary['demand_ratio']:.3f} of its bound"
            if necessary["condition"] else "necessary condition: no voltage limit")
+    if lp is not None and lp["ratio"] is not None:
+        where = "" if lp["at_s"] is None else f" (t = {lp['at_s']:.3f} s)"
+        nec += (f"; LP: the best input reaches max mu|e| {lp['ratio']:.3f} for "
+                f"'{lp['sample']}'{where}")
     if verification is None:
         return nec
     ratio = verification["max_funnel_ratio"]
@@ -416,8 +516,17 @@ def check_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithm
     sub = None if progress is None else (lambda f: progress(share * f))
     verification = (verify(spec, fs_hz, duration_s, arithmetic, interior=interior, seed=seed,
                            progress=sub) if necessary["holds"] else None)
+    # the LP only where it can change the verdict: passed the closed form, not verified
+    lp = (lp_check(spec, limit, fs_hz, duration_s, first=verification["worst_sample"])
+          if verification is not None and not verification["kept"] and limit is not None
+          else None)
+    if lp is not None and not lp["holds"]:
+        necessary = {**necessary, "holds": False, "test": "lp", "demand_ratio": lp["lower_bound"],
+                     "sample": lp["sample"], "condition": "lp", "at_s": lp["at_s"]}
     verdict = run_verdict(necessary, verification)
     need = necessary_voltage(spec, grid) if limit is not None else None
+    if lp is not None and not lp["holds"]:       # the closed form's need lies below the limit
+        need = lp_voltage(spec, lp["sample"], limit, fs_hz, duration_s)
     if limit is not None and need is not None and search_sims > 0:
         rest = None if progress is None else (lambda f: progress(share + (1 - share) * f))
         found = verified_voltage(spec, fs_hz, duration_s, arithmetic, need, verification,
@@ -431,16 +540,16 @@ def check_run(spec: RunSpec, fs_hz: float, duration_s: float, arithmetic: Arithm
         progress(1.0)
     row = {"label": spec.label, "verdict": verdict, "feasible": verdict == "verified",
            "voltage_limit": limit,
-           "necessary": {k: necessary[k] for k in ("holds", "demand_ratio", "sample",
+           "necessary": {k: necessary[k] for k in ("holds", "test", "demand_ratio", "sample",
                                                     "condition", "at_s")},
-           "verification": verification,
+           "verification": verification, "lp": lp,
            "min_voltage_limit": {"necessary": need, "verified": found["voltage"],
                                  "verified_worst_sample": found["worst_sample"],
                                  "verified_max_funnel_ratio": found["max_funnel_ratio"],
                                  "search_simulations": found["simulations"]},
            "reference_infeasible_intervals": necessary["infeasible_intervals"]}
     if verdict == "unknown":
-        row["closest_to_failing"] = closest_to_failing(necessary, verification)
+        row["closest_to_failing"] = closest_to_failing(necessary, verification, lp)
     return row
 
 
