@@ -169,7 +169,9 @@ def log_series(log: Path, dbc: Path | None = None, count_rad: float = 0.0) -> di
     keys = {"Sensor": ("y", "Sensor_Seq", None),
             "Command": ("v", "Command_Seq", "Command_Voltage"),
             "TelemError": ("z1", "TelemError_Seq", "TelemError_Z1")}
-    near = {name: 0 for name in series}
+    # a log may start anywhere in the 16-bit sequence (a recording joined mid-run):
+    # each stream's first frame is its own step number, the rest unwrap near the last
+    near: dict[str, int | None] = {name: None for name in series}
     for _, frame in decoded_frames(log, dbc):
         if isinstance(frame, str) or frame.name not in keys:
             continue
@@ -178,7 +180,8 @@ def log_series(log: Path, dbc: Path | None = None, count_rad: float = 0.0) -> di
             value, units[name] = _sensor_value(frame, count_rad)
         else:
             value = frame.signals[value_key]
-        k = P.unwrap_seq(int(frame.signals[seq_key]), near[name])
+        seq = int(frame.signals[seq_key])
+        k = seq if near[name] is None else P.unwrap_seq(seq, near[name])
         near[name] = k
         series[name][0].append(k)
         series[name][1].append(value)

@@ -150,3 +150,23 @@ def test_a_log_of_encoder_counts_is_read_in_counts_or_in_rad(tmp_path):
     assert counts.unit == "counts" and counts.values.tolist() == [-3, 0, 5, 70000]
     assert angles.unit == "rad" and angles.values.tolist() == [c * q for c in (-3, 0, 5, 70000)]
     assert counts.k.tolist() == [0, 1, 2, 3]
+
+
+def test_a_log_that_starts_mid_run_keeps_its_step_numbers(tmp_path):
+    """A recording joined mid-run starts anywhere in the 16-bit sequence: its steps
+    are the frames' own, and they unwrap across 2^16."""
+    from hil.logtools import log_series
+    link = P.Link(PROTO)
+    first = 40000
+    frames = []
+    for i in range(30000):                  # 40000 .. 69999: wraps at 65536
+        if i % 1000:                        # every thousandth step, enough to read
+            continue
+        msg = link.encode("Command", {"Command_Seq": (first + i) % 65536,
+                                      "Command_Counter": i // 1000 % 16,
+                                      "Command_Voltage": 1.0})
+        msg.timestamp = 1.0 + 1e-3 * i
+        frames.append(msg)
+    log = tmp_path / "joined.asc"
+    _write_log(log, frames)
+    assert log_series(log)["v"].k.tolist() == list(range(first, first + 30000, 1000))
