@@ -1,4 +1,4 @@
-"""Benchmarks of ppaftc: ``python -m benchmarks`` or ``ppaftc bench``.
+"""Benchmarks of ppaftc: ``python -m benchmarks``.
 
 ``benchmarks.core`` measures the controller steps and the sweep; optional
 modules ``benchmarks.firmware`` and ``benchmarks.hil`` add their own rows by

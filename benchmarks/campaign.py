@@ -4,7 +4,7 @@
 
 One run, one figure after another in this process (ratios compare like with like):
 
-- the vectorised sweep against the per-period ``solve_ivp`` loop (``ppaftc bench``'s rows);
+- the vectorised sweep against the per-period ``solve_ivp`` loop (``python -m benchmarks``'s rows);
 - today's ``sweep.sweep`` against the in-process chunked campaign, same scenarios;
 - 1 against 2 workers of a ``LocalCluster`` (throughput, cluster start-up excluded);
 - the scheduler's and serialisation's share of a chunk's time: on one worker, the
@@ -21,9 +21,9 @@ import argparse
 import sys
 import time
 
-from ppaftc_discrete.campaign import (DEFAULT_CHUNK, CampaignSpec, DaskBackend, InProcess,
+from ppaftc.discrete.campaign import (DEFAULT_CHUNK, CampaignSpec, DaskBackend, InProcess,
                                       run_campaign, run_chunk)
-from ppaftc_discrete.sweep import sweep
+from ppaftc.discrete.sweep import sweep
 
 from .core import format_rows, machine, sweep_rows
 
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     def note(what: str) -> None:
         print(f"{what} ...", file=sys.stderr, flush=True)
 
-    note("ppaftc bench's sweep rows")
+    note("python -m benchmarks' sweep rows")
     bench = sweep_rows(args.fs, args.n, args.duration, 1 if args.quick else 3,
                        0.2 if args.quick else 1.0)
     rows += [r for r in bench if "solve_ivp" in r[0] or r[0].startswith("vectorised sweep, ")]

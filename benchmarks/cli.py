@@ -1,10 +1,12 @@
-"""``ppaftc bench``: every benchmark figure, measured side by side in one run."""
+"""``python -m benchmarks``: every benchmark figure, measured side by side in one run.
+
+The benchmarks run from a checkout; they are not installed with ppaftc."""
 from __future__ import annotations
 
 import argparse
 
-from ppaftc_discrete.cliargs import (EXIT_OK, add_command, add_json_argument,
-                                     add_no_progress_argument, print_report, with_progress)
+from ppaftc.discrete.cliargs import (EXIT_OK, Parser, add_json_argument, add_no_progress_argument,
+                                     print_report, with_progress)
 
 DESCRIPTION = """
 Measure, one after another in this process: the wall time of one controller
@@ -13,7 +15,7 @@ baseline) in the case-1 loop at 1 kHz; the throughput of the vectorised sweep;
 the same closed loop one scenario at a time, with the project's RK4 loop and
 with scipy's solve_ivp (RK45, default tolerances, one call per control period),
 as ratios; and the rows of benchmarks.firmware and benchmarks.hil where those
-exist.  Same as 'python -m benchmarks'.
+exist.  Results and the machine they came from: docs/benchmarks.md.
 """
 
 
@@ -34,8 +36,7 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def register(sub) -> None:
-    p = add_command(sub, "bench", run, "benchmarks: controller step times, sweep throughput "
-                                       "against solve_ivp", DESCRIPTION,
-                    "Results and the machine they came from: docs/benchmarks.md.")
-    add_arguments(p)
+def main(argv: list[str] | None = None) -> int:
+    parser = Parser(prog="python -m benchmarks", description=DESCRIPTION)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))

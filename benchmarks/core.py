@@ -1,4 +1,4 @@
-"""The measurements of ``ppaftc bench``, each a function that returns rows.
+"""The measurements of ``python -m benchmarks``, each a function that returns rows.
 
 A row is (figure, value, unit); ``value`` is None when the figure is not
 available here (for example the fixed-point model before it is installed).
@@ -12,15 +12,15 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ppaftc_discrete.arithmetic import get_arithmetic
-from ppaftc_discrete.baselines import BASELINES, baseline_arithmetic
-from ppaftc_discrete.controller import ControllerConfig, controller_init, controller_step
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.plant import plant_derivative
-from ppaftc_discrete.reference import ReferenceConfig, reference
-from ppaftc_discrete.scenario import load_case
-from ppaftc_discrete.simulate import simulate
-from ppaftc_discrete.sweep import draw_scenarios, run_vectorized
+from ppaftc.discrete.arithmetic import get_arithmetic
+from ppaftc.discrete.baselines import BASELINES, baseline_arithmetic
+from ppaftc.discrete.controller import ControllerConfig, controller_init, controller_step
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.plant import plant_derivative
+from ppaftc.discrete.reference import ReferenceConfig, reference
+from ppaftc.discrete.scenario import load_case
+from ppaftc.discrete.simulate import simulate
+from ppaftc.discrete.sweep import draw_scenarios, run_vectorized
 
 Row = tuple[str, "float | None", str]
 

@@ -22,9 +22,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ppaftc_discrete.arithmetic import get_arithmetic
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import load_case
+from ppaftc.discrete.arithmetic import get_arithmetic
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import load_case
 
 DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 NO_ENCODER = {"voltage_limit": 24.0, "encoder_cpr": 0, "delay_samples": 1}

@@ -38,15 +38,15 @@ import time
 
 import numpy as np
 
-from ppaftc_discrete.design import design_run
-from ppaftc_discrete.drive import DriveConfig
-from ppaftc_discrete.feasibility import LP_TOLERANCE, check_run, envelope_samples, verify
-from ppaftc_discrete.funnel import FunnelConfig
-from ppaftc_discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig,
+from ppaftc.discrete.design import design_run
+from ppaftc.discrete.drive import DriveConfig
+from ppaftc.discrete.feasibility import LP_TOLERANCE, check_run, envelope_samples, verify
+from ppaftc.discrete.funnel import FunnelConfig
+from ppaftc.discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig,
                                    PlantConfig)
-from ppaftc_discrete.reference import MoveReference, ReferenceConfig, SinesReference
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import RunSpec, Scenario, load_case
+from ppaftc.discrete.reference import MoveReference, ReferenceConfig, SinesReference
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import RunSpec, Scenario, load_case
 
 FS = 1000.0
 

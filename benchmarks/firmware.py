@@ -43,12 +43,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from firmware_model import qemu
-from firmware_model.ckernel import ARM_FLAGS, CFLAGS, golden_rows, host_compiler
-from firmware_model.export import write_controller_files
-from firmware_model.ckernel import fixed_init, fixed_step
-from ppaftc_discrete.controller import controller_init, controller_step
-from ppaftc_discrete.scenario import load_case
+from ppaftc.firmware import qemu
+from ppaftc.firmware.ckernel import ARM_FLAGS, CFLAGS, golden_rows, host_compiler
+from ppaftc.firmware.export import write_controller_files
+from ppaftc.firmware.ckernel import fixed_init, fixed_step
+from ppaftc.discrete.controller import controller_init, controller_step
+from ppaftc.discrete.scenario import load_case
 
 # the drive of the issue's goals; (name, drive overrides) of the measured variants
 PHYSICAL_DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
@@ -181,7 +181,7 @@ def export_case(out: Path, case: int, fs_hz: float, golden_s: float | None,
     from contextlib import redirect_stdout
     from io import StringIO
 
-    from ppaftc_discrete.cli import main as ppaftc
+    from ppaftc.discrete.cli import main as ppaftc
     argv = ["export", "--out", str(out), "--case", str(case), "--fs", f"{fs_hz:g}",
             "--target", "cortex-m4", "--no-progress", "--arith", arith]
     if golden_s is not None:
@@ -241,7 +241,7 @@ def float32_figures(steps: int, trace_steps: int, drive: dict | None = None) -> 
     from a trace of the first trace_steps steps, the error against the float64 law, .text."""
     if qemu.missing_tools() is not None:
         return None
-    from firmware_model import float32
+    from ppaftc.firmware import float32
     figures = {}
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = export_case(Path(tmp), 1, 1000.0, (steps - 1) / 1000.0, drive, "float32")[0]

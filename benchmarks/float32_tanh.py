@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize
 
-from firmware_model.float32 import TANH_CLAMP, TANH_DENOMINATOR, TANH_MAX_ERROR, TANH_NUMERATOR
+from ppaftc.firmware.float32 import TANH_CLAMP, TANH_DENOMINATOR, TANH_MAX_ERROR, TANH_NUMERATOR
 
 DEGREE = 4
 # Eigen's fast float tanh (the kernel's tanh before): x N(x^2) / D(x^2), clamped at TANH_CLAMP

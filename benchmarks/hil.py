@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.bus import hub_available, hub_channel, start_hub, stop_process, vcan_exists
-from hil.nodes import load_emulator_result
-from hil.secoc import SessionKey, write_key_file
+from ppaftc.hil.bus import hub_available, hub_channel, start_hub, stop_process, vcan_exists
+from ppaftc.hil.nodes import load_emulator_result
+from ppaftc.hil.secoc import SessionKey, write_key_file
 
-CLI = [sys.executable, "-m", "ppaftc_discrete.cli", "hil"]
+CLI = [sys.executable, "-m", "ppaftc.discrete.cli", "hil"]
 UDP_GROUP = "239.74.163.2"
 NAMESPACE_SETUP = ("ip link set lo up; ip link set lo multicast on; "
                    "ip route add 224.0.0.0/4 dev lo")

@@ -28,13 +28,13 @@ import time
 
 import numpy as np
 
-from ppaftc_discrete.drive import DriveConfig
-from ppaftc_discrete.excitation import (RangeGuard, VoltageExcitation, excitation_for,
+from ppaftc.discrete.drive import DriveConfig
+from ppaftc.discrete.excitation import (RangeGuard, VoltageExcitation, excitation_for,
                                         simulated_record)
-from ppaftc_discrete.identify import (PHYSICAL, IdentificationError, _simulate_sensitivity,
+from ppaftc.discrete.identify import (PHYSICAL, IdentificationError, _simulate_sensitivity,
                                       healthy_fault, identified_plant, identify,
                                       simulate_angle, true_parameters)
-from ppaftc_discrete.plant import DeadZoneConfig, MotorConfig, PlantConfig
+from ppaftc.discrete.plant import DeadZoneConfig, MotorConfig, PlantConfig
 
 DRIVE = DriveConfig(voltage_limit=24.0, encoder_cpr=4096, delay_samples=1)
 SENSOR_NOISE_RAD = 1e-3

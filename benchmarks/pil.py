@@ -17,12 +17,12 @@ import sys
 
 import numpy as np
 
-from firmware_model import qemu
-from firmware_model.ckernel import FIXED
-from hil.bus import hub_available, hub_channel, start_hub, stop_process
-from hil.protocol import load_protocol, sensor_quantiser
-from ppaftc_discrete.scenario import load_case
-from ppaftc_discrete.simulate import simulate
+from ppaftc.firmware import qemu
+from ppaftc.firmware.ckernel import FIXED
+from ppaftc.hil.bus import hub_available, hub_channel, start_hub, stop_process
+from ppaftc.hil.protocol import load_protocol, sensor_quantiser
+from ppaftc.discrete.scenario import load_case
+from ppaftc.discrete.simulate import simulate
 
 from .hil import session
 

@@ -18,7 +18,7 @@ model"):
   of an unattacked run, each process's CPU, log size against its cap;
 * SIGTERM to ``hil run`` at plant time 2 s: exit code, log read to the end,
   ``"interrupted"`` in the results;
-* relay (``--only relay``): the frames/s each hub (``hil.hub`` and
+* relay (``--only relay``): the frames/s each hub (``ppaftc.hil.hub`` and
   python-can-remote's own server) relays to a reader without filters while a
   raw client offers ``--flood-rate``, and the hub's CPU.
 
@@ -43,15 +43,15 @@ from pathlib import Path
 import can
 import numpy as np
 
-from hil import protocol as P
-from hil.bus import bus_errors, close_bus, hub_channel, start_hub, stop_process
-from hil.e2e import e2e_crc
-from hil.nodes import load_emulator_result
-from hil.secoc import Authenticator, SessionKey, now_us, write_key_file
-from ppaftc_discrete.scenario import load_case
-from ppaftc_discrete.simulate import simulate
+from ppaftc.hil import protocol as P
+from ppaftc.hil.bus import bus_errors, close_bus, hub_channel, start_hub, stop_process
+from ppaftc.hil.e2e import e2e_crc
+from ppaftc.hil.nodes import load_emulator_result
+from ppaftc.hil.secoc import Authenticator, SessionKey, now_us, write_key_file
+from ppaftc.discrete.scenario import load_case
+from ppaftc.discrete.simulate import simulate
 
-CLI = [sys.executable, "-m", "ppaftc_discrete.cli", "hil"]
+CLI = [sys.executable, "-m", "ppaftc.discrete.cli", "hil"]
 
 
 def frame_bits(data_bytes: int, fd: bool) -> tuple[int, int]:
@@ -276,7 +276,7 @@ def replay(duration_s: float) -> dict:
                 report.get("max_funnel_ratio") == clean["max_funnel_ratio"]}
 
 
-ROLES = (("hil.hub", "hub"), ("node emulator", "emulator"), ("node controller", "controller"),
+ROLES = (("ppaftc.hil.hub", "hub"), ("node emulator", "emulator"), ("node controller", "controller"),
          ("hil run", "launcher (recorder)"))
 _TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 
@@ -331,7 +331,7 @@ def _sample_cpu(root: int, stop: threading.Event, every_s: float = 0.5) -> dict:
 
 
 def _start_relay(kind: str) -> tuple[subprocess.Popen, int]:
-    if kind == "hil.hub":
+    if kind == "ppaftc.hil.hub":
         return start_hub()
     with socket.socket() as s:          # python-can-remote's server takes no port 0
         s.bind(("127.0.0.1", 0))
@@ -356,7 +356,7 @@ def relay(seconds: float, rate_hz: float) -> dict:
     reaches it, two clients with the nodes' acceptance filters (as the nodes)
     count theirs (none should arrive), and the hub's CPU is measured."""
     out = {}
-    for kind in ("hil.hub", "can_remote"):
+    for kind in ("ppaftc.hil.hub", "can_remote"):
         proc, port = _start_relay(kind)
         channel = hub_channel(port)
         try:
@@ -397,7 +397,7 @@ def relay(seconds: float, rate_hz: float) -> dict:
 def _bus_values(log: Path) -> dict[str, dict[int, float]]:
     """y (Sensor) and v (Command) of each step as the log carries them (a lockstep
     retry repeats a step's frame with the same value)."""
-    from hil.logtools import log_series
+    from ppaftc.hil.logtools import log_series
     series = log_series(log)
     return {name: dict(zip(series[name][0].tolist(), series[name][1].tolist()))
             for name in ("y", "v")}
@@ -466,7 +466,7 @@ def flood(duration_s: float, rate_hz: float, log_limit_mib: float, senders: int 
             "watchdog_trips": report.get("bus", {}).get("watchdog_trips"),
             "periods_per_s": [r["bus"]["periods_per_s"] for r in runs],
             # the hub says when it had to drop frames for a client that did not read
-            "hub_warnings": [line for line in err.splitlines() if "hil.hub" in line][:5],
+            "hub_warnings": [line for line in err.splitlines() if "ppaftc.hil.hub" in line][:5],
             "events": [e for r in runs for e in r["bus"]["events"]],
             "cpu": cpu,
             "metrics_identical_to_unattacked_run": bool(runs) and

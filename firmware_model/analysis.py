@@ -1,7 +1,7 @@
 """Range analysis and error budget behind docs/fixed-point.md.
 
-    python -m firmware_model.analysis ranges --fs 1000 [--mc 20]
-    python -m firmware_model.analysis budget --fs 1000
+    python -m ppaftc.firmware.analysis ranges --fs 1000 [--mc 20]
+    python -m ppaftc.firmware.analysis budget --fs 1000
 
 ``ranges`` instruments the float64 law (the core's own functions) over every
 run of the seven cases and a Monte-Carlo sweep of the property-test box, and
@@ -16,13 +16,13 @@ import math
 
 import numpy as np
 
-from ppaftc_discrete.arithmetic import Arithmetic, float_telemetry
-from ppaftc_discrete.controller import ControllerConfig, controller_init, controller_update
-from ppaftc_discrete.plant import DeadZoneConfig, FaultConfig, PlantConfig
-from ppaftc_discrete.reference import ReferenceConfig
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import CASE_NUMBERS, load_case
-from ppaftc_discrete.simulate import simulate
+from ppaftc.discrete.arithmetic import Arithmetic, float_telemetry
+from ppaftc.discrete.controller import ControllerConfig, controller_init, controller_update
+from ppaftc.discrete.plant import DeadZoneConfig, FaultConfig, PlantConfig
+from ppaftc.discrete.reference import ReferenceConfig
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import CASE_NUMBERS, load_case
+from ppaftc.discrete.simulate import simulate
 
 from .coefficients import real_range
 
@@ -128,7 +128,7 @@ def budget_table(fs: float) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m firmware_model.analysis", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m ppaftc.firmware.analysis", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="what", required=True)
     r = sub.add_parser("ranges")

@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ppaftc_discrete.arithmetic import Arithmetic, Telemetry
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.errors import ParameterError
+from ppaftc.discrete.arithmetic import Arithmetic, Telemetry
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.errors import ParameterError
 
 from .coefficients import F, to_q
 from .export import TABLES_SOURCE_NAME, kernel_source, run_recording, write_controller_files

@@ -4,14 +4,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ppaftc_discrete.cliargs import (EXIT_OK, UsageError, add_command, add_drive_arguments,
+from ppaftc.discrete.cliargs import (EXIT_OK, UsageError, add_command, add_drive_arguments,
                                      add_duration_argument, add_fs_argument,
                                      add_no_progress_argument, drive_overrides,
                                      add_out_dir_argument, add_scenario_arguments,
                                      checked_duration, load_selected_scenario, make_output_dir,
                                      progress_bar, show_progress)
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.drive import DriveConfig, controller_fields
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.drive import DriveConfig, controller_fields
 
 
 DESCRIPTION = """

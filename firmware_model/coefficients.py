@@ -16,8 +16,8 @@ import json
 import math
 from dataclasses import dataclass, field
 
-from ppaftc_discrete.controller import ControllerConfig, outer_width_gain
-from ppaftc_discrete.errors import ParameterError
+from ppaftc.discrete.controller import ControllerConfig, outer_width_gain
+from ppaftc.discrete.errors import ParameterError
 
 from .layout import DELAY_SLOTS, INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS, names
 from .qmath import (INT32_MAX, RECIP_ITERATIONS, RECIP_TABLE, RECIP_TABLE_BITS, RSQRT_ITERATIONS,

@@ -12,10 +12,10 @@ import json
 from importlib import resources
 from pathlib import Path
 
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.drive import physical_drive
-from ppaftc_discrete.scenario import RunSpec
-from ppaftc_discrete.simulate import simulate
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.drive import physical_drive
+from ppaftc.discrete.scenario import RunSpec
+from ppaftc.discrete.simulate import simulate
 
 from .coefficients import (SIGNAL_FORMATS, FixedCoefficients, config_id, derive_coefficients,
                            q_label)
@@ -130,7 +130,7 @@ def coefficients_json(cfg: ControllerConfig, coef: FixedCoefficients) -> dict:
 
 
 def kernel_source(name: str = KERNEL_SOURCE_NAME) -> str:
-    return resources.files("firmware_model").joinpath("templates", name).read_text("utf-8")
+    return resources.files("ppaftc.firmware").joinpath("templates", name).read_text("utf-8")
 
 
 def _struct_text(tag: str, doc: str, fields: tuple[Field, ...]) -> list[str]:

@@ -31,10 +31,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ppaftc_discrete.arithmetic import Arithmetic, Telemetry
-from ppaftc_discrete.controller import (ControllerConfig, ControllerState, controller_init,
+from ppaftc.discrete.arithmetic import Arithmetic, Telemetry
+from ppaftc.discrete.controller import (ControllerConfig, ControllerState, controller_init,
                                         controller_update)
-from ppaftc_discrete.errors import ParameterError
+from ppaftc.discrete.errors import ParameterError
 
 from .layout import INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS
 from .trace import BOOL, FLOAT, FLT_MIN, INT, Graph, Node, float32_value, reachable
@@ -485,7 +485,7 @@ GOLDEN_COLUMNS = ("step", "y", "yd", "dyd", "ddyd", "v", *GOLDEN_STATE)
 def golden_rows(cfg: ControllerConfig, spec, duration_s: float, progress=None) -> list[tuple]:
     """(step, y, yd, dyd, ddyd, v, estimates...) of every step of the float64 law in the
     closed loop of ``spec`` with its drive: what a float32 port replays."""
-    from ppaftc_discrete.arithmetic import FLOAT as FLOAT64
+    from ppaftc.discrete.arithmetic import FLOAT as FLOAT64
 
     from .export import run_recording
     rows: list[tuple] = []

@@ -39,9 +39,9 @@ import weakref
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from ppaftc_discrete.arithmetic import Arithmetic, Telemetry
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.errors import ParameterError, RuntimeFailure
+from ppaftc.discrete.arithmetic import Arithmetic, Telemetry
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.errors import ParameterError, RuntimeFailure
 
 from . import qemu
 from .ckernel import (CState, V_SCALE, cache_dir, quantise_inputs, source_digest,

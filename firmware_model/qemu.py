@@ -60,7 +60,7 @@ def _has_newlib() -> bool:
 
 
 def _template(name: str) -> str:
-    return resources.files("firmware_model").joinpath("targets", "cortex_m", name).read_text("utf-8")
+    return resources.files("ppaftc.firmware").joinpath("targets", "cortex_m", name).read_text("utf-8")
 
 
 # the kernels run_qemu.sh builds: the integer one, and the float32 one (on the M4's FPU;
@@ -158,7 +158,7 @@ IMAGES = {"harness": ("build", "fixed"), "pil": ("pil-build", "fixed"),
 
 def build(run_dir: Path, target: str, opt: str = "-O2", image: str = "harness") -> Image:
     """Build an image of an exported directory with its run_qemu.sh: the golden-vector
-    harness, "pil", the processor-in-the-loop image (firmware_model.pil), or
+    harness, "pil", the processor-in-the-loop image (ppaftc.firmware.pil), or
     "harness_f32", the float32 kernel's harness."""
     command, arith = IMAGES[image]
     res = subprocess.run(["sh", str(run_dir / RUN_SCRIPT), command],

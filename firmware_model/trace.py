@@ -20,7 +20,7 @@ import operator
 import numpy as np
 from typing import Any, Callable
 
-from ppaftc_discrete.ops import Ops
+from ppaftc.discrete.ops import Ops
 
 # kinds of value: a float, a boolean (a comparison), an integer (the sample counter)
 FLOAT, BOOL, INT = "f", "b", "i"

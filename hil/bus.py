@@ -23,7 +23,7 @@ from pathlib import Path
 
 import can
 
-from ppaftc_discrete.errors import ParameterError
+from ppaftc.discrete.errors import ParameterError
 
 HUB_HOST = "127.0.0.1"
 HUB_DEFAULT_PORT = 54701      # python-can-remote's default port
@@ -100,7 +100,7 @@ def open_bus(spec: BusSpec, fd: bool = False, accept_ids=None,
     try:
         bus = can.Bus(interface=spec.interface, channel=spec.channel, **options)
     except Exception as exc:  # every backend raises its own kind
-        hint = (" (start a hub: python -m hil.hub --port PORT, or let `ppaftc hil run` start one)"
+        hint = (" (start a hub: python -m ppaftc.hil.hub --port PORT, or let `ppaftc hil run` start one)"
                 if spec.interface == "remote" else "")
         raise ParameterError(f"cannot open the CAN bus {spec.describe()}: {exc}{hint}") from None
     sock = _raw_socket(bus)
@@ -183,7 +183,7 @@ def hub_available() -> bool:
 
 def python_module(module: str, *args: str) -> list[str]:
     """argv of a child process that runs ``python -m module args``.  -P: a directory
-    named like one of our packages (say --out hil) in the working directory must not
+    named like one of our packages (say --out ppaftc) in the working directory must not
     shadow it."""
     return [sys.executable, "-P", "-m", module, *args]
 
@@ -196,7 +196,7 @@ def start_hub(port: int = 0, timeout_s: float = 15.0,
     a choice and the bind)."""
     if not hub_available():
         raise ParameterError("python-can-remote is not installed (pip install python-can-remote)")
-    argv = python_module("hil.hub", "--port", str(port), "--parent", str(os.getpid()))
+    argv = python_module("ppaftc.hil.hub", "--port", str(port), "--parent", str(os.getpid()))
     if rt_priority:
         argv += ["--rt-priority", str(rt_priority)]
     proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import can
 
-from ppaftc_discrete.cliargs import (EXIT_CODES, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUNTIME,
+from ppaftc.discrete.cliargs import (EXIT_CODES, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUNTIME,
                                      add_arith_argument, add_command, add_drive_arguments,
                                      add_duration_argument,
                                      add_fs_argument, add_json_argument,
@@ -20,8 +20,8 @@ from ppaftc_discrete.cliargs import (EXIT_CODES, EXIT_INTERRUPTED, EXIT_OK, EXIT
                                      float_pair, output_file, percentage, positive_float,
                                      positive_int,
                                      whole_number_in)
-from ppaftc_discrete.controller import LAWS
-from ppaftc_discrete.drive import DriveConfig
+from ppaftc.discrete.controller import LAWS
+from ppaftc.discrete.drive import DriveConfig
 
 from .bus import close_bus, socket_drops
 from .emulator import MODES
@@ -118,7 +118,7 @@ RUN_KEY_FILE_HELP = ("use this key (mode 0600, `ppaftc hil keygen FILE`) instead
 
 def freshness_window(text: str) -> tuple[float, float]:
     """AGE,AHEAD in seconds: the receiver's freshness window (secoc.FreshnessWindow)."""
-    from ppaftc_discrete.errors import ParameterError
+    from ppaftc.discrete.errors import ParameterError
     from .secoc import FreshnessWindow
     age, ahead = float_pair(text)
     try:
@@ -203,7 +203,7 @@ def serve_emulator(cfg, trace: Path | None) -> int:
 def serve_controller(cfg, stats: Path | None) -> int:
     import dataclasses
     import math as _math
-    from ppaftc_discrete.arithmetic import get_arithmetic
+    from ppaftc.discrete.arithmetic import get_arithmetic
     from .controller_node import ControllerNodeConfig, controller_law, run_law
     from .identify import experiment_law
     from .nodes import config_hash, node_bus, node_link
@@ -258,7 +258,7 @@ def cmd_keygen(args) -> int:
 def _checked_key_file(args) -> None:
     """hil run --key-file: a key of the right form (secoc.read_key_file), with
     authentication on."""
-    from ppaftc_discrete.errors import ParameterError
+    from ppaftc.discrete.errors import ParameterError
     from .secoc import read_key_file
     if args.key_file is not None:
         if args.no_auth:
@@ -275,7 +275,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_decode(args) -> int:
-    from ppaftc_discrete.errors import ParameterError
+    from ppaftc.discrete.errors import ParameterError
     from .logtools import print_decoded
     from .secoc import read_key_file
     if args.unverified == "drop" and args.key_file is None:
@@ -320,7 +320,7 @@ def record_file(text: str) -> Path:
 
 def add_identify_command(sub) -> None:
     """``ppaftc hil identify`` (hil/identify.py does the work)."""
-    from ppaftc_discrete.excitation import SIGNALS
+    from ppaftc.discrete.excitation import SIGNALS
     from .identify import (DEFAULT_AMPLITUDE_SHARE, HIL_IDENTIFY_DESCRIPTION, add_fit_arguments,
                            cmd_hil_identify)
     p = add_command(sub, "identify", cmd_hil_identify,

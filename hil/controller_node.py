@@ -33,10 +33,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from ppaftc_discrete.arithmetic import Arithmetic, Telemetry
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.errors import RuntimeFailure
-from ppaftc_discrete.reference import ReferenceConfig, reference
+from ppaftc.discrete.arithmetic import Arithmetic, Telemetry
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.errors import RuntimeFailure
+from ppaftc.discrete.reference import ReferenceConfig, reference
 
 from . import protocol as P
 from .bus import bus_errors

@@ -3,7 +3,7 @@
 Every period k it sends the measured position y_k (Sensor frame, sequence k)
 and waits for the command v_k (Command frame echoing k), then advances the
 plant over one period with v_k held: the same ``loop.PlantProcess`` as
-``ppaftc_discrete.simulate.simulate`` (same noise draws, same drive, same RK4).
+``ppaftc.discrete.simulate.simulate`` (same noise draws, same drive, same RK4).
 
 * lockstep: the next period starts as soon as v_k arrives; a sensor frame
   that got no answer within ``retry_s`` is sent again (same k), so a lost
@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ppaftc_discrete.scenario import RunSpec
-from ppaftc_discrete.loop import (PlantProcess, check_run_size, default_substeps, diverged,
+from ppaftc.discrete.scenario import RunSpec
+from ppaftc.discrete.loop import (PlantProcess, check_run_size, default_substeps, diverged,
                                   draw_noise, sample_count)
-from ppaftc_discrete.errors import ParameterError
+from ppaftc.discrete.errors import ParameterError
 
 from . import protocol as P
 from .bus import bus_errors

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import can
 
-from ppaftc_discrete.errors import ParameterError
+from ppaftc.discrete.errors import ParameterError
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The loopback CAN hub: ``python -m hil.hub --port PORT``.
+"""The loopback CAN hub: ``python -m ppaftc.hil.hub --port PORT``.
 
 A relay that speaks python-can-remote's protocol (a WebSocket per client,
 ``can.binary+json.v1``), bound to 127.0.0.1 only.  Every client that connects
@@ -39,7 +39,7 @@ from picows import (WSListener, WSMsgType, WSUpgradeResponse, WSUpgradeResponseW
 
 from .bus import HUB_DEFAULT_PORT, HUB_HOST
 
-log = logging.getLogger("hil.hub")
+log = logging.getLogger("ppaftc.hil.hub")
 
 PROTOCOL_BINARY, PROTOCOL_JSON = "can.binary+json.v1", "can.json.v1"
 BINARY_MESSAGE_TYPE = 1
@@ -317,7 +317,7 @@ def _exit_with_parent(parent: int, hub: Hub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hil.hub", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m ppaftc.hil.hub", description=__doc__.split("\n\n")[0])
     parser.add_argument("--port", type=int, default=HUB_DEFAULT_PORT,
                         help=f"TCP port on {HUB_HOST} (default {HUB_DEFAULT_PORT}; 0: a free "
                              "one); the bound port is printed on stdout once it listens")
@@ -327,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="end when process PID (the launcher) is gone")
     args = parser.parse_args(argv)
     if args.rt_priority:
-        from ppaftc_discrete.errors import ParameterError
+        from ppaftc.discrete.errors import ParameterError
         from .nodes import set_realtime_priority
         try:
             set_realtime_priority(args.rt_priority)

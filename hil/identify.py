@@ -1,5 +1,5 @@
 """``ppaftc identify LOG``: the motor's model from a recorded run (a CAN log of the
-project's frames, or a CSV of t, v, y), fitted by ``ppaftc_discrete.identify``;
+project's frames, or a CSV of t, v, y), fitted by ``ppaftc.discrete.identify``;
 ``ppaftc hil identify``: the identification experiment (``excitation.VoltageExcitation``)
 run by the controller node against the emulator or a drive over the bus, recorded by
 the launcher, and fitted in the same command.
@@ -15,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ppaftc_discrete.cliargs import (EXIT_OK, add_command, add_drive_arguments,
+from ppaftc.discrete.cliargs import (EXIT_OK, add_command, add_drive_arguments,
                                      add_json_argument, add_no_progress_argument,
                                      add_plot_argument, drive_overrides, input_file,
                                      output_file, positive_float, print_report, sample_rate,
                                      with_progress)
-from ppaftc_discrete.errors import InputFileError, UsageError
-from ppaftc_discrete.excitation import ABORT_RANGES
+from ppaftc.discrete.errors import InputFileError, UsageError
+from ppaftc.discrete.excitation import ABORT_RANGES
 
 # the experiment's default amplitude, a share of the drive's limit: above most dead
 # zones (up to 30 % of the limit), with room for the P loop and the brake
@@ -51,7 +51,7 @@ def can_record(log: Path, fs_hz: float, count_rad: float, dbc: Path | None = Non
     """The record (v of the Command frames, y of the Sensor frames, matched by sequence
     number) of the longest stretch of steps where both are present.  With ``key_file``
     every Sensor and Command frame's MAC must check."""
-    from ppaftc_discrete.identify import Record
+    from ppaftc.discrete.identify import Record
     from .logtools import log_series, verified_frames
     if key_file is not None:
         from .secoc import read_key_file
@@ -84,8 +84,8 @@ def can_record(log: Path, fs_hz: float, count_rad: float, dbc: Path | None = Non
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from ppaftc_discrete.drive import DriveConfig
-    from ppaftc_discrete.identify import read_csv_record
+    from ppaftc.discrete.drive import DriveConfig
+    from ppaftc.discrete.identify import read_csv_record
     fmt = log_format(args.log, args.format)
     drive = DriveConfig(**drive_overrides(args))
     if fmt == "csv":
@@ -103,7 +103,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 def fit_record(args, record, drive, scenario_out: Path | None, plot: Path | None):
     """Fit ``record`` behind ``drive``; write the scenario and the plot where asked; the
     fit and its report (``identify.fit_report``)."""
-    from ppaftc_discrete.identify import fit_report, identify, scenario_of
+    from ppaftc.discrete.identify import fit_report, identify, scenario_of
     source = Path(record.source).name
     fit = with_progress(args, f"identify {source}",
                         lambda update: identify(record, drive, args.coulomb_slope))
@@ -124,8 +124,8 @@ def experiment_law(experiment: dict, ctrl, voltage_limit: float | None):
     """The controller node's law for ``hil identify``: the run configuration's
     ``excitation`` (``guarded_experiment``'s arguments); its telemetry carries the
     angle from the start as z1 and "braking" as saturated."""
-    from ppaftc_discrete.arithmetic import Telemetry
-    from ppaftc_discrete.excitation import guarded_experiment
+    from ppaftc.discrete.arithmetic import Telemetry
+    from ppaftc.discrete.excitation import guarded_experiment
     from .controller_node import NodeLaw
     guarded = guarded_experiment(**experiment)
     fs_hz = 1.0 / ctrl.period_s
@@ -166,7 +166,7 @@ def _record_stage(args, session, kind: str, experiment, duration_s: float, log: 
 def cmd_hil_identify(args: argparse.Namespace) -> int:
     import signal
     import sys
-    from ppaftc_discrete.excitation import VoltageExcitation
+    from ppaftc.discrete.excitation import VoltageExcitation
     from .launcher import interrupt_on_signals, session_bus
     spec, name = _selected_run(args)
     drive = spec.drive
@@ -194,8 +194,8 @@ def cmd_hil_identify(args: argparse.Namespace) -> int:
 def _identify_over_the_bus(args, session, probe, drive, name: str) -> int:
     """The probe, the designed experiment sized from its fit (unless --probe-only), the
     fit of the last record, the files and the report."""
-    from ppaftc_discrete.excitation import excitation_for
-    from ppaftc_discrete.identify import identified_plant
+    from ppaftc.discrete.excitation import excitation_for
+    from ppaftc.discrete.identify import identified_plant
     base = args.log.with_suffix("") if args.log else args.out / f"identify-{name}"
     suffix = args.log.suffix if args.log else ".asc"
     scenario_out = args.out / f"identified-{name}.toml"
@@ -227,8 +227,8 @@ def _identify_over_the_bus(args, session, probe, drive, name: str) -> int:
 def _selected_run(args):
     """The run the experiment drives (its plant is the emulator's), with the command
     line's drive, and the scenario's name."""
-    from ppaftc_discrete.cliargs import load_selected_scenario
-    from ppaftc_discrete.errors import ParameterError
+    from ppaftc.discrete.cliargs import load_selected_scenario
+    from ppaftc.discrete.errors import ParameterError
     scenario = load_selected_scenario(args)
     if not 1 <= args.run <= len(scenario.runs):
         raise ParameterError(f"{scenario.name} has {len(scenario.runs)} run(s), not {args.run}")
@@ -297,7 +297,7 @@ def _print_fit(report: dict) -> None:
 
 def plot_fit(fit, record, out: Path) -> Path:
     """Measured against simulated y, and the residuals."""
-    from ppaftc_discrete.plotting import save_figure
+    from ppaftc.discrete.plotting import save_figure
     import matplotlib.pyplot as plt
     t = record.t
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
@@ -328,7 +328,7 @@ counts).  Example: ppaftc identify run.blf --encoder-cpr 4096 --delay-samples 1
 
 def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     """The scale of the written scenario and the fixed friction slope."""
-    from ppaftc_discrete.identify import DEFAULT_COULOMB_SLOPE
+    from ppaftc.discrete.identify import DEFAULT_COULOMB_SLOPE
     p.add_argument("--inertia", type=positive_float, default=1.0, metavar="J",
                    help="J of the written scenario, kg m^2 (default 1; the data fix only k/J)")
     p.add_argument("--dead-zone-slope", type=positive_float, default=1.0, metavar="PSI",

@@ -36,12 +36,12 @@ from pathlib import Path
 import can
 import numpy as np
 
-from ppaftc_discrete.cliargs import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, EXIT_VIOLATION, progress_bar
-from ppaftc_discrete.arithmetic import get_arithmetic
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.metrics import run_metrics
-from ppaftc_discrete.runner import RunResult, effective_funnel_line, scenario_report, target_line
-from ppaftc_discrete.loop import check_run_size, default_substeps, sample_count
+from ppaftc.discrete.cliargs import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, EXIT_VIOLATION, progress_bar
+from ppaftc.discrete.arithmetic import get_arithmetic
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.metrics import run_metrics
+from ppaftc.discrete.runner import RunResult, effective_funnel_line, scenario_report, target_line
+from ppaftc.discrete.loop import check_run_size, default_substeps, sample_count
 
 from . import protocol as P
 from .bus import (BusSpec, close_bus, hub_channel, open_bus, python_module, resolve_bus,
@@ -253,7 +253,7 @@ class SessionOutcome:
 
 
 def _child_argv(role: str, config: Path, output_flag: str, output: Path) -> list[str]:
-    return python_module("ppaftc_discrete.cli", "hil", "node", role, "--config", str(config),
+    return python_module("ppaftc.discrete.cli", "hil", "node", role, "--config", str(config),
                          output_flag, str(output))
 
 
@@ -487,7 +487,7 @@ def _launch(args) -> int:
         return 128 + signum          # 130 Ctrl-C, 129 SIGHUP, 143 SIGTERM
     plot_path = None if args.no_plot else args.out / f"hil-{scenario.name}.png"
     if plot_path is not None:
-        from ppaftc_discrete.plotting import plot_runs
+        from ppaftc.discrete.plotting import plot_runs
         plot_runs(results, plot_path, f"HIL {scenario.name}: {scenario.title} ({args.mode}, "
                                       f"{args.fs:g} Hz, {bus.interface})")
     if args.json:

@@ -12,7 +12,7 @@ from typing import NamedTuple
 import can
 import numpy as np
 
-from ppaftc_discrete.errors import InputFileError
+from ppaftc.discrete.errors import InputFileError
 
 from . import protocol as P
 from .secoc import VERDICTS, FreshnessWindow, RecordingVerifier, SessionKey, is_secured
@@ -201,7 +201,7 @@ def _with_gaps(k: np.ndarray, values: np.ndarray):
 
 def plot_log(log: Path, out: Path, dbc: Path | None = None, fs_hz: float = 1000.0,
              count_rad: float = 0.0) -> Path:
-    from ppaftc_discrete.plotting import save_figure  # selects the non-interactive backend
+    from ppaftc.discrete.plotting import save_figure  # selects the non-interactive backend
 
     import matplotlib.pyplot as plt
     series = log_series(log, dbc, count_rad)

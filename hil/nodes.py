@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ppaftc_discrete.funnel import funnel
-from ppaftc_discrete.reference import reference
-from ppaftc_discrete.scenario import RunSpec
-from ppaftc_discrete.simulate import Trace
+from ppaftc.discrete.funnel import funnel
+from ppaftc.discrete.reference import reference
+from ppaftc.discrete.scenario import RunSpec
+from ppaftc.discrete.simulate import Trace
 
-from ppaftc_discrete.errors import ParameterError
+from ppaftc.discrete.errors import ParameterError
 
 from .emulator import EmulatorCounts, EmulatorResult
 from .runconfig import RunConfig

@@ -18,9 +18,9 @@ from typing import Any
 import can
 import cantools
 
-from ppaftc_discrete.errors import InputFileError, ParameterError
-from ppaftc_discrete.simulate import Quantiser, quantise
-from ppaftc_discrete.validation import read_regular_file
+from ppaftc.discrete.errors import InputFileError, ParameterError
+from ppaftc.discrete.simulate import Quantiser, quantise
+from ppaftc.discrete.validation import read_regular_file
 
 from .e2e import CounterState, CounterStatus, check_counter, e2e_crc
 from .secoc import PDU_BYTES, Authenticator, is_secured
@@ -85,7 +85,7 @@ class Protocol:
 
 
 def default_dbc_path() -> Path:
-    return Path(str(resources.files("hil") / "ppaftc.dbc"))
+    return Path(str(resources.files("ppaftc.hil") / "ppaftc.dbc"))
 
 
 def signal_quantiser(signal) -> Quantiser:

@@ -17,9 +17,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.scenario import RunSpec, Scenario, case_path, parse_scenario
-from ppaftc_discrete.validation import MAX_NESTING, MAX_SCENARIO_BYTES, read_text_file
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.scenario import RunSpec, Scenario, case_path, parse_scenario
+from ppaftc.discrete.validation import MAX_NESTING, MAX_SCENARIO_BYTES, read_text_file
 
 from .bus import BusSpec
 from .faults import BusFaults
@@ -150,7 +150,7 @@ def run_config_from_args(args, bus: BusSpec, run: int, scenario: tuple[str, str]
                          **overrides) -> RunConfig:
     """The run configuration of a command line (``hil run`` and the nodes by
     hand); ``scenario``: its (text, name) when already read."""
-    from ppaftc_discrete.cliargs import drive_overrides
+    from ppaftc.discrete.cliargs import drive_overrides
     from .faults import faults_from_args
     text, source = scenario or read_scenario(args)
     duration = getattr(args, "duration", None)

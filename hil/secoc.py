@@ -25,8 +25,8 @@ import can
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
-from ppaftc_discrete.errors import InputFileError, ParameterError
-from ppaftc_discrete.validation import read_regular_file
+from ppaftc.discrete.errors import InputFileError, ParameterError
+from ppaftc.discrete.validation import read_regular_file
 
 KEY_BYTES = 16
 PDU_BYTES = 8                 # the DBC payload

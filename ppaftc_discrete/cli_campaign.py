@@ -173,7 +173,7 @@ disturbances and drive, and print one row per controller.  Baseline gains:
 docs/baselines.md.  With a drive (--voltage-limit etc.) every controller runs
 through it; each baseline's own command limit becomes the voltage limit (its
 anti-windup acts at the rail) and its gains are re-tuned for the drive by the
-same grid search on case 2 (python -m ppaftc_discrete.baselines.tune; a few
+same grid search on case 2 (python -m ppaftc.discrete.baselines.tune; a few
 minutes); the JSON says which gains under "tuning".
 """
 SWEEP_DESCRIPTION = """

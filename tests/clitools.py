@@ -1,7 +1,7 @@
 """What the command-line tests share."""
 import pytest
 
-from ppaftc_discrete.cli import main
+from ppaftc.discrete.cli import main
 
 
 def assert_refused_in_one_line(capsys, argv: list[str], fragment: str) -> None:

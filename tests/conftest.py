@@ -28,7 +28,7 @@ def pytest_runtest_setup(item):
     tools.check_item(item)
     if item.get_closest_marker("vcan") is None:
         return
-    from hil.bus import vcan_exists
+    from ppaftc.hil.bus import vcan_exists
     if not vcan_exists():
         if vcan_required():
             pytest.fail("vcan0 does not exist", pytrace=False)
@@ -42,8 +42,8 @@ def case_runs():
     """``case_runs(case, fs=1000.0, arith="float")`` -> CaseRuns of the whole case, run once per
     session and shared by every test that reads it (paper bars, fixed-point cases, ...).
     Fixed-point runs also keep every step's integers (the golden-vector recorder)."""
-    from ppaftc_discrete.runner import run_scenario, scenario_report
-    from ppaftc_discrete.scenario import load_case
+    from ppaftc.discrete.runner import run_scenario, scenario_report
+    from ppaftc.discrete.scenario import load_case
     cache = {}
 
     def get(case: int, fs: float = 1000.0, arith: str = "float") -> CaseRuns:
@@ -52,10 +52,10 @@ def case_runs():
             scenario = load_case(case)
             rows = []
             if arith == "fixed":
-                from firmware_model.ckernel import recording_fixed
+                from ppaftc.firmware.ckernel import recording_fixed
                 arithmetic, rows = recording_fixed()
             else:
-                from ppaftc_discrete.arithmetic import get_arithmetic
+                from ppaftc.discrete.arithmetic import get_arithmetic
                 arithmetic = get_arithmetic(arith)
             results = run_scenario(scenario, fs, arithmetic=arithmetic)
             report = scenario_report(scenario, results, fs, "discrete", case, arith)

@@ -4,12 +4,12 @@ import math
 import numpy as np
 import pytest
 
-from ppaftc_discrete.baselines import BASELINES, baseline_arithmetic, mpc
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.plant import FaultConfig, PlantConfig, plant_step
-from ppaftc_discrete.reference import ReferenceConfig, reference
-from ppaftc_discrete.simulate import simulate
+from ppaftc.discrete.baselines import BASELINES, baseline_arithmetic, mpc
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.plant import FaultConfig, PlantConfig, plant_step
+from ppaftc.discrete.reference import ReferenceConfig, reference
+from ppaftc.discrete.simulate import simulate
 
 NO_FAULT = PlantConfig(fault=FaultConfig(onset_s=1e9))   # B = 1, Jb = 0 throughout
 # With the tuned gains every baseline holds |e| to a few 1e-3 rad in case 2
@@ -93,8 +93,8 @@ def test_unknown_baseline_is_a_parameter_error():
 def test_batch_step_of_a_baseline_agrees_with_its_scalar_step(name):
     """The baselines written over ops: N loops at once (vectorized.simulate) give the
     metrics of each loop run alone through the scalar step, behind a drive."""
-    from ppaftc_discrete.drive import DriveConfig
-    from ppaftc_discrete.sweep import (draw_scenarios, max_relative_deviation, run_one_by_one,
+    from ppaftc.discrete.drive import DriveConfig
+    from ppaftc.discrete.sweep import (draw_scenarios, max_relative_deviation, run_one_by_one,
                                        run_vectorized, sweep_controller)
     drive = DriveConfig(voltage_limit=24.0, encoder_cpr=4096, delay_samples=1)
     scenarios = draw_scenarios(3, 5, drive=drive)

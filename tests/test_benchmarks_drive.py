@@ -3,8 +3,8 @@ from the same runs as ``ppaftc simulate`` (a reporting check, not a timing)."""
 import pytest
 
 from benchmarks import drive as bench
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import load_case
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import load_case
 
 
 @pytest.mark.slow   # a 20 s run of case 1 behind the drive

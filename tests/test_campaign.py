@@ -9,13 +9,13 @@ from functools import partial
 import pytest
 
 from clitools import assert_refused_in_one_line
-from ppaftc_discrete.arithmetic import get_arithmetic
-from ppaftc_discrete.campaign import (MANIFEST, CampaignSpec, ResultsFolder,
+from ppaftc.discrete.arithmetic import get_arithmetic
+from ppaftc.discrete.campaign import (MANIFEST, CampaignSpec, ResultsFolder,
                                       run_campaign, run_chunk)
-from ppaftc_discrete.drive import DriveConfig
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.plant import DeadZoneConfig, MotorConfig
-from ppaftc_discrete.sweep import draw_scenario, run_vectorized, runs_vectorized, sweep_controller
+from ppaftc.discrete.drive import DriveConfig
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.plant import DeadZoneConfig, MotorConfig
+from ppaftc.discrete.sweep import draw_scenario, run_vectorized, runs_vectorized, sweep_controller
 import tools
 from tools import needs
 
@@ -32,7 +32,7 @@ def cluster():
     """A 2-worker LocalCluster on 127.0.0.1 for the module (processes, one thread each)."""
     import cloudpickle
 
-    from ppaftc_discrete.campaign import DaskBackend
+    from ppaftc.discrete.campaign import DaskBackend
     # the workers unpickle this module's chunk functions by value (they do not import tests)
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
     backend = DaskBackend(workers=2, dashboard=False, timeout_s=CLUSTER_TIMEOUT_S)
@@ -154,7 +154,7 @@ def test_sweep_refuses_the_results_folder_of_another_campaign(capsys, tmp_path):
 
 
 def test_sweep_with_a_results_folder_reports_as_the_sweep(capsys, tmp_path):
-    from ppaftc_discrete.cli import main
+    from ppaftc.discrete.cli import main
     argv = [*SWEEP, "--results", str(tmp_path / "r"), "--chunk", "4", "--worst", "2",
             "--out", str(tmp_path / "w"), "--json"]
     assert main(argv) in (0, 1)
@@ -170,7 +170,7 @@ def test_sweep_with_a_results_folder_reports_as_the_sweep(capsys, tmp_path):
 
 def test_in_process_backend_needs_no_dask():
     import subprocess
-    code = ("import sys; from ppaftc_discrete.campaign import CampaignSpec, run_campaign; "
+    code = ("import sys; from ppaftc.discrete.campaign import CampaignSpec, run_campaign; "
             "run_campaign(CampaignSpec(n=2, seed=1, fs_hz=1000.0, duration_s=0.05)); "
             "sys.exit('dask' in sys.modules or 'pyarrow' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
@@ -180,8 +180,8 @@ def test_in_process_backend_needs_no_dask():
 
 
 def test_the_baselines_are_tuned_on_scenarios_without_any_fault_or_disturbance(monkeypatch):
-    from ppaftc_discrete.baselines import tune
-    from ppaftc_discrete.fault_tolerance import DEFAULT_DRIVE, tune_controllers
+    from ppaftc.discrete.baselines import tune
+    from ppaftc.discrete.fault_tolerance import DEFAULT_DRIVE, tune_controllers
     seen = []
 
     class Result:
@@ -207,7 +207,7 @@ def test_the_baselines_are_tuned_on_scenarios_without_any_fault_or_disturbance(m
 
 
 def test_the_summary_counts_a_divergence_as_the_worst_case():
-    from ppaftc_discrete.fault_tolerance import controller_summary
+    from ppaftc.discrete.fault_tolerance import controller_summary
     base = {"inside_funnel": True, "inside_effective_funnel": True, "max_funnel_ratio": 0.5,
             "iae": 0.1, "settling_time_s": 1.0, "steady_rms_command": 2.0,
             "diverged_at_s": None}
@@ -224,7 +224,7 @@ def test_the_summary_counts_a_divergence_as_the_worst_case():
 
 @pytest.mark.slow
 def test_campaign_command_runs_every_controller_on_the_same_scenarios(capsys, tmp_path):
-    from ppaftc_discrete.cli import main
+    from ppaftc.discrete.cli import main
     argv = ["campaign", "--n", "4", "--duration", "0.2", "--chunk", "2",
             "--controllers", "ppaftc", "smc", "--tuning-duration", "0.05",
             "--results", str(tmp_path / "r"), "--json", "--no-progress"]

@@ -6,7 +6,7 @@ import sys
 import pytest
 from clitools import assert_refused_in_one_line
 
-from ppaftc_discrete.cli import main
+from ppaftc.discrete.cli import main
 
 REQUIRED_KEYS = {"inside_funnel", "max_funnel_ratio", "settling_time_s", "steady_max_abs_error",
                  "peak_command", "rms_command", "fs_hz", "case", "law", "step_us"}
@@ -69,7 +69,7 @@ def test_bad_input_gives_one_line_and_exit_2(capsys, argv, fragment):
 def test_bad_scenario_files_are_reported_in_one_line(tmp_path, body, fragment):
     path = tmp_path / "bad.toml"
     path.write_text(body)
-    proc = subprocess.run([sys.executable, "-m", "ppaftc_discrete.cli", "simulate", "--scenario",
+    proc = subprocess.run([sys.executable, "-m", "ppaftc.discrete.cli", "simulate", "--scenario",
                            str(path)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert fragment in proc.stderr
@@ -78,13 +78,13 @@ def test_bad_scenario_files_are_reported_in_one_line(tmp_path, body, fragment):
 
 
 def test_help_explains_every_option():
-    proc = subprocess.run([sys.executable, "-m", "ppaftc_discrete.cli", "simulate", "--help"],
+    proc = subprocess.run([sys.executable, "-m", "ppaftc.discrete.cli", "simulate", "--help"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0
     for option in ("--case", "--scenario", "--fs", "--x0", "--law", "--json", "--plot"):
         assert option in proc.stdout
     assert "Exit codes" in subprocess.run(
-        [sys.executable, "-m", "ppaftc_discrete.cli", "--help"], capture_output=True, text=True,
+        [sys.executable, "-m", "ppaftc.discrete.cli", "--help"], capture_output=True, text=True,
         timeout=60).stdout
 
 

@@ -6,7 +6,7 @@ refused before any work starts.  Exit 1 is kept for a run that left the funnel
 or diverged.  A table of concrete malformed invocations, then hypothesis
 properties over generated scenario files and argument lists.
 
-Commands run in process through ``ppaftc_discrete.cli.main``; the work behind
+Commands run in process through ``ppaftc.discrete.cli.main``; the work behind
 each command (simulation, sweep, export, HIL launcher, node bus) is replaced by
 a function that fails the test, so that an error found only after the work has
 started shows as such.
@@ -26,20 +26,20 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import firmware_model.ckernel
-import firmware_model.export
-import hil.cli
-import hil.nodes
-import hil.launcher
-import ppaftc_discrete.compare
-import ppaftc_discrete.figures
-import ppaftc_discrete.runner
-import ppaftc_discrete.sweep
-from ppaftc_discrete.cli import main
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.funnel import FunnelConfig
-from ppaftc_discrete.plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig
-from ppaftc_discrete.reference import ReferenceConfig
+import ppaftc.firmware.ckernel
+import ppaftc.firmware.export
+import ppaftc.hil.cli
+import ppaftc.hil.nodes
+import ppaftc.hil.launcher
+import ppaftc.discrete.compare
+import ppaftc.discrete.figures
+import ppaftc.discrete.runner
+import ppaftc.discrete.sweep
+from ppaftc.discrete.cli import main
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.funnel import FunnelConfig
+from ppaftc.discrete.plant import DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig
+from ppaftc.discrete.reference import ReferenceConfig
 from profiles import examples
 
 
@@ -47,10 +47,10 @@ class WorkStarted(Exception):
     """Raised in place of a command's real work."""
 
 
-WORK = [(ppaftc_discrete.runner, "run_scenario"), (ppaftc_discrete.compare, "compare_controllers"),
-        (ppaftc_discrete.sweep, "sweep"), (ppaftc_discrete.figures, "make_figures"),
-        (firmware_model.export, "write_controller_files"), (firmware_model.ckernel, "golden_rows"),
-        (hil.launcher, "run_launcher"), (hil.nodes, "node_bus")]
+WORK = [(ppaftc.discrete.runner, "run_scenario"), (ppaftc.discrete.compare, "compare_controllers"),
+        (ppaftc.discrete.sweep, "sweep"), (ppaftc.discrete.figures, "make_figures"),
+        (ppaftc.firmware.export, "write_controller_files"), (ppaftc.firmware.ckernel, "golden_rows"),
+        (ppaftc.hil.launcher, "run_launcher"), (ppaftc.hil.nodes, "node_bus")]
 
 
 def _refuse_work(*args, **kwargs):
@@ -268,7 +268,6 @@ TABLE += [(["hil", "decode", "--freshness-window", "8,9", "{text_asc}"], "--fres
 TABLE += [(["hil", "plot"] + a, fragment) for a, fragment in (
     (["{garbage_asc}"], "garbage.asc"), (["--out", "{dir}/x.xyz", "{text_asc}"], "--out"),
     (["--fs", "inf", "{text_asc}"], "--fs"))]
-TABLE += [(["bench", "--bogus"], "--bogus")]
 
 
 @pytest.fixture
@@ -315,7 +314,7 @@ def test_export_of_a_valid_rate_still_writes_every_constant(tmp_path):
 def test_the_installed_command_refuses_in_one_line(paths, argv):
     """The same contract seen from outside: stderr of a real process (no
     warnings, logging or progress output besides the one line)."""
-    proc = subprocess.run([sys.executable, "-m", "ppaftc_discrete.cli",
+    proc = subprocess.run([sys.executable, "-m", "ppaftc.discrete.cli",
                            *[a.format(**paths) for a in argv]],
                           capture_output=True, text=True, timeout=60)
     assert_refused(proc.returncode, proc.stderr, "error")
@@ -353,10 +352,10 @@ def _cheap_runs_only(real):
 def check_contract(argv: list[str]) -> object:
     with pytest.MonkeyPatch.context() as mp:
         for module, name in WORK:
-            if (module, name) != (ppaftc_discrete.runner, "run_scenario"):
+            if (module, name) != (ppaftc.discrete.runner, "run_scenario"):
                 mp.setattr(module, name, _refuse_work)
-        mp.setattr(ppaftc_discrete.runner, "run_scenario",
-                   _cheap_runs_only(ppaftc_discrete.runner.run_scenario))
+        mp.setattr(ppaftc.discrete.runner, "run_scenario",
+                   _cheap_runs_only(ppaftc.discrete.runner.run_scenario))
         code, err = invoke(argv)
     assert code in (0, 1, 2, "work"), (argv, code, err)
     if code == 2:

@@ -14,12 +14,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.metrics import run_metrics
-from ppaftc_discrete.plant import (DeadZoneConfig, FaultConfig, MotorConfig, PlantConfig,
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.metrics import run_metrics
+from ppaftc.discrete.plant import (DeadZoneConfig, FaultConfig, MotorConfig, PlantConfig,
                                    actuator_gain_lower_bound)
-from ppaftc_discrete.reference import ReferenceConfig
-from ppaftc_discrete.simulate import simulate
+from ppaftc.discrete.reference import ReferenceConfig
+from ppaftc.discrete.simulate import simulate
 
 unit = st.floats(min_value=-1.0, max_value=1.0)
 GAIN_MIN, SLOPE_MIN = 0.5, 0.8

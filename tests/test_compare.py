@@ -1,12 +1,12 @@
 """``ppaftc compare``: five controllers, ranked as docs/case2-comparison.md states;
-``ppaftc bench`` rows."""
+``python -m benchmarks`` rows."""
 import json
 import math
 
 import pytest
 from clitools import assert_refused_in_one_line, assert_rendered_png
 
-from ppaftc_discrete.cli import main
+from ppaftc.discrete.cli import main
 
 METRIC_KEYS = {"inside_funnel", "max_funnel_ratio", "settling_time_s", "steady_max_abs_error",
                "iae", "peak_command", "rms_command", "fs_hz", "case", "law", "step_us", "runs"}
@@ -63,7 +63,8 @@ def test_bad_compare_input_gives_one_line_and_exit_2(capsys, argv, fragment):
 
 @pytest.mark.slow
 def test_bench_quick_json_has_every_figure(capsys):
-    code = main(["bench", "--quick", "--json", "--no-progress"])
+    from benchmarks.cli import main as bench_main
+    code = bench_main(["--quick", "--json", "--no-progress"])
     report = json.loads(capsys.readouterr().out)
     assert code == 0 and report["machine"]
     rows = {r["figure"]: r for r in report["rows"]}
@@ -78,10 +79,10 @@ def test_compare_under_a_drive_runs_every_controller_through_it():
     """Each baseline's own limit is the voltage limit and its config comes from the tuning
     for that drive; every controller's command stays within the limit (the bridge and PPAFTC
     by construction, the baselines by their v_max)."""
-    from ppaftc_discrete.baselines.tune import baseline_config
-    from ppaftc_discrete.compare import compare_controllers
-    from ppaftc_discrete.drive import DriveConfig
-    from ppaftc_discrete.scenario import load_case
+    from ppaftc.discrete.baselines.tune import baseline_config
+    from ppaftc.discrete.compare import compare_controllers
+    from ppaftc.discrete.drive import DriveConfig
+    from ppaftc.discrete.scenario import load_case
     asked = []
 
     def tune(name, fs_hz, drive, progress):     # the defaults at this drive, not a grid
@@ -106,12 +107,12 @@ def test_compare_under_a_drive_runs_every_controller_through_it():
 def test_retuning_for_a_drive_picks_the_cheapest_grid_point_under_that_drive():
     from dataclasses import replace
 
-    from ppaftc_discrete.baselines import baseline_arithmetic
-    from ppaftc_discrete.baselines.smc import SMCConfig
-    from ppaftc_discrete.baselines.tune import GRIDS, cost, drive_fields, tuned_config
-    from ppaftc_discrete.drive import DriveConfig
-    from ppaftc_discrete.runner import run_scenario
-    from ppaftc_discrete.scenario import load_case
+    from ppaftc.discrete.baselines import baseline_arithmetic
+    from ppaftc.discrete.baselines.smc import SMCConfig
+    from ppaftc.discrete.baselines.tune import GRIDS, cost, drive_fields, tuned_config
+    from ppaftc.discrete.drive import DriveConfig
+    from ppaftc.discrete.runner import run_scenario
+    from ppaftc.discrete.scenario import load_case
     drive = DriveConfig(voltage_limit=24.0)
     cfg, ranked = tuned_config("smc", 1000.0, drive, duration_s=0.5)
     assert len(ranked) == math.prod(len(v) for v in GRIDS["smc"].values())

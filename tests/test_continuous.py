@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from ppaftc_discrete.continuous import simulate_continuous
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.plant import PlantConfig
-from ppaftc_discrete.reference import ReferenceConfig
-from ppaftc_discrete.simulate import simulate
+from ppaftc.discrete.continuous import simulate_continuous
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.plant import PlantConfig
+from ppaftc.discrete.reference import ReferenceConfig
+from ppaftc.discrete.simulate import simulate
 
 DURATION = 6.0
 

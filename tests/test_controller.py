@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ppaftc_discrete.controller import (ControllerConfig, _literal_delta1, _alpha1,
+from ppaftc.discrete.controller import (ControllerConfig, _literal_delta1, _alpha1,
                                         controller_init, controller_step, evaluate_law)
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.funnel import FunnelConfig, funnel, funnel_log_rate
-from ppaftc_discrete.reference import ReferenceConfig, reference
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.funnel import FunnelConfig, funnel, funnel_log_rate
+from ppaftc.discrete.reference import ReferenceConfig, reference
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -8,19 +8,19 @@ import numpy as np
 import pytest
 from clitools import assert_refused_in_one_line
 
-from ppaftc_discrete.arithmetic import get_arithmetic
-from ppaftc_discrete.cli import main
-from ppaftc_discrete.controller import (ControllerConfig, controller_init, controller_step,
+from ppaftc.discrete.arithmetic import get_arithmetic
+from ppaftc.discrete.cli import main
+from ppaftc.discrete.controller import (ControllerConfig, controller_init, controller_step,
                                         controller_update)
-from ppaftc_discrete.drive import (DriveConfig, applied_voltage, controller_fields, delay_init,
+from ppaftc.discrete.drive import (DriveConfig, applied_voltage, controller_fields, delay_init,
                                    delay_push, measured_angle)
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.plant import PlantConfig
-from ppaftc_discrete.reference import ReferenceConfig
-from ppaftc_discrete.errors import ScenarioError
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import load_case, parse_scenario
-from ppaftc_discrete.simulate import simulate
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.plant import PlantConfig
+from ppaftc.discrete.reference import ReferenceConfig
+from ppaftc.discrete.errors import ScenarioError
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import load_case, parse_scenario
+from ppaftc.discrete.simulate import simulate
 from tools import needs
 
 
@@ -156,7 +156,7 @@ def test_the_scenario_drive_table_and_its_errors():
 
 def test_the_error_integral_moves_only_inside_its_zone_unsaturated_and_unwidened():
     from dataclasses import replace
-    from ppaftc_discrete.controller import controller_update, error_integral
+    from ppaftc.discrete.controller import controller_update, error_integral
     cfg = ControllerConfig(voltage_limit=24.0, error_integral_gain=1000.0,
                            error_integral_limit=0.5)
     out, _ = controller_update(cfg, controller_init(cfg), 0.0, (0.0, 0.0, 0.0))
@@ -211,8 +211,8 @@ def test_after_an_overload_the_error_is_back_inside_within_one_second(arith, bra
     inside the prescribed funnel within 1 s with the braking curve (3.7), in float and in
     the C kernel; without it the law overshoots and takes longer.  All stay inside the
     funnel they enforce."""
-    from ppaftc_discrete.arithmetic import get_arithmetic
-    from ppaftc_discrete.runner import run_scenario
+    from ppaftc.discrete.arithmetic import get_arithmetic
+    from ppaftc.discrete.runner import run_scenario
     extra = {} if braking else {"braking_fraction": None}
     (run,) = run_scenario(parse_scenario(tomllib.loads(OVERLOAD), "overload.toml"), 1000.0,
                           controller_extra=extra, arithmetic=get_arithmetic(arith))

@@ -8,13 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_model.ckernel import FIXED
-from ppaftc_discrete.arithmetic import FLOAT
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.drive import DriveConfig, controller_fields
-from ppaftc_discrete.plant import PlantConfig
-from ppaftc_discrete.reference import ReferenceConfig
-from ppaftc_discrete.simulate import simulate
+from ppaftc.firmware.ckernel import FIXED
+from ppaftc.discrete.arithmetic import FLOAT
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.drive import DriveConfig, controller_fields
+from ppaftc.discrete.plant import PlantConfig
+from ppaftc.discrete.reference import ReferenceConfig
+from ppaftc.discrete.simulate import simulate
 from tools import needs
 from profiles import examples
 

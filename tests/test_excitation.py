@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.excitation import (ABORT_RANGES, SIGNALS, Excitation, RangeGuard,
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.excitation import (ABORT_RANGES, SIGNALS, Excitation, RangeGuard,
                                         VoltageExcitation, excitation_signal, simulated_record)
-from ppaftc_discrete.identify import identify, true_parameters
+from ppaftc.discrete.identify import identify, true_parameters
 
 from clitools import assert_refused_in_one_line
 from profiles import examples

@@ -15,18 +15,18 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from ppaftc_discrete import feasibility
-from ppaftc_discrete.cli import main
-from ppaftc_discrete.design import design_scenario_text
-from ppaftc_discrete.drive import DriveConfig, controller_fields, DRIVE_FACTS
-from ppaftc_discrete.feasibility import (check_run, envelope_samples, necessary_check,
+from ppaftc.discrete import feasibility
+from ppaftc.discrete.cli import main
+from ppaftc.discrete.design import design_scenario_text
+from ppaftc.discrete.drive import DriveConfig, controller_fields, DRIVE_FACTS
+from ppaftc.discrete.feasibility import (check_run, envelope_samples, necessary_check,
                                          necessary_voltage, sample_grid, verify)
-from ppaftc_discrete.funnel import FunnelConfig
-from ppaftc_discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig,
+from ppaftc.discrete.funnel import FunnelConfig
+from ppaftc.discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig,
                                    PlantConfig)
-from ppaftc_discrete.reference import MoveReference, ReferenceConfig, SinesReference
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import RunSpec, Scenario, load_case, parse_scenario
+from ppaftc.discrete.reference import MoveReference, ReferenceConfig, SinesReference
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import RunSpec, Scenario, load_case, parse_scenario
 
 FS = 1000.0
 
@@ -104,9 +104,9 @@ def test_impossible_means_the_closed_loop_leaves_the_prescribed_funnel():
 def test_the_lp_dynamics_are_the_loops_rk4_for_a_held_command():
     """Friction off, the LP's per-period responses reproduce plant_step (RK4) for any
     held command sequence: the discretisation is exact up to round-off."""
-    from ppaftc_discrete.feasibility_lp import _decay, period_responses
-    from ppaftc_discrete.loop import default_substeps
-    from ppaftc_discrete.plant import dead_zone, plant_params, plant_step
+    from ppaftc.discrete.feasibility_lp import _decay, period_responses
+    from ppaftc.discrete.loop import default_substeps
+    from ppaftc.discrete.plant import dead_zone, plant_params, plant_step
     fault = FaultConfig(onset_s=0.2, gain_offset=0.7, gain_amplitude=0.2, gain_omega=9.0,
                         bias_offset=0.3, bias_amplitude=0.4, bias_omega=7.0,
                         bias_steps=((0.3305, -0.8),))
@@ -171,7 +171,7 @@ def test_the_lp_is_feasible_with_a_generous_voltage_and_tightens_as_it_drops():
 def test_merged_blocks_relax_the_lp_only_a_little(monkeypatch):
     """Fewer, longer blocks (the polygon of each block's zonotope, the funnel at block
     ends only) can only lower the LP's optimum, and here by less than 1 %."""
-    from ppaftc_discrete import feasibility_lp
+    from ppaftc.discrete import feasibility_lp
     spec, duration = _fast_sine_spec(), 1.5
     monkeypatch.setattr(feasibility_lp, "LP_MAX_BLOCKS", 1500)
     full = feasibility.lp_check(spec, 22.0, FS, duration)
@@ -358,7 +358,7 @@ def test_help_documents_the_verdicts_exit_codes(capsys, command):
 
 
 def test_the_verification_runs_in_the_fixed_point_arithmetic_that_ships():
-    from ppaftc_discrete.arithmetic import get_arithmetic
+    from ppaftc.discrete.arithmetic import get_arithmetic
     spec = load_case(7).runs[0].with_drive({"voltage_limit": 48.0})
     fixed = verify(spec, FS, 0.5, get_arithmetic("fixed"), interior=1)
     floating = verify(spec, FS, 0.5, interior=1)

@@ -2,7 +2,7 @@
 import pytest
 from clitools import assert_rendered_png
 
-from ppaftc_discrete.figures import FIGURES, make_figures
+from ppaftc.discrete.figures import FIGURES, make_figures
 
 
 @pytest.mark.slow

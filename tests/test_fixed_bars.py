@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from ppaftc_discrete.cli import main
+from ppaftc.discrete.cli import main
 from tools import needs
 
 pytestmark = [pytest.mark.slow,

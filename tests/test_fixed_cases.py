@@ -17,8 +17,8 @@ import pytest
 
 import numpy as np
 
-from firmware_model.ckernel import INPUT_DTYPE, kernel_for
-from firmware_model.layout import STATE_FIELDS, names
+from ppaftc.firmware.ckernel import INPUT_DTYPE, kernel_for
+from ppaftc.firmware.layout import STATE_FIELDS, names
 
 FS = 1000.0
 CASES = range(1, 8)

@@ -15,11 +15,11 @@ import math
 
 import pytest
 
-from firmware_model.ckernel import kernel_for, recording_fixed
-from firmware_model.coefficients import F
-from ppaftc_discrete.controller import ControllerState, controller_update
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import load_case
+from ppaftc.firmware.ckernel import kernel_for, recording_fixed
+from ppaftc.firmware.coefficients import F
+from ppaftc.discrete.controller import ControllerState, controller_update
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import load_case
 from tools import needs
 
 pytestmark = needs("cc")

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 from clitools import assert_refused_in_one_line
 
-from firmware_model.ckernel import (ARM_FLAGS, CFLAGS, INPUT_DTYPE, Kernel, host_compiler,
+from ppaftc.firmware.ckernel import (ARM_FLAGS, CFLAGS, INPUT_DTYPE, Kernel, host_compiler,
                                     kernel_for, state_ints)
-from firmware_model.coefficients import derive_coefficients
-from firmware_model.export import read_golden
-from firmware_model.layout import STATE_FIELDS, names
-from ppaftc_discrete.cli import main
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.funnel import FunnelConfig
-from ppaftc_discrete.scenario import load_case
+from ppaftc.firmware.coefficients import derive_coefficients
+from ppaftc.firmware.export import read_golden
+from ppaftc.firmware.layout import STATE_FIELDS, names
+from ppaftc.discrete.cli import main
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.funnel import FunnelConfig
+from ppaftc.discrete.scenario import load_case
 from tools import needs
 
 needs_cc = needs("cc")
@@ -86,7 +86,7 @@ def test_export_writes_the_documented_files(tmp_path, capsys):
 
 def test_kernel_reads_its_formats_from_the_generated_header():
     """No second, hand-written copy of the signal formats in the kernel source."""
-    from firmware_model.export import kernel_source
+    from ppaftc.firmware.export import kernel_source
     source = kernel_source()
     assert "#define F_" not in source and "PPAFTC_FRAC_X2" in source
 
@@ -131,13 +131,13 @@ def test_export_bad_input_one_line_exit_2(capsys, argv, fragment):
 
 
 def test_export_rejects_a_config_that_does_not_fit_the_formats():
-    from ppaftc_discrete.errors import ParameterError
+    from ppaftc.discrete.errors import ParameterError
     with pytest.raises(ParameterError, match="barrier_guard"):
         derive_coefficients(ControllerConfig(barrier_guard=1e-5))
 
 
 def test_the_kernel_refuses_what_its_drive_law_cannot_hold():
-    from ppaftc_discrete.errors import ParameterError
+    from ppaftc.discrete.errors import ParameterError
     with pytest.raises(ParameterError, match="at most 4 samples"):
         derive_coefficients(ControllerConfig(delay_samples=5))
     with pytest.raises(ParameterError, match="pwm_lsb needs controller.voltage_limit"):
@@ -210,8 +210,8 @@ def test_drive_golden_vectors_replay_on_the_exported_files(tmp_path, capsys):
 
 
 def test_a_missing_compiler_is_one_clear_error(monkeypatch, tmp_path):
-    import firmware_model.ckernel as ck
-    from ppaftc_discrete.errors import ParameterError
+    import ppaftc.firmware.ckernel as ck
+    from ppaftc.discrete.errors import ParameterError
     monkeypatch.setattr(ck, "host_compiler", lambda: None)
     with pytest.raises(ParameterError, match="needs a C compiler"):
         ck.build_shared(ControllerConfig(), tmp_path)
@@ -225,7 +225,7 @@ ARM_CC = shutil.which("arm-none-eabi-gcc")
                                    DRIVE_CONFIGS["interpolation-delay4"]],
                          ids=["ideal", "pwm-deadbands-delay3", "interpolation-delay4"])
 def test_kernel_builds_for_cortex_m4_without_float_helpers(tmp_path, extra):
-    from firmware_model.export import write_controller_files
+    from ppaftc.firmware.export import write_controller_files
     write_controller_files(tmp_path, ControllerConfig(**extra))
     obj = tmp_path / "ppaftc_kernel.o"
     res = subprocess.run([ARM_CC, *ARM_FLAGS, "-c", "-o", str(obj),

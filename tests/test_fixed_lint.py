@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from firmware_model.export import write_controller_files
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.drive import DriveConfig, controller_fields
-from ppaftc_discrete.funnel import FunnelConfig
+from ppaftc.firmware.export import write_controller_files
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.drive import DriveConfig, controller_fields
+from ppaftc.discrete.funnel import FunnelConfig
 from tools import needs
 
 CLANG = shutil.which("clang")
@@ -119,7 +119,7 @@ def test_misra_findings_are_the_documented_deviations(tmp_path, cfg):
 def test_float32_kernel_compiles_under_the_strict_compilers(tmp_path, cfg):
     """The generated float32 kernel of the same configurations: clang -Weverything for the
     host and for the M4's FPU, gcc -pedantic -Wconversion -Wdouble-promotion; no warning."""
-    from firmware_model.float32 import write_float32_files
+    from ppaftc.firmware.float32 import write_float32_files
     write_float32_files(tmp_path, cfg)
     src, obj = str(tmp_path / "ppaftc_kernel.c"), str(tmp_path / "k.o")
     targets = [[]]

@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_model.ckernel import FIXED
-from ppaftc_discrete.metrics import run_metrics
-from ppaftc_discrete.reference import ReferenceConfig
-from ppaftc_discrete.simulate import simulate
+from ppaftc.firmware.ckernel import FIXED
+from ppaftc.discrete.metrics import run_metrics
+from ppaftc.discrete.reference import ReferenceConfig
+from ppaftc.discrete.simulate import simulate
 from test_closed_loop_properties import envelope_controller, plants, unit
 from profiles import examples
 

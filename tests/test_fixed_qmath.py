@@ -12,9 +12,9 @@ import apytypes as apy
 from tools import require
 
 require("cc", module_level=True)        # the kernel is built below, at import
-from firmware_model.ckernel import kernel_for  # noqa: E402
-from firmware_model.qmath import INT32_MAX, INT32_MIN  # noqa: E402
-from ppaftc_discrete.controller import ControllerConfig  # noqa: E402
+from ppaftc.firmware.ckernel import kernel_for  # noqa: E402
+from ppaftc.firmware.qmath import INT32_MAX, INT32_MIN  # noqa: E402
+from ppaftc.discrete.controller import ControllerConfig  # noqa: E402
 from profiles import examples  # noqa: E402
 
 _K = kernel_for(ControllerConfig())

@@ -14,12 +14,12 @@ from dataclasses import replace
 
 import pytest
 
-from firmware_model.coefficients import derive_coefficients
-from firmware_model.export import write_controller_files
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.drive import DriveConfig, controller_fields
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.funnel import FunnelConfig
+from ppaftc.firmware.coefficients import derive_coefficients
+from ppaftc.firmware.export import write_controller_files
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.drive import DriveConfig, controller_fields
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.funnel import FunnelConfig
 from tools import needs
 
 DRIVER = r"""

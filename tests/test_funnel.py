@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.funnel import FunnelConfig, funnel, funnel_log_rate
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.funnel import FunnelConfig, funnel, funnel_log_rate
 
 eps_s = st.floats(min_value=1e-3, max_value=0.99)
 ts_s = st.floats(min_value=0.05, max_value=50.0)

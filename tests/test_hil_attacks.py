@@ -8,15 +8,15 @@ import can
 import numpy as np
 import pytest
 
-from hil import protocol as P
-from hil.controller_node import ControllerNodeConfig, run_controller
-from hil.e2e import e2e_crc
-from hil.emulator import EmulatorConfig, run_emulator
-from hil.faults import BusFaults, FaultyBus
-from hil.secoc import Authenticator, SessionKey
-from ppaftc_discrete.arithmetic import FLOAT
-from ppaftc_discrete.scenario import load_case
-from ppaftc_discrete.simulate import simulate
+from ppaftc.hil import protocol as P
+from ppaftc.hil.controller_node import ControllerNodeConfig, run_controller
+from ppaftc.hil.e2e import e2e_crc
+from ppaftc.hil.emulator import EmulatorConfig, run_emulator
+from ppaftc.hil.faults import BusFaults, FaultyBus
+from ppaftc.hil.secoc import Authenticator, SessionKey
+from ppaftc.discrete.arithmetic import FLOAT
+from ppaftc.discrete.scenario import load_case
+from ppaftc.discrete.simulate import simulate
 
 PROTO = P.load_protocol()
 FS = 1000.0

@@ -2,9 +2,9 @@
 import can
 import pytest
 
-from hil import bus as B
-from hil.faults import BusFaults, FaultyBus, corrupt_frame
-from ppaftc_discrete.errors import ParameterError
+from ppaftc.hil import bus as B
+from ppaftc.hil.faults import BusFaults, FaultyBus, corrupt_frame
+from ppaftc.discrete.errors import ParameterError
 
 
 @pytest.fixture

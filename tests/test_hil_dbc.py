@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from hil import protocol as P
+from ppaftc.hil import protocol as P
 
 PROTO = P.load_protocol()
 SIGNALS = [(m.name, s) for m in PROTO.db.messages for s in m.signals]

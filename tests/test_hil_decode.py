@@ -7,9 +7,9 @@ import time
 import can
 import pytest
 
-from hil import protocol as P
-from hil import secoc as S
-from ppaftc_discrete.cli import main
+from ppaftc.hil import protocol as P
+from ppaftc.hil import secoc as S
+from ppaftc.discrete.cli import main
 
 KEY = S.SessionKey(bytes(range(16)))
 OTHER = S.SessionKey(bytes(range(1, 17)))
@@ -135,7 +135,7 @@ def test_a_log_without_absolute_time_cannot_be_checked(tmp_path, key_file, capsy
 def test_a_log_of_encoder_counts_is_read_in_counts_or_in_rad(tmp_path):
     """The series of a log whose sensor frames carry counts: counts, or rad with one
     count given (hil plot --encoder-cpr)."""
-    from hil.logtools import log_series
+    from ppaftc.hil.logtools import log_series
     q = 2 * 3.141592653589793 / 4096
     link = P.Link(PROTO)
     frames = []
@@ -155,7 +155,7 @@ def test_a_log_of_encoder_counts_is_read_in_counts_or_in_rad(tmp_path):
 def test_a_log_that_starts_mid_run_keeps_its_step_numbers(tmp_path):
     """A recording joined mid-run starts anywhere in the 16-bit sequence: its steps
     are the frames' own, and they unwrap across 2^16."""
-    from hil.logtools import log_series
+    from ppaftc.hil.logtools import log_series
     link = P.Link(PROTO)
     first = 40000
     frames = []

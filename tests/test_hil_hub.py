@@ -11,8 +11,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from benchmarks.security import raw_frames
-from hil.bus import hub_channel, start_hub, stop_process
-from hil.hub import Filters
+from ppaftc.hil.bus import hub_channel, start_hub, stop_process
+from ppaftc.hil.hub import Filters
 from tools import needs
 
 pytestmark = needs("hub")

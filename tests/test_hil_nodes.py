@@ -7,14 +7,14 @@ import can
 import numpy as np
 import pytest
 
-from hil import protocol as P
-from hil.controller_node import ControllerNodeConfig, run_controller
-from hil.e2e import e2e_crc
-from hil.emulator import EmulatorConfig, run_emulator
-from hil.faults import BusFaults, FaultyBus
-from ppaftc_discrete.arithmetic import FLOAT
-from ppaftc_discrete.scenario import load_case
-from ppaftc_discrete.simulate import simulate
+from ppaftc.hil import protocol as P
+from ppaftc.hil.controller_node import ControllerNodeConfig, run_controller
+from ppaftc.hil.e2e import e2e_crc
+from ppaftc.hil.emulator import EmulatorConfig, run_emulator
+from ppaftc.hil.faults import BusFaults, FaultyBus
+from ppaftc.discrete.arithmetic import FLOAT
+from ppaftc.discrete.scenario import load_case
+from ppaftc.discrete.simulate import simulate
 
 pytestmark = pytest.mark.hil
 
@@ -340,8 +340,8 @@ def test_controller_refuses_a_sensor_frame_of_the_other_kind(buses):
 
 def test_fixed_point_controller_over_the_bus_matches_its_simulation(buses):
     """With the integer firmware model as the controller, lockstep is bit-exact too."""
-    pytest.importorskip("firmware_model", reason="the fixed-point firmware model is not installed")
-    from ppaftc_discrete.arithmetic import get_arithmetic
+    pytest.importorskip("ppaftc.firmware", reason="the fixed-point firmware model is not installed")
+    from ppaftc.discrete.arithmetic import get_arithmetic
     fixed = get_arithmetic("fixed")
     spec = load_case(1).runs[0]
     ctrl = spec.controller(FS)

@@ -13,19 +13,19 @@ import can
 import numpy as np
 import pytest
 
-from hil import protocol as P
-from hil.bus import hub_channel, start_hub, stop_process
-from hil.nodes import load_emulator_result
-from ppaftc_discrete.arithmetic import FLOAT
-from ppaftc_discrete.scenario import load_case
-from ppaftc_discrete.simulate import simulate
+from ppaftc.hil import protocol as P
+from ppaftc.hil.bus import hub_channel, start_hub, stop_process
+from ppaftc.hil.nodes import load_emulator_result
+from ppaftc.discrete.arithmetic import FLOAT
+from ppaftc.discrete.scenario import load_case
+from ppaftc.discrete.simulate import simulate
 from clitools import assert_rendered_png
 from tools import NAMESPACE_SETUP, needs
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow,
               needs("hub")]
 PROTO = P.load_protocol()
-CLI = [sys.executable, "-m", "ppaftc_discrete.cli", "hil"]
+CLI = [sys.executable, "-m", "ppaftc.discrete.cli", "hil"]
 ONE_RUN = """name = "one"
 title = "case 1, first initial condition"
 duration_s = 20.0
@@ -111,8 +111,8 @@ def test_physical_drive_run_is_judged_on_the_funnel_the_controller_enforced(hub,
     launcher's metrics are those of ``simulate`` with the same drive and quantisation.
     The sensor frames carry the counter's count, exactly: floor(x1 / count) of the
     emulator's angle at every step."""
-    from ppaftc_discrete.drive import measured_angle
-    from ppaftc_discrete.metrics import run_metrics
+    from ppaftc.discrete.drive import measured_angle
+    from ppaftc.discrete.metrics import run_metrics
     drive_flags = ["--voltage-limit", "24", "--encoder-cpr", "4096", "--delay-samples", "1"]
     r = hil("run", "--case", "1", "--duration", "1.5", "--json", "--out", str(tmp_path / "out"),
             *drive_flags, *hub, timeout=600)
@@ -303,11 +303,12 @@ def test_udp_multicast_in_a_private_namespace_is_bit_exact(tmp_path, key):
     assert_reproduces_simulate(load_emulator_result(trace), 1, 2.0)
 
 
-def test_an_output_directory_named_like_a_package_does_not_shadow_it(tmp_path, one_run):
-    """`--out hil` from the working directory: the nodes are started without the working
-    directory on their path, so the directory hil/ cannot stand in for the package."""
-    res = subprocess.run([*CLI, "run", "--scenario", one_run, "--duration", "0.3", "--out", "hil",
-                          "--no-plot", "--no-progress"], capture_output=True, text=True,
+def test_an_output_directory_named_like_the_package_does_not_shadow_it(tmp_path, one_run):
+    """`--out ppaftc` from the working directory: the nodes are started without the
+    working directory on their path, so the directory ppaftc/ cannot stand in for the
+    installed namespace."""
+    res = subprocess.run([*CLI, "run", "--scenario", one_run, "--duration", "0.3", "--out",
+                          "ppaftc", "--no-plot", "--no-progress"], capture_output=True, text=True,
                          timeout=120, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    assert (tmp_path / "hil" / "hil-one.json").exists()
+    assert (tmp_path / "ppaftc" / "hil-one.json").exists()

@@ -7,9 +7,9 @@ import cantools
 import pytest
 from hypothesis import assume, given, settings, strategies as st
 
-from hil import protocol as P
-from hil.e2e import CounterState, CounterStatus, check_counter, crc8, e2e_crc, next_counter
-from ppaftc_discrete.simulate import quantise
+from ppaftc.hil import protocol as P
+from ppaftc.hil.e2e import CounterState, CounterStatus, check_counter, crc8, e2e_crc, next_counter
+from ppaftc.discrete.simulate import quantise
 from profiles import examples
 
 PROTO = P.load_protocol()

@@ -7,11 +7,11 @@ import can
 import numpy as np
 import pytest
 
-from hil import protocol as P
-from hil.bus import BusSpec
-from hil.launcher import _Recorder
-from hil.runconfig import RunConfig, read_run_config, write_run_config
-from hil.secoc import Authenticator, SessionKey
+from ppaftc.hil import protocol as P
+from ppaftc.hil.bus import BusSpec
+from ppaftc.hil.launcher import _Recorder
+from ppaftc.hil.runconfig import RunConfig, read_run_config, write_run_config
+from ppaftc.hil.secoc import Authenticator, SessionKey
 
 PROTO = P.load_protocol()
 KEY = SessionKey.fresh()

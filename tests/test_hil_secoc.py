@@ -6,9 +6,9 @@ import can
 import pytest
 from hypothesis import given, strategies as st
 
-from hil import protocol as P
-from hil import secoc as S
-from ppaftc_discrete.errors import ParameterError
+from ppaftc.hil import protocol as P
+from ppaftc.hil import secoc as S
+from ppaftc.discrete.errors import ParameterError
 
 PROTO = P.load_protocol()
 KEY = S.SessionKey(bytes(range(16)))

@@ -13,12 +13,12 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.bus import hub_channel, start_hub, stop_process
+from ppaftc.hil.bus import hub_channel, start_hub, stop_process
 from tools import needs
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow,   # HIL processes
               needs("hub")]
-CLI = [sys.executable, "-m", "ppaftc_discrete.cli", "hil"]
+CLI = [sys.executable, "-m", "ppaftc.discrete.cli", "hil"]
 ONE_RUN = 'name = "one"\nduration_s = 20.0\n[[run]]\nlabel = "a"\nx0 = [0.5, 0.1]\n'
 
 

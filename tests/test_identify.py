@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 from hypothesis import Phase, assume, given, settings, strategies as st
 
-from ppaftc_discrete.cli import main
-from ppaftc_discrete.drive import DriveConfig
-from ppaftc_discrete.excitation import Excitation, excitation_for, simulated_record
-from ppaftc_discrete.identify import (PHYSICAL, IdentificationError, Record, _simulate,
+from ppaftc.discrete.cli import main
+from ppaftc.discrete.drive import DriveConfig
+from ppaftc.discrete.excitation import Excitation, excitation_for, simulated_record
+from ppaftc.discrete.identify import (PHYSICAL, IdentificationError, Record, _simulate,
                                       _simulate_sensitivity, applied_input, check_record,
                                       healthy_fault, identified_plant, identify, scenario_of,
                                       simulate_angle, true_parameters)
-from ppaftc_discrete.loop import PlantProcess, default_substeps
-from ppaftc_discrete.plant import DeadZoneConfig, MotorConfig, PlantConfig
-from ppaftc_discrete.scenario import load_scenario
+from ppaftc.discrete.loop import PlantProcess, default_substeps
+from ppaftc.discrete.plant import DeadZoneConfig, MotorConfig, PlantConfig
+from ppaftc.discrete.scenario import load_scenario
 
 from clitools import assert_refused_in_one_line, assert_rendered_png
 from tools import needs
@@ -221,7 +221,7 @@ def test_cli_fits_a_csv_and_writes_a_scenario_the_tools_accept(record, tmp_path,
 
 
 def write_can_log(path, record, count_rad, foreign=False):
-    from hil import protocol as P
+    from ppaftc.hil import protocol as P
     proto = P.load_protocol()
     with can.Logger(str(path)) as log:
         for k in range(record.n):
@@ -243,7 +243,7 @@ def write_can_log(path, record, count_rad, foreign=False):
 def test_a_can_log_reads_back_as_the_record(record, tmp_path):
     """Command v and Sensor counts of a log, matched by sequence number: the record, v to
     the frame's 2^-12 V."""
-    from hil.identify import can_record
+    from ppaftc.hil.identify import can_record
     part = Record(v=record.v[:2000], y=record.y[:2000], fs_hz=1000.0)
     log = write_can_log(tmp_path / "run.asc", part, DRIVE.count_rad)
     read, left_out = can_record(log, 1000.0, DRIVE.count_rad)
@@ -318,14 +318,14 @@ def test_a_log_of_the_emulator_identifies_its_motor(tmp_path, capsys):
     0.02 %, 0.0007 V; the emulator adds no sensor noise)."""
     import subprocess
     import sys
-    from ppaftc_discrete.scenario import plant_tables, scenario_text
+    from ppaftc.discrete.scenario import plant_tables, scenario_text
     tables = plant_tables(MOTOR, DRIVE)
     tables.pop("disturbance")
     scenario = tmp_path / "motor.toml"
     scenario.write_text(scenario_text("motor", "known motor", 8.0, [
         {"label": "known", "x0": [0.0, 0.0], **tables,
          "controller": {"input_gain_nominal": 2.0}}]))
-    run = subprocess.run([sys.executable, "-m", "ppaftc_discrete.cli", "hil", "run",
+    run = subprocess.run([sys.executable, "-m", "ppaftc.discrete.cli", "hil", "run",
                           "--scenario", str(scenario), "--out", str(tmp_path), "--no-plot",
                           "--no-progress"], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
@@ -352,14 +352,14 @@ def test_hil_identify_records_and_fits_the_emulators_motor(tmp_path):
     scenario read back with the motor's gain."""
     import subprocess
     import sys
-    from ppaftc_discrete.scenario import plant_tables, scenario_text
+    from ppaftc.discrete.scenario import plant_tables, scenario_text
     tables = plant_tables(MOTOR, DRIVE)
     tables.pop("disturbance")
     scenario = tmp_path / "motor.toml"
     scenario.write_text(scenario_text("motor", "known motor", 8.0, [
         {"label": "known", "x0": [0.0, 0.0], **tables}]))
     out = tmp_path / "ident"
-    run = subprocess.run([sys.executable, "-m", "ppaftc_discrete.cli", "hil", "identify",
+    run = subprocess.run([sys.executable, "-m", "ppaftc.discrete.cli", "hil", "identify",
                           "--scenario", str(scenario), "--probe-duration", "6", "--duration",
                           "12", "--angle-range", "3",
                           "--out", str(out), "--json", "--no-progress"],

@@ -7,11 +7,14 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("ppaftc_discrete", "firmware_model", "hil")
+# folder -> installed package (pyproject.toml's package-dir)
+PACKAGES = {"ppaftc_discrete": "ppaftc.discrete", "firmware_model": "ppaftc.firmware",
+            "hil": "ppaftc.hil"}
 
 
 def _module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    parts[:1] = PACKAGES[parts[0]].split(".")
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 

@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from firmware_model.ckernel import FIXED
-from firmware_model.pil import QEMU_M3, QEMU_M4
-from hil import protocol as P
-from ppaftc_discrete.cli import main
-from ppaftc_discrete.scenario import load_case
-from ppaftc_discrete.simulate import simulate
+from ppaftc.firmware.ckernel import FIXED
+from ppaftc.firmware.pil import QEMU_M3, QEMU_M4
+from ppaftc.hil import protocol as P
+from ppaftc.discrete.cli import main
+from ppaftc.discrete.scenario import load_case
+from ppaftc.discrete.simulate import simulate
 from test_hil_process import (CLI, PROTO, assert_reproduces_simulate, child_pids,  # noqa: F401
                               hub, key, lockstep_record)
 from tools import needs
@@ -27,7 +27,7 @@ needs_tools = needs("arm-qemu")
 needs_hub = needs("hub")
 DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 DRIVE_FLAGS = ["--voltage-limit", "24", "--encoder-cpr", "4096", "--delay-samples", "1"]
-PPAFTC = [sys.executable, "-m", "ppaftc_discrete.cli"]
+PPAFTC = [sys.executable, "-m", "ppaftc.discrete.cli"]
 
 
 def case1_trace(arithmetic, run: int, duration_s: float, drive: dict | None = None):
@@ -105,7 +105,7 @@ def test_hil_run_on_the_emulated_core_with_the_drive_reports_its_instructions(hu
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
-    from ppaftc_discrete.metrics import run_metrics
+    from ppaftc.discrete.metrics import run_metrics
     for i, run in enumerate(report["runs"]):
         assert run["target"]["steps"] == 1001 and run["bus"]["watchdog_trips"] == 0
         assert run["target"]["instructions_per_step"]["mean"] > 0

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, PlantConfig,
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, PlantConfig,
                                    actuator, bias_fault, dead_zone, disturbance, gain_fault,
                                    plant_derivative, plant_step)
 

@@ -2,12 +2,12 @@
 import numpy as np
 import pytest
 
-from ppaftc_discrete.baselines.tune import tuned_config
-from ppaftc_discrete.compare import build_comparison_figure, compare_controllers
-from ppaftc_discrete.drive import DriveConfig
-from ppaftc_discrete.plotting import COMMAND_AXIS_FROM_S, build_runs_figure, funnel_bound
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import load_case
+from ppaftc.discrete.baselines.tune import tuned_config
+from ppaftc.discrete.compare import build_comparison_figure, compare_controllers
+from ppaftc.discrete.drive import DriveConfig
+from ppaftc.discrete.plotting import COMMAND_AXIS_FROM_S, build_runs_figure, funnel_bound
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import load_case
 
 DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 

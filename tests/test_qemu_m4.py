@@ -9,9 +9,9 @@ import subprocess
 
 import pytest
 
-from firmware_model import qemu
-from firmware_model.targets.cortex_m import golden_to_bin
-from ppaftc_discrete.cli import main
+from ppaftc.firmware import qemu
+from ppaftc.firmware.targets.cortex_m import golden_to_bin
+from ppaftc.discrete.cli import main
 from tools import needs
 
 GOLDEN_S = 2.0          # seconds of golden vectors at 1 kHz: 2001 steps

@@ -10,15 +10,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ppaftc_discrete.cli import main
-from ppaftc_discrete.errors import ParameterError, ScenarioError
-from ppaftc_discrete.reference import (CsvReference, MoveReference, ReferenceConfig, Segment,
+from ppaftc.discrete.cli import main
+from ppaftc.discrete.errors import ParameterError, ScenarioError
+from ppaftc.discrete.reference import (CsvReference, MoveReference, ReferenceConfig, Segment,
                                        SequenceReference, SinesReference, load_csv_reference,
                                        move_duration, peak_derivatives, reference,
                                        reference_from_table)
-from ppaftc_discrete.reference.move import _trajectory
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import load_scenario, parse_scenario
+from ppaftc.discrete.reference.move import _trajectory
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import load_scenario, parse_scenario
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "ppaftc_discrete" / "scenarios"
 MOVE = MoveReference(target=1.0, max_velocity=2.0, max_acceleration=10.0, max_jerk=100.0,

@@ -6,17 +6,17 @@ import numpy as np
 import pytest
 from clitools import assert_refused_in_one_line
 
-from ppaftc_discrete import vectorized
-from ppaftc_discrete.cli import main
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.drive import DriveConfig, controller_fields
-from ppaftc_discrete.metrics import run_metrics
-from ppaftc_discrete.plant import MotorConfig, PlantConfig
-from ppaftc_discrete.reference import ReferenceConfig
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import load_scenario
-from ppaftc_discrete.simulate import simulate
-from ppaftc_discrete.sweep import (draw_scenario, draw_scenarios, run_one_by_one, run_vectorized,
+from ppaftc.discrete import vectorized
+from ppaftc.discrete.cli import main
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.drive import DriveConfig, controller_fields
+from ppaftc.discrete.metrics import run_metrics
+from ppaftc.discrete.plant import MotorConfig, PlantConfig
+from ppaftc.discrete.reference import ReferenceConfig
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import load_scenario
+from ppaftc.discrete.simulate import simulate
+from ppaftc.discrete.sweep import (draw_scenario, draw_scenarios, run_one_by_one, run_vectorized,
                                    sweep, sweep_controller)
 
 # numpy's SIMD tanh differs from libm's math.tanh by an ulp at some arguments.
@@ -211,7 +211,7 @@ def test_fixed_sweep_runs_vectorised_and_its_worst_cases_replay(capsys, tmp_path
 
 
 def test_worst_first_under_a_voltage_limit_is_the_longest_outside_the_prescribed_funnel():
-    from ppaftc_discrete.sweep import severity
+    from ppaftc.discrete.sweep import severity
 
     def run(outside_s, ratio, promised=True, diverged=None):
         return {"diverged_at_s": diverged, "inside_promised_funnel": promised,

@@ -6,14 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from firmware_model.trace import BOOL, FLOAT, FLT_MIN, INT, Graph, TraceError, reachable
-from ppaftc_discrete.controller import ControllerConfig, _alpha1
-from ppaftc_discrete.ops import SCALAR
+from ppaftc.firmware.trace import BOOL, FLOAT, FLT_MIN, INT, Graph, TraceError, reachable
+from ppaftc.discrete.controller import ControllerConfig, _alpha1
+from ppaftc.discrete.ops import SCALAR
 
 
 def evaluate(node, inputs: dict):
     """The value of a traced node for named inputs, in float64 (a reference interpreter)."""
-    from firmware_model.trace import OPS
+    from ppaftc.firmware.trace import OPS
     values = {}
     for n in reachable([node]):
         if n.op == "const":

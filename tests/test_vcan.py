@@ -28,17 +28,17 @@ import numpy as np
 import pytest
 from conftest import vcan_required
 
-from hil import protocol as P
-from hil.bus import BusSpec, close_bus, open_bus, resolve_bus, set_receive_buffer, socket_drops
-from hil.emulator import EmulatorConfig, run_emulator
-from hil.faults import corrupt_frame
-from hil.logtools import decoded_frames
-from hil.nodes import config_hash, node_bus, node_link
-from hil.runconfig import RunConfig, write_run_config
-from hil.secoc import FV_WIRE_BITS, LAYOUT_VERSION, SessionKey, now_us, write_key_file
-from ppaftc_discrete.cli import main as ppaftc_main
-from ppaftc_discrete.scenario import case_path, load_case
-from ppaftc_discrete.simulate import simulate
+from ppaftc.hil import protocol as P
+from ppaftc.hil.bus import BusSpec, close_bus, open_bus, resolve_bus, set_receive_buffer, socket_drops
+from ppaftc.hil.emulator import EmulatorConfig, run_emulator
+from ppaftc.hil.faults import corrupt_frame
+from ppaftc.hil.logtools import decoded_frames
+from ppaftc.hil.nodes import config_hash, node_bus, node_link
+from ppaftc.hil.runconfig import RunConfig, write_run_config
+from ppaftc.hil.secoc import FV_WIRE_BITS, LAYOUT_VERSION, SessionKey, now_us, write_key_file
+from ppaftc.discrete.cli import main as ppaftc_main
+from ppaftc.discrete.scenario import case_path, load_case
+from ppaftc.discrete.simulate import simulate
 from test_hil_bus import clean_config  # noqa: F401  (fixture)
 from test_hil_process import CLI, ONE_RUN, PROTO
 

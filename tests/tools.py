@@ -26,12 +26,12 @@ def _program(name: str, package: str):
 
 
 def _host_cc() -> str | None:
-    from firmware_model.ckernel import host_compiler
+    from ppaftc.firmware.ckernel import host_compiler
     return None if host_compiler() else "a C compiler (apt-get install gcc)"
 
 
 def _arm() -> str | None:
-    from firmware_model import qemu
+    from ppaftc.firmware import qemu
     return qemu.missing_tools()
 
 
@@ -50,7 +50,7 @@ def _ubsan(compiler: str):
 
 
 def _hub() -> str | None:
-    from hil.bus import hub_available
+    from ppaftc.hil.bus import hub_available
     return None if hub_available() else "python-can-remote (pip install python-can-remote)"
 
 

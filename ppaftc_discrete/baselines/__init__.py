@@ -13,7 +13,7 @@ config, bound with ``functools.partial``.  PID, SMC and Nussbaum are written ove
 (``vectorized.simulate``, the campaigns); the MPC, one OSQP solve per loop and
 sample, runs one loop at a time.
 
-Defaults were tuned by ``python -m ppaftc_discrete.baselines.tune``
+Defaults were tuned by ``python -m ppaftc.discrete.baselines.tune``
 (docs/baselines.md).
 """
 from __future__ import annotations

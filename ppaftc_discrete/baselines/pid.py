@@ -9,7 +9,7 @@ With r = y_d - y (the tracking error, sign as the command acts):
 ydot_hat is the filtered difference of y (``VelocityFilter``, time constant
 tau_d); the derivative acts on the measurement, with the known y_d' added, so a
 reference step does not kick the command.  Defaults: ``docs/baselines.md``
-(tuned by ``python -m ppaftc_discrete.baselines.tune``).
+(tuned by ``python -m ppaftc.discrete.baselines.tune``).
 """
 from __future__ import annotations
 

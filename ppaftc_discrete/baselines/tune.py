@@ -1,6 +1,6 @@
 """Fair tuning of the baselines: one cost, one small grid per controller.
 
-    python -m ppaftc_discrete.baselines.tune [--duration 5] [--fs 1000]
+    python -m ppaftc.discrete.baselines.tune [--duration 5] [--fs 1000]
 
 Cost of a run, the same for every baseline:
 
@@ -134,7 +134,7 @@ def tuned_nominal(name: str, fs_hz: float, drive: DriveConfig, progress=None,
 def main(argv: list[str] | None = None) -> int:
     from ..cliargs import (Parser, add_drive_arguments, add_duration_argument, add_fs_argument,
                            add_json_argument, drive_overrides, progress_bar)
-    p = Parser(prog="python -m ppaftc_discrete.baselines.tune",
+    p = Parser(prog="python -m ppaftc.discrete.baselines.tune",
                description="Grid-tune the case-2 baselines on J = IAE + "
                            f"{LAMBDA:g} RMS(v) (docs/baselines.md).")
     add_fs_argument(p)
