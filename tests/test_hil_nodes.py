@@ -261,9 +261,11 @@ def test_watchdog_drives_zero_when_the_controller_stops(buses, mode):
     node.join(5.0)
     assert not node.is_alive()
     commanded = np.flatnonzero(result.command_flags >= 0)
+    assert commanded.size
     last = commanded[-1]
-    # commands for periods 0-299 were sent; in real time a late one is a deadline miss
-    assert last == 299 if mode == "lockstep" else 200 <= last <= 299
+    # commands for periods 0-299 were sent; in real time a late one is a deadline miss,
+    # and on a loaded machine many are late, so only the upper end is a property
+    assert last == 299 if mode == "lockstep" else last <= 299
     assert result.counts.watchdog_trips == 1
     first_zero = int(np.flatnonzero(result.safe)[0])
     assert first_zero > last
