@@ -2,9 +2,11 @@
 bit-exact, frame loss, a killed and a restarted controller, Ctrl-C, outside
 loggers.  Skipped when python-can-remote is not installed."""
 import json
+import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -223,14 +225,14 @@ def test_ctrl_c_ends_both_processes_and_keeps_the_log(hub, tmp_path, one_run):
     launcher = subprocess.Popen([*CLI, "run", "--scenario", one_run, "--mode", "realtime",
                                  "--log", str(log), "--out", str(tmp_path), *hub],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 120              # generous: a loaded machine starts slowly
     # an authenticated FD frame takes about 100 bytes of ASC: wait for some 800 of them
     while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 80_000):
         time.sleep(0.2)
     children = child_pids(launcher.pid)
     assert len(children) == 2, "controller and emulator are running"
     launcher.send_signal(signal.SIGINT)
-    _, err = launcher.communicate(timeout=20)
+    _, err = launcher.communicate(timeout=60)
     assert launcher.returncode == 130, err
     assert "log is kept" in err
     for pid in children:
@@ -238,6 +240,19 @@ def test_ctrl_c_ends_both_processes_and_keeps_the_log(hub, tmp_path, one_run):
             Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
     frames = log_frames(log)
     assert sum(1 for _, name, _ in frames if name == "Sensor") > 100
+
+
+def wait_for_line(proc: subprocess.Popen, text: str, timeout_s: float) -> bool:
+    """Whether ``proc`` prints a line containing ``text`` within ``timeout_s``; its
+    stdout is drained from then on, so that it never blocks on a full pipe."""
+    found = threading.Event()
+
+    def read():
+        for line in proc.stdout:
+            if text in line:
+                found.set()
+    threading.Thread(target=read, daemon=True).start()
+    return found.wait(timeout_s)
 
 
 def wait_until_stable(path, quiet_s=1.5, timeout_s=60.0):
@@ -256,8 +271,10 @@ def wait_until_stable(path, quiet_s=1.5, timeout_s=60.0):
 def test_python_can_logger_records_a_session_from_outside(hub, tmp_path, one_run):
     ext = tmp_path / "outside.asc"
     logger = subprocess.Popen([sys.executable, "-m", "can.logger", *hub, "-f", str(ext)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(1.5)
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                              env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    # the run starts once the logger is on the bus (it says so), not after a guessed sleep
+    assert wait_for_line(logger, "Connected to", timeout_s=60.0), "can.logger did not connect"
     r = hil("run", "--scenario", one_run, "--duration", "0.5", "--out", str(tmp_path), *hub)
     assert r.returncode == 0, r.stderr
     wait_until_stable(ext)                          # a logger on a busy machine lags behind
