@@ -189,11 +189,12 @@ def test_restarted_controller_resynchronises(hub, tmp_path, one_run, arith):
     """qemu-m4: the killed node's emulated processor ends with it, the new node starts
     a fresh one from ppaftc_init."""
     log = tmp_path / "restart.asc"
-    # restarted after the 1 s lockstep watchdog has tripped, with 4.5 s of plant
-    # time (paced at fs in the safe state) left for the new process to start
-    r = hil("run", "--scenario", one_run, "--duration", "5", "--kill-controller-at", "0.5",
+    # restarted after the 1 s lockstep watchdog has tripped, with 18.5 s of plant time
+    # (paced at fs in the safe state) left for the new process to start: generous,
+    # since a loaded machine can take several seconds to start Python (and QEMU)
+    r = hil("run", "--scenario", one_run, "--duration", "20", "--kill-controller-at", "0.5",
             "--restart-controller-after", "1.5", "--log", str(log), "--json",
-            "--arith", arith, "--out", str(tmp_path), *hub)
+            "--arith", arith, "--out", str(tmp_path), *hub, timeout=600)
     assert r.returncode in (0, 1), r.stderr
     report = json.loads(r.stdout)
     assert r.returncode == (0 if report["inside_funnel"] else 1)
@@ -204,7 +205,7 @@ def test_restarted_controller_resynchronises(hub, tmp_path, one_run, arith):
     restarted = [c for c in commands if int(c["Command_Flags"]) & P.COMMAND_RESTARTED]
     # the first and the restarted controller (a retried sensor frame gets the same answer again)
     assert len({int(c["Command_Seq"]) for c in restarted}) == 2
-    assert int(commands[-1]["Command_Seq"]) == 5000  # it answered to the end
+    assert int(commands[-1]["Command_Seq"]) == 20000  # it answered to the end
 
 
 def child_pids(parent: int) -> list[str]:
