@@ -367,6 +367,117 @@ def controller_init(cfg: ControllerConfig, n: int | None = None) -> ControllerSt
         velocity_correction=init(0.0), v_smooth=init(0.0), v_prev=init(0.0))
 
 
+# --- The law in stages -----------------------------------------------------------------
+#
+#   sensor_reading -> funnel_stage -> step1_virtual_control -> step2_command_law
+#   -> condition_command -> adaptation -> observer
+#
+# Each stage takes its inputs explicitly and returns a small result; evaluate_law is their
+# composition and controller_update advances the state from it.  The C kernel has one
+# static function per stage of the same name (prefix ppaftc_), a drive's stage that the
+# configuration does not use compiled out.
+
+
+@dataclass(frozen=True, slots=True)
+class Reading:
+    """What the law makes of the measurement y."""
+    y: Any          # the reading the observer is corrected towards (the count's centre)
+    y_step1: Any    # the angle step 1 uses (the centre, or x1_hat projected onto the count)
+
+
+def sensor_reading(cfg: ControllerConfig, y, x1_hat, ops: Ops = SCALAR) -> Reading:
+    """A quadrature counter reading y says the angle lies in [y, y + count): the law uses
+    its centre.  With encoder_interpolation, step 1 uses instead the observer's x1_hat
+    projected onto that interval (never more than one count from the truth)."""
+    lo = y
+    y = y + 0.5 * cfg.encoder_count_rad
+    y_step1 = ops.clip(x1_hat, lo, lo + cfg.encoder_count_rad) if cfg.encoder_interpolation else y
+    return Reading(y, y_step1)
+
+
+# --- stage 1: the funnel, prescribed and enforced (input-constrained widening) ----------
+
+def effective_funnel(mu, rate, omega, closing):
+    """(mu_eff, mu_eff'/mu_eff) of the enforced funnel 1/mu_eff = 1/mu + omega.
+
+    ``closing`` = -omega' while omega decays (0 while it holds or grows: a
+    widening funnel must not push the error outwards through the cancellation
+    term).  With omega = 0 both are exactly (mu, rate)."""
+    grow = 1.0 + mu * omega
+    return mu / grow, (rate + mu * closing) / grow
+
+
+def funnel_widening(cfg: ControllerConfig, h: float, mu: float, abs_e, omega_prev,
+                    was_saturated, ops: Ops = SCALAR):
+    """(omega, closing) of the input-constrained funnel at this sample.
+
+    Unsaturated, omega decays exponentially plus a constant rate, so that it
+    reaches 0 (the prescribed funnel) in finite time.  After a saturated
+    sample, omega is raised just enough that mu_eff |e| <= widening_z_cap."""
+    closing = widening_decay_rate(cfg, omega_prev)
+    decayed = ops.maximum(omega_prev - h * closing, 0.0)
+    zc = cfg.widening_z_cap
+    need = ops.maximum(mu * abs_e - zc, 0.0) / (zc * ops.time.maximum(mu, 1e-12))
+    omega = ops.where(was_saturated, ops.maximum(decayed, need), decayed)
+    return omega, ops.where((omega > 0.0) & (omega <= decayed), closing, 0.0)
+
+
+def widening_decay_rate(cfg: ControllerConfig, omega):
+    """-omega' of a decaying widening: decay omega + return rate (rad/s)."""
+    return cfg.widening_decay * omega + cfg.widening_return_rate
+
+
+@dataclass(frozen=True, slots=True)
+class FunnelStage:
+    """The funnel step 1 enforces at this sample, and at the previous one (for Delta1)."""
+    mu: Any                     # mu_eff (= the prescribed mu while omega = 0)
+    rate: Any                   # mu_eff'/mu_eff as the law uses it (capped at start-up)
+    omega: Any                  # widening of the enforced funnel (rad)
+    dmu: float                  # mu' and mu'' of the prescribed funnel (the literal Delta1)
+    ddmu: float
+    rate_capped: bool           # continuous mode: the rate is the start-up cap
+    mu_prev: Any = None         # the previous sample's mu_eff and rate on the funnel it
+    rate_prev: Any = None       # enforced (discrete law after the first sample; else None)
+
+
+def funnel_stage(cfg: ControllerConfig, t: float, h: float, e, widening: tuple, *,
+                 mode: str, first_sample: bool, ops: Ops = SCALAR) -> FunnelStage:
+    """The enforced funnel 1/mu_eff = 1/mu + omega at t for the error e.
+
+    ``widening`` = (omega of the previous sample, whether it saturated).  mu'/mu is
+    infinite at t = 0; the literal law reads it at the first sample time.  With the
+    braking curve the law may hold the error back while widened, so the widened funnel
+    keeps up with the error then too, not only after saturated samples."""
+    discrete = mode == "discrete"
+    tops = ops.time     # t is shared by every loop
+    mu_p, dmu, ddmu = funnel(cfg.funnel, t, tops)
+    omega_prev, was_saturated = widening
+    widen = was_saturated | (omega_prev > 0.0) if cfg.braking_fraction is not None \
+        else was_saturated
+    if discrete:
+        omega, closing = funnel_widening(cfg, h, mu_p, ops.abs(e), omega_prev, widen, ops)
+    else:
+        omega, closing = 0.0, 0.0
+    mu, rate = effective_funnel(mu_p, funnel_log_rate(cfg.funnel, tops.maximum(t, h), tops),
+                                omega, closing)
+    rate_capped = False
+    if discrete:
+        rate = ops.minimum(rate, cfg.startup_rate_max)
+    elif mode != "literal" and rate > cfg.startup_rate_max:
+        rate, rate_capped = cfg.startup_rate_max, True
+    if not discrete or first_sample:
+        return FunnelStage(mu, rate, omega, dmu, ddmu, rate_capped)
+    # the previous sample's funnel as it enforced it (omega_prev), closing as it is now
+    t_prev = t - h
+    mu_prev, rate_prev = effective_funnel(
+        funnel(cfg.funnel, t_prev, tops)[0], funnel_log_rate(cfg.funnel, t_prev, tops),
+        omega_prev, ops.where(omega_prev > 0.0, widening_decay_rate(cfg, omega_prev), 0.0))
+    rate_prev = ops.minimum(rate_prev, cfg.startup_rate_max)
+    return FunnelStage(mu, rate, omega, dmu, ddmu, rate_capped, mu_prev, rate_prev)
+
+
+# --- stage 2: step 1, the virtual control (braking curve, integral action) -------------
+
 def _deadband(x, width: float, ops: Ops):
     """x - clamp(x, -width, width): zero inside +-width, slope 1 outside (x itself for width 0)."""
     return x - ops.clip(x, -width, width)
@@ -390,6 +501,21 @@ def _barrier(cfg: ControllerConfig, e, mu: float, ops: Ops = SCALAR):
     return e, z1, 1.0 / (1.0 - z1 * z1)
 
 
+def outer_width_gain(cfg: ControllerConfig, h: float) -> float:
+    """The tanh width of the D1 term is at least D1 mu^2 times this: its slope in e stays
+    at most kappa_outer/h per sample and, if set, outer_slope_max 1/s.  Both bounds are
+    D1 mu^2 times a constant, so they fold into one (the fixed kernel's width_gain)."""
+    gain = h / cfg.kappa_outer
+    if cfg.outer_slope_max is not None:
+        gain = max(gain, 1.0 / cfg.outer_slope_max)
+    return gain
+
+
+def _outer_width(cfg: ControllerConfig, h: float, D1, mu, ops: Ops):
+    """Width of tanh(s / width) in the D1 term (outer_width_gain)."""
+    return ops.maximum(cfg.m, D1 * mu * mu * outer_width_gain(cfg, h))
+
+
 def _alpha1(cfg: ControllerConfig, e, mu: float, rate: float, D1, width, dyd: float,
             ops: Ops = SCALAR, omega=0.0):
     """Virtual control (31) with phi1 = 0.
@@ -409,22 +535,27 @@ def _alpha1(cfg: ControllerConfig, e, mu: float, rate: float, D1, width, dyd: fl
     dalpha_de = (-cfg.c1 * (1.0 - 3.0 * z1 * z1) - rate
                  - D1 * (1.0 - th * th) * ds_de / width)
     if cfg.braking_fraction is not None:
-        # |alpha1 - y_d'| <= v_b = sqrt(2 a_b |e|) fade: the speed from which the error
-        # can still be stopped at a_b, faded out as omega -> 0 (v_b -> infinity).
-        # alpha1 - y_d' has the sign of -e (e = 0 gives alpha1 = y_d', never clipped).
-        a_b = cfg.braking_accel
-        widened = omega > 0.0
-        fade = 1.0 + cfg.braking_release / ops.where(widened, omega, 1.0)
-        root = ops.sqrt(2.0 * a_b * ops.abs(e))
-        v_b = root * fade
-        feedback = alpha - dyd
-        clipped = widened & (ops.abs(feedback) > v_b)
-        alpha = ops.where(clipped, dyd + ops.clip(feedback, -v_b, v_b), alpha)
-        # on the curve d alpha1 / d e = -a_b fade / root, infinite at e = 0: never
-        # steeper than the law's own slope, which the inner loop is built for
-        slope = -a_b * fade / ops.maximum(root, 1e-300)
-        dalpha_de = ops.where(clipped, ops.maximum(slope, dalpha_de), dalpha_de)
+        alpha, dalpha_de = _braking_curve(cfg, e, alpha, dalpha_de, dyd, omega, ops)
     return alpha, dalpha_de, s, th
+
+
+def _braking_curve(cfg: ControllerConfig, e, alpha, dalpha_de, dyd, omega, ops: Ops):
+    """(alpha1, d alpha1/d e) held on |alpha1 - y_d'| <= v_b = sqrt(2 a_b |e|) fade: the
+    speed from which the error can still be stopped at a_b, faded out as omega -> 0
+    (v_b -> infinity).  alpha1 - y_d' has the sign of -e (e = 0 gives alpha1 = y_d',
+    never clipped)."""
+    a_b = cfg.braking_accel
+    widened = omega > 0.0
+    fade = 1.0 + cfg.braking_release / ops.where(widened, omega, 1.0)
+    root = ops.sqrt(2.0 * a_b * ops.abs(e))
+    v_b = root * fade
+    feedback = alpha - dyd
+    clipped = widened & (ops.abs(feedback) > v_b)
+    alpha = ops.where(clipped, dyd + ops.clip(feedback, -v_b, v_b), alpha)
+    # on the curve d alpha1 / d e = -a_b fade / root, infinite at e = 0: never
+    # steeper than the law's own slope, which the inner loop is built for
+    slope = -a_b * fade / ops.maximum(root, 1e-300)
+    return alpha, ops.where(clipped, ops.maximum(slope, dalpha_de), dalpha_de)
 
 
 def _literal_delta1(cfg: ControllerConfig, e: float, mu: float, dmu: float, ddmu: float,
@@ -455,6 +586,205 @@ def _literal_delta1(cfg: ControllerConfig, e: float, mu: float, dmu: float, ddmu
 
 
 @dataclass(frozen=True, slots=True)
+class Step1:
+    """Step 1's virtual control alpha1 (31), its known rate Delta1 and the D1 law (33)."""
+    alpha1: Any
+    dalpha_dx1: Any
+    s: Any                      # z1 chi mu
+    th: Any                     # tanh(s / width)
+    width: Any                  # tanh width of the D1 term
+    delta1: Any                 # the known part of alpha1'
+    D1_rate: Any                # (33), before the rate limit of the adaptation
+
+
+def step1_virtual_control(cfg: ControllerConfig, fun: FunnelStage, e, y_step1,
+                          ref: tuple, D1_hat, prev: tuple | None, h: float, *, mode: str,
+                          ops: Ops = SCALAR) -> Step1:
+    """alpha1 (31) and D1' (33) on the enforced funnel, and Delta1: for the discrete law a
+    one-sample difference of alpha1 with y held (``prev`` = the previous sample's
+    (D1_hat, y_d, y_d' - c), None at the first sample), else the chain rule.  ``ref``'s
+    y_d' is already shifted by the integral action (integral_reference).  The braking
+    curve acts on both alpha1 of the difference (this sample's omega)."""
+    discrete = mode == "discrete"
+    yd, dyd, ddyd = ref
+    width = _outer_width(cfg, h, D1_hat, fun.mu, ops) if discrete else cfg.m
+    alpha1, dalpha_dx1, s, th = _alpha1(cfg, _deadband(e, cfg.error_deadband, ops), fun.mu,
+                                        fun.rate, D1_hat, width, dyd, ops, fun.omega)
+    D1_rate = cfg.gamma12 * s * th - cfg.sigma12 * cfg.gamma12 * D1_hat
+    if not discrete:
+        delta1 = _literal_delta1(cfg, e, fun.mu, fun.dmu, fun.ddmu, D1_hat, D1_rate, dyd, ddyd,
+                                 fun.rate_capped)
+    elif prev is None:
+        delta1 = ddyd
+    else:
+        prev_D1, prev_yd, prev_dyd = prev
+        width_p = _outer_width(cfg, h, prev_D1, fun.mu_prev, ops)
+        alpha_prev = _alpha1(cfg, _deadband(y_step1 - prev_yd, cfg.error_deadband, ops),
+                             fun.mu_prev, fun.rate_prev, prev_D1, width_p, prev_dyd, ops,
+                             fun.omega)[0]
+        delta1 = (alpha1 - alpha_prev) / h
+    return Step1(alpha1, dalpha_dx1, s, th, width, delta1, D1_rate)
+
+
+def integral_reference(cfg: ControllerConfig, ref: tuple, c) -> tuple:
+    """The reference step 1 follows: the integral action shifts y_d' by -c."""
+    return (ref[0], ref[1] - c, ref[2]) if cfg.error_integral_gain else ref
+
+
+def error_integral(cfg: ControllerConfig, h: float, c, out: LawOutput, ops: Ops = SCALAR):
+    """The next correction c of the integral action: c + h gain e, within +-limit, held
+    outside the zone |e| < error_integral_zone * funnel.epsilon (so not while the
+    funnel closes in at start-up), while the funnel is widened and on saturated
+    samples (then c would only wind up)."""
+    if not cfg.error_integral_gain:
+        return c
+    moving = ops.where(out.saturated, False,
+                       (ops.abs(out.e) < cfg.error_integral_zone * cfg.funnel.epsilon)
+                       & (out.omega <= 0.0))
+    lim = cfg.error_integral_limit
+    return ops.where(moving, ops.clip(c + h * cfg.error_integral_gain * out.e, -lim, lim), c)
+
+
+# --- stage 3: step 2, the command law (52) with the flicker headroom --------------------
+
+def _inner_gain_bound(cfg: ControllerConfig, v_smooth, z1, ops: Ops):
+    """inner_gain_max, lowered as the smoothed command nears the rail (flicker_headroom):
+    the one-count flicker it lets through must fit in the headroom that is left.  Never
+    near the funnel's edge: at |z1| = widening_z_cap the whole bound is back, so that the
+    law does not give up the rail where the funnel needs it (an unsaturated sample does
+    not widen the funnel)."""
+    if cfg.flicker_headroom is None:
+        return cfg.inner_gain_max
+    lim = cfg.voltage_limit
+    share = ops.maximum(cfg.flicker_headroom / lim * (lim - ops.abs(v_smooth)),
+                        ops.abs(z1) / cfg.widening_z_cap)
+    return cfg.inner_gain_max * ops.clip(share, cfg.flicker_headroom_floor, 1.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Step2:
+    """Step 2: z2, beta (50) and the smooth-sign command (52)."""
+    z2: Any
+    tz2: Any                    # tanh(z2 / m)
+    beta: Any
+    eta: Any                    # smoothing width of (52)
+    v: Any                      # the command, before its conditioning
+    phi_b: Any                  # the friction regressor tanh(f_s x2_hat)
+    theta_phi: Any              # theta_hat' phi(x2_hat)
+
+
+def step2_command_law(cfg: ControllerConfig, x2_hat, theta_hat: tuple, xi_hat, Xi_hat,
+                      s1: Step1, z1, v_smooth, h: float, *, discrete: bool,
+                      ops: Ops = SCALAR) -> Step2:
+    """z2 = x2_hat - alpha1, beta (50) and v (52).  The discrete law widens eta so that the
+    secant gain |v / z2| <= gain2 / eta stays below kappa_inner / (h b_nom) and, with a
+    sensor-aware bound, below the inner gain bound (lowered near the rail by the headroom
+    of the smoothed command v_smooth; z1 = mu_eff e)."""
+    theta1_hat, theta2_hat = theta_hat
+    phi_a = x2_hat
+    phi_b = ops.tanh(cfg.regressor_friction_slope * x2_hat)
+    theta_phi = theta1_hat * phi_a + theta2_hat * phi_b
+    dalpha_dx1 = s1.dalpha_dx1
+    z2 = x2_hat - s1.alpha1
+    tz2 = ops.tanh(z2 / cfg.m)
+    beta = (cfg.c2 * z2 + s1.s - s1.delta1 + theta_phi - dalpha_dx1 * x2_hat + tz2 * Xi_hat
+            + 0.5 * z2 * (cfg.L2 * cfg.L2 + 2.0 * dalpha_dx1 * dalpha_dx1))
+    gain2 = xi_hat * xi_hat * beta * beta
+    eta = cfg.eta
+    if discrete:
+        eta = ops.maximum(eta, h * cfg.input_gain_nominal * gain2 / cfg.kappa_inner)
+        if cfg.inner_gain_max is not None:  # |v / z2| <= gain2 / eta <= inner gain bound
+            eta = ops.maximum(eta, gain2 / _inner_gain_bound(cfg, v_smooth, z1, ops))
+    v = -z2 * gain2 / ops.sqrt(gain2 * z2 * z2 + eta * eta)
+    return Step2(z2, tz2, beta, eta, v, phi_b, theta_phi)
+
+
+# --- stage 4: command conditioning (slew limit, voltage limit, PWM step) ---------------
+
+@dataclass(frozen=True, slots=True)
+class Conditioned:
+    """The command after its conditioning.  ``saturated`` drives the anti-windup now and
+    the funnel's widening at the next sample."""
+    v: Any                      # after the slew limit, before the bridge
+    v_applied: Any              # within +-voltage_limit and on the PWM step
+    saturated: Any              # |v| exceeded the voltage limit
+
+
+def condition_command(cfg: ControllerConfig, v, v_prev, h: float, *, discrete: bool,
+                      ops: Ops = SCALAR) -> Conditioned:
+    """The slew limit around the previous applied command v_prev, then the H-bridge's
+    limit and PWM step (drive.clamp_voltage)."""
+    if discrete and cfg.command_slew_time is not None:
+        # before the bridge, so that |v| > V still counts as saturated
+        step = cfg.command_slew_rate * h
+        v = ops.clip(v, v_prev - step, v_prev + step)
+    v_applied = clamp_voltage(v, cfg.voltage_limit, cfg.pwm_lsb, ops)
+    saturated = (ops.abs(v) > cfg.voltage_limit) if cfg.voltage_limit is not None else (v != v_applied)
+    return Conditioned(v, v_applied, saturated)
+
+
+def smoothed_command(cfg: ControllerConfig, h: float, v_smooth, v_applied):
+    """The next low-pass of the applied command for the flicker headroom (held when off)."""
+    if cfg.flicker_headroom is None:
+        return v_smooth
+    a = min(1.0, h / cfg.flicker_headroom_tau)
+    return v_smooth + a * (v_applied - v_smooth)
+
+
+# --- stage 5: adaptation (55), (24), rate-limited, with anti-windup --------------------
+
+@dataclass(frozen=True, slots=True)
+class Adaptation:
+    """The rates of the adaptive estimates."""
+    theta1_rate: Any
+    theta2_rate: Any
+    D1_rate: Any
+    xi_rate: Any
+    Xi_rate: Any
+
+
+def adaptation(cfg: ControllerConfig, s2: Step2, D1_rate, x2_hat, theta_hat: tuple, xi_hat,
+               Xi_hat, innovation, saturated, *, bounded: bool,
+               ops: Ops = SCALAR) -> Adaptation:
+    """xi' and Xi' (55), theta' (24) driven by the innovation, and step 1's D1' (33); the
+    sample-aware laws ("bounded") limit each rate to adapt_rate_max, and to 0 on a
+    saturated sample (anti-windup)."""
+    theta1_hat, theta2_hat = theta_hat
+    xi_rate = cfg.gamma2 * s2.z2 * s2.beta - cfg.gamma2 * cfg.sigma2 * xi_hat
+    Xi_rate = cfg.gamma3 * s2.z2 * s2.tz2 - cfg.gamma3 * cfg.sigma3 * Xi_hat
+    theta_gain = 2.0 * cfg.gamma0 * cfg.p21 * innovation
+    theta1_rate = theta_gain * x2_hat - cfg.sigma0 * theta1_hat
+    theta2_rate = theta_gain * s2.phi_b - cfg.sigma0 * theta2_hat
+    if bounded:
+        # anti-windup: no estimate moves on a saturated sample
+        lim = cfg.adapt_rate_max
+        if cfg.anti_windup and cfg.voltage_limit is not None:
+            lim = ops.where(saturated, 0.0, lim)
+        D1_rate = ops.clip(D1_rate, -lim, lim)
+        xi_rate = ops.clip(xi_rate, -lim, lim)
+        Xi_rate = ops.clip(Xi_rate, -lim, lim)
+        theta1_rate = ops.clip(theta1_rate, -lim, lim)
+        theta2_rate = ops.clip(theta2_rate, -lim, lim)
+    return Adaptation(theta1_rate, theta2_rate, D1_rate, xi_rate, Xi_rate)
+
+
+# --- stage 6: the observer (13) --------------------------------------------------------
+
+def innovation(cfg: ControllerConfig, y, x1_hat, ops: Ops = SCALAR):
+    """The observer's output error y - x1_hat, zero within +-innovation_deadband."""
+    return _deadband(y - x1_hat, cfg.innovation_deadband, ops)
+
+
+def observer(cfg: ControllerConfig, x2_hat, innovation, theta_phi, v_motor) -> tuple:
+    """(x1_hat', x2_hat') of (13), driven by the command that reaches the motor through
+    the nominal input gain (the actuator's output cannot be measured)."""
+    return (x2_hat + cfg.L1 * innovation,
+            cfg.input_gain_nominal * v_motor + theta_phi + cfg.L2 * innovation)
+
+
+# --- the composition -------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
 class LawOutput:
     """What the law computes at one instant: the command, every state's rate, and the
     named intermediates (compared with their fixed-point twins by the tests)."""
@@ -478,66 +808,13 @@ class LawOutput:
     e: Any = 0.0                # the tracking error step 1 used (after the half-count centring)
 
 
-def effective_funnel(mu, rate, omega, closing):
-    """(mu_eff, mu_eff'/mu_eff) of the enforced funnel 1/mu_eff = 1/mu + omega.
-
-    ``closing`` = -omega' while omega decays (0 while it holds or grows: a
-    widening funnel must not push the error outwards through the cancellation
-    term).  With omega = 0 both are exactly (mu, rate)."""
-    grow = 1.0 + mu * omega
-    return mu / grow, (rate + mu * closing) / grow
-
-
-def funnel_widening(cfg: ControllerConfig, h: float, mu: float, abs_e, omega_prev,
-                    was_saturated, ops: Ops = SCALAR):
-    """(omega, closing) of the input-constrained funnel at this sample.
-
-    Unsaturated, omega decays exponentially plus a constant rate, so that it
-    reaches 0 (the prescribed funnel) in finite time.  After a saturated
-    sample, omega is raised just enough that mu_eff |e| <= widening_z_cap."""
-    closing = cfg.widening_decay * omega_prev + cfg.widening_return_rate
-    decayed = ops.maximum(omega_prev - h * closing, 0.0)
-    zc = cfg.widening_z_cap
-    need = ops.maximum(mu * abs_e - zc, 0.0) / (zc * ops.time.maximum(mu, 1e-12))
-    omega = ops.where(was_saturated, ops.maximum(decayed, need), decayed)
-    return omega, ops.where((omega > 0.0) & (omega <= decayed), closing, 0.0)
-
-
-def outer_width_gain(cfg: ControllerConfig, h: float) -> float:
-    """The tanh width of the D1 term is at least D1 mu^2 times this: its slope in e stays
-    at most kappa_outer/h per sample and, if set, outer_slope_max 1/s.  Both bounds are
-    D1 mu^2 times a constant, so they fold into one (the fixed kernel's width_gain)."""
-    gain = h / cfg.kappa_outer
-    if cfg.outer_slope_max is not None:
-        gain = max(gain, 1.0 / cfg.outer_slope_max)
-    return gain
-
-
-def _outer_width(cfg: ControllerConfig, h: float, D1, mu, ops: Ops):
-    """Width of tanh(s / width) in the D1 term (outer_width_gain)."""
-    return ops.maximum(cfg.m, D1 * mu * mu * outer_width_gain(cfg, h))
-
-
-def _inner_gain_bound(cfg: ControllerConfig, v_smooth, z1, ops: Ops):
-    """inner_gain_max, lowered as the smoothed command nears the rail (flicker_headroom):
-    the one-count flicker it lets through must fit in the headroom that is left.  Never
-    near the funnel's edge: at |z1| = widening_z_cap the whole bound is back, so that the
-    law does not give up the rail where the funnel needs it (an unsaturated sample does
-    not widen the funnel)."""
-    if cfg.flicker_headroom is None:
-        return cfg.inner_gain_max
-    lim = cfg.voltage_limit
-    share = ops.maximum(cfg.flicker_headroom / lim * (lim - ops.abs(v_smooth)),
-                        ops.abs(z1) / cfg.widening_z_cap)
-    return cfg.inner_gain_max * ops.clip(share, cfg.flicker_headroom_floor, 1.0)
-
-
 def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, float],
                  est: tuple, *, mode: str, h: float,
                  prev: tuple | None = None, ops: Ops = SCALAR,
                  widening: tuple = (0.0, False), v_in_flight=None,
                  last_commands: tuple = (0.0, 0.0)) -> LawOutput:
-    """The control law at time t for estimates ``est`` (ordered as in LawOutput.rates).
+    """The control law at time t for estimates ``est`` (ordered as in LawOutput.rates):
+    the stages above, in order.
 
     ``mode`` is one of MODES:
 
@@ -560,111 +837,28 @@ def evaluate_law(cfg: ControllerConfig, t: float, y, ref: tuple[float, float, fl
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}")
     discrete = mode == "discrete"
-    bounded = mode != "literal"
     x1_hat, x2_hat, theta1_hat, theta2_hat, D1_hat, xi_hat, Xi_hat = est
-    yd, dyd, ddyd = ref
-    tops = ops.time     # t is shared by every loop
-    mu_p, dmu, ddmu = funnel(cfg.funnel, t, tops)
-    # A quadrature counter reading y says the angle lies in [y, y + count): the law
-    # uses its centre.  With encoder_interpolation, step 1 uses instead the
-    # observer's x1_hat projected onto that interval (never more than one count
-    # from the truth); the observer is always corrected towards the centre.
-    lo = y
-    y = y + 0.5 * cfg.encoder_count_rad
-    y_step1 = ops.clip(x1_hat, lo, lo + cfg.encoder_count_rad) if cfg.encoder_interpolation else y
-    e = y_step1 - yd
-
-    # Step 1: virtual control alpha1 and the D1 bound estimate (31), (33), on the
-    # enforced funnel mu_eff (= mu while omega = 0).
-    # mu'/mu is infinite at t = 0; the literal law reads it at the first sample time.
-    omega_prev, was_saturated = widening
-    # With the braking curve the law may hold the error back while widened, so the
-    # widened funnel keeps up with the error then too, not only after saturated samples.
-    widen = was_saturated | (omega_prev > 0.0) if cfg.braking_fraction is not None \
-        else was_saturated
-    if discrete:
-        omega, closing = funnel_widening(cfg, h, mu_p, ops.abs(e), omega_prev, widen, ops)
-    else:
-        omega, closing = 0.0, 0.0
-    mu, rate = effective_funnel(mu_p, funnel_log_rate(cfg.funnel, tops.maximum(t, h), tops), omega, closing)
-    rate_capped = False
-    if discrete:
-        rate = ops.minimum(rate, cfg.startup_rate_max)
-    elif bounded and rate > cfg.startup_rate_max:
-        rate, rate_capped = cfg.startup_rate_max, True
-    width = _outer_width(cfg, h, D1_hat, mu, ops) if discrete else cfg.m
-    # the braking curve acts while the funnel is widened, on both alpha1 of Delta1's
-    # difference (this sample's omega)
-    alpha1, dalpha_dx1, s, th = _alpha1(cfg, _deadband(e, cfg.error_deadband, ops), mu, rate,
-                                        D1_hat, width, dyd, ops, omega)
-    D1_rate = cfg.gamma12 * s * th - cfg.sigma12 * cfg.gamma12 * D1_hat
-
-    if discrete:
-        if prev is None:
-            delta1 = ddyd
-        else:
-            prev_D1, prev_yd, prev_dyd = prev
-            t_prev = t - h
-            # the previous sample's alpha1 on the funnel it enforced (omega_prev)
-            closing_p = cfg.widening_decay * omega_prev + cfg.widening_return_rate
-            mu_pp, rate_p = effective_funnel(funnel(cfg.funnel, t_prev, tops)[0],
-                                             funnel_log_rate(cfg.funnel, t_prev, tops), omega_prev,
-                                             ops.where(omega_prev > 0.0, closing_p, 0.0))
-            rate_p = ops.minimum(rate_p, cfg.startup_rate_max)
-            width_p = _outer_width(cfg, h, prev_D1, mu_pp, ops)
-            alpha_prev = _alpha1(cfg, _deadband(y_step1 - prev_yd, cfg.error_deadband, ops),
-                                 mu_pp, rate_p, prev_D1, width_p, prev_dyd, ops, omega)[0]
-            delta1 = (alpha1 - alpha_prev) / h
-    else:
-        delta1 = _literal_delta1(cfg, e, mu, dmu, ddmu, D1_hat, D1_rate, dyd, ddyd, rate_capped)
-
-    # Step 2: z2, beta (50), the smooth-sign law (52).
-    phi_a = x2_hat
-    phi_b = ops.tanh(cfg.regressor_friction_slope * x2_hat)
-    theta_phi = theta1_hat * phi_a + theta2_hat * phi_b
-    z2 = x2_hat - alpha1
-    tz2 = ops.tanh(z2 / cfg.m)
-    beta = (cfg.c2 * z2 + s - delta1 + theta_phi - dalpha_dx1 * x2_hat + tz2 * Xi_hat
-            + 0.5 * z2 * (cfg.L2 * cfg.L2 + 2.0 * dalpha_dx1 * dalpha_dx1))
-    gain2 = xi_hat * xi_hat * beta * beta
-    eta = cfg.eta
-    if discrete:
-        eta = ops.maximum(eta, h * cfg.input_gain_nominal * gain2 / cfg.kappa_inner)
-        if cfg.inner_gain_max is not None:  # |v / z2| <= gain2 / eta <= inner gain bound
-            eta = ops.maximum(eta, gain2 / _inner_gain_bound(cfg, last_commands[0], mu * e, ops))
-    v = -z2 * gain2 / ops.sqrt(gain2 * z2 * z2 + eta * eta)
-    if discrete and cfg.command_slew_time is not None:
-        # before the bridge, so that |v| > V still counts as saturated
-        step = cfg.command_slew_rate * h
-        v = ops.clip(v, last_commands[1] - step, last_commands[1] + step)
-    v_applied = clamp_voltage(v, cfg.voltage_limit, cfg.pwm_lsb, ops)
-    saturated = (ops.abs(v) > cfg.voltage_limit) if cfg.voltage_limit is not None else (v != v_applied)
-
-    # Adaptive laws (55), (24) and the observer (13).
-    xi_rate = cfg.gamma2 * z2 * beta - cfg.gamma2 * cfg.sigma2 * xi_hat
-    Xi_rate = cfg.gamma3 * z2 * tz2 - cfg.gamma3 * cfg.sigma3 * Xi_hat
-    innovation = _deadband(y - x1_hat, cfg.innovation_deadband, ops)
-    theta_gain = 2.0 * cfg.gamma0 * cfg.p21 * innovation
-    theta1_rate = theta_gain * phi_a - cfg.sigma0 * theta1_hat
-    theta2_rate = theta_gain * phi_b - cfg.sigma0 * theta2_hat
-    if bounded:
-        # anti-windup: no estimate moves on a saturated sample
-        lim = cfg.adapt_rate_max
-        if cfg.anti_windup and cfg.voltage_limit is not None:
-            lim = ops.where(saturated, 0.0, lim)
-        D1_rate = ops.clip(D1_rate, -lim, lim)
-        xi_rate = ops.clip(xi_rate, -lim, lim)
-        Xi_rate = ops.clip(Xi_rate, -lim, lim)
-        theta1_rate = ops.clip(theta1_rate, -lim, lim)
-        theta2_rate = ops.clip(theta2_rate, -lim, lim)
-    v_motor = v_applied if v_in_flight is None else v_in_flight
-    rates = (x2_hat + cfg.L1 * innovation,
-             cfg.input_gain_nominal * v_motor + theta_phi + cfg.L2 * innovation,
-             theta1_rate, theta2_rate, D1_rate, xi_rate, Xi_rate)
-    return LawOutput(v=v, v_applied=v_applied, rates=rates, z1=mu * e, z2=z2, beta=beta,
-                     mu=mu, rate=rate, width=width, s=s, alpha1=alpha1,
-                     dalpha_dx1=dalpha_dx1, delta1=delta1, eta=eta, saturated=saturated,
-                     omega=omega, e=e)
+    theta_hat = (theta1_hat, theta2_hat)
+    v_smooth, v_prev = last_commands
+    reading = sensor_reading(cfg, y, x1_hat, ops)
+    e = reading.y_step1 - ref[0]
+    fun = funnel_stage(cfg, t, h, e, widening, mode=mode, first_sample=prev is None, ops=ops)
+    s1 = step1_virtual_control(cfg, fun, e, reading.y_step1, ref, D1_hat, prev, h,
+                               mode=mode, ops=ops)
+    z1 = fun.mu * e
+    s2 = step2_command_law(cfg, x2_hat, theta_hat, xi_hat, Xi_hat, s1, z1, v_smooth, h,
+                           discrete=discrete, ops=ops)
+    cmd = condition_command(cfg, s2.v, v_prev, h, discrete=discrete, ops=ops)
+    innov = innovation(cfg, reading.y, x1_hat, ops)
+    ad = adaptation(cfg, s2, s1.D1_rate, x2_hat, theta_hat, xi_hat, Xi_hat, innov,
+                    cmd.saturated, bounded=mode != "literal", ops=ops)
+    v_motor = cmd.v_applied if v_in_flight is None else v_in_flight
+    rates = (*observer(cfg, x2_hat, innov, s2.theta_phi, v_motor),
+             ad.theta1_rate, ad.theta2_rate, ad.D1_rate, ad.xi_rate, ad.Xi_rate)
+    return LawOutput(v=cmd.v, v_applied=cmd.v_applied, rates=rates, z1=z1, z2=s2.z2,
+                     beta=s2.beta, mu=fun.mu, rate=fun.rate, width=s1.width, s=s1.s,
+                     alpha1=s1.alpha1, dalpha_dx1=s1.dalpha_dx1, delta1=s1.delta1, eta=s2.eta,
+                     saturated=cmd.saturated, omega=fun.omega, e=e)
 
 
 def controller_update(cfg: ControllerConfig, st: ControllerState, y,
@@ -681,8 +875,7 @@ def controller_update(cfg: ControllerConfig, st: ControllerState, y,
     prev = None if st.k == 0 else (st.prev_D1_hat, st.prev_yd, st.prev_dyd)
     in_flight = st.v_line[0] if st.v_line else None
     c = st.velocity_correction
-    # the integral action shifts the reference velocity that alpha1 follows
-    law_ref = (ref[0], ref[1] - c, ref[2]) if cfg.error_integral_gain else ref
+    law_ref = integral_reference(cfg, ref, c)
     out = evaluate_law(cfg, st.k * h, y, law_ref, est, mode=cfg.law, h=h, prev=prev, ops=ops,
                        widening=(st.omega, st.saturated), v_in_flight=in_flight,
                        last_commands=(st.v_smooth, st.v_prev))
@@ -705,28 +898,6 @@ def controller_update(cfg: ControllerConfig, st: ControllerState, y,
         v_smooth=smoothed_command(cfg, h, st.v_smooth, out.v_applied),
         v_prev=out.v_applied if cfg.command_slew_time is not None else st.v_prev)
     return out, nxt
-
-
-def smoothed_command(cfg: ControllerConfig, h: float, v_smooth, v_applied):
-    """The next low-pass of the applied command for the flicker headroom (held when off)."""
-    if cfg.flicker_headroom is None:
-        return v_smooth
-    a = min(1.0, h / cfg.flicker_headroom_tau)
-    return v_smooth + a * (v_applied - v_smooth)
-
-
-def error_integral(cfg: ControllerConfig, h: float, c, out: LawOutput, ops: Ops = SCALAR):
-    """The next correction c of the integral action: c + h gain e, within +-limit, held
-    outside the zone |e| < error_integral_zone * funnel.epsilon (so not while the
-    funnel closes in at start-up), while the funnel is widened and on saturated
-    samples (then c would only wind up)."""
-    if not cfg.error_integral_gain:
-        return c
-    moving = ops.where(out.saturated, False,
-                       (ops.abs(out.e) < cfg.error_integral_zone * cfg.funnel.epsilon)
-                       & (out.omega <= 0.0))
-    lim = cfg.error_integral_limit
-    return ops.where(moving, ops.clip(c + h * cfg.error_integral_gain * out.e, -lim, lim), c)
 
 
 def controller_step(cfg: ControllerConfig, st: ControllerState, y,
