@@ -277,8 +277,8 @@ def derive_coefficients(cfg: ControllerConfig) -> FixedCoefficients:
         if not c.wide and abs(c.q) > INT32_MAX:
             raise ParameterError(f"controller constant {c.name} = {c.real:g} does not fit int32")
     limited = cfg.voltage_limit is not None
-    flags = (("drive_limit", limited, "clamp v to +-voltage_limit"),
-             ("drive_widening", limited, "input-constrained funnel (needs the limit)"),
+    flags = (("drive_limit", limited,
+              "clamp v to +-voltage_limit; the input-constrained funnel widens with it"),
              ("anti_windup", limited and cfg.anti_windup,
               "freeze the adaptive laws on saturated samples"),
              ("drive_pwm", cfg.pwm_lsb > 0.0, "round v to the PWM step"),

@@ -338,8 +338,8 @@ static int32_t deadband(int32_t x, int32_t width)
 }
 #endif
 
-#if PPAFTC_DRIVE_WIDENING
-/* The input-constrained funnel 1/mu_eff = 1/mu + omega (omega Q24, rad).
+#if PPAFTC_DRIVE_LIMIT
+/* The input-constrained funnel (the widening needs the voltage limit) 1/mu_eff = 1/mu + omega (omega Q24, rad).
  * Unsaturated, omega decays as omega' = -decay omega - return_rate and reaches 0
  * in finite time; after a saturated sample it is raised just enough that
  * mu_eff |e| <= z_cap.  Returns omega; *decay_rate = decay omega_prev + return_rate
@@ -518,6 +518,367 @@ static int32_t headroom_share_q30(int32_t v_smooth, int32_t mu, int32_t e, int32
 }
 #endif
 
+/* ---- The law in stages, as in ppaftc_discrete/controller.py ------------------------------
+ *
+ *   sensor_reading -> funnel_stage -> step1_virtual_control -> step2_command_law
+ *   -> condition_command -> adaptation -> observer
+ *
+ * Each is a static function of the Python stage's name with the prefix ppaftc_, over the
+ * same inputs and outputs (in the kernel's formats; the previous sample's funnel and
+ * tanh width are cached in the state where Python recomputes them).  A drive's stage that
+ * the configuration does not use is not compiled: its PPAFTC_* switch is 0. */
+
+/* The reading, Q24: the counter's centre (PPAFTC_ENCODER_HALF_COUNT is 0 without an
+ * encoder), and the angle step 1 uses. */
+typedef struct {
+    int64_t y;
+    int64_t y_step1;
+} ppaftc_reading_t;
+
+static ppaftc_reading_t ppaftc_sensor_reading(int32_t y, int32_t x1_hat)
+{
+    ppaftc_reading_t r;
+    r.y = (int64_t)y + PPAFTC_ENCODER_HALF_COUNT;
+#if PPAFTC_ENCODER_INTERPOLATION
+    /* step 1 uses the observer's x1_hat projected onto the counter's interval */
+    r.y_step1 = clamp64(x1_hat, y, (int64_t)y + PPAFTC_ENCODER_COUNT);
+#else
+    (void)x1_hat;
+    r.y_step1 = r.y;
+#endif
+    return r;
+}
+
+/* The funnel step 1 enforces now and at the previous sample (for Delta1), Q20 (omega Q24). */
+typedef struct {
+    int32_t mu;             /* mu_eff */
+    int32_t rate;           /* mu_eff'/mu_eff, capped */
+    int32_t rate_scaled;    /* mu'/mu (1 + mu omega)^-1, capped: cached for the next sample */
+    int32_t omega;          /* the widening enforced now */
+    int32_t mu_prev;        /* the previous sample's mu_eff and rate, closing as it is now */
+    int32_t rate_prev;
+} ppaftc_funnel_stage_t;
+
+static ppaftc_funnel_stage_t ppaftc_funnel_stage(const ppaftc_state_t *s, int32_t e, int32_t *sat)
+{
+    ppaftc_funnel_stage_t f;
+    funnel_q(s->k, &f.mu, &f.rate_scaled, sat);
+    f.rate = f.rate_scaled;
+    f.omega = 0;
+    f.mu_prev = s->prev_mu;
+    f.rate_prev = s->prev_rate;
+#if PPAFTC_DRIVE_LIMIT
+    if (s->omega > 0 || s->saturated) {
+        int32_t decay_rate, closing;
+#if PPAFTC_DRIVE_BRAKING
+        /* with the braking curve the widened funnel keeps up with the error too (3.7) */
+        int32_t widen = s->saturated || s->omega > 0;
+#else
+        int32_t widen = s->saturated;
+#endif
+        f.omega = widening_q(f.mu, e < 0 ? 0u - (uint32_t)e : (uint32_t)e, s->omega, widen,
+                             &decay_rate, &closing, sat);
+        if (s->omega > 0) {
+            f.rate_prev = min32(sat32((int64_t)f.rate_prev + mul(s->prev_mu, decay_rate, PPAFTC_FRAC_Y, sat), sat),
+                                PPAFTC_RATE_CAP);
+        }
+        if (f.omega > 0) {      /* 1/mu_eff = 1/mu + omega */
+            int64_t grow = ((int64_t)1 << (PPAFTC_FRAC_MU + PPAFTC_FRAC_Y)) + (int64_t)f.mu * f.omega;
+            int32_t inv_grow = qdiv(ONE_Q30, grow, PPAFTC_FRAC_MU + PPAFTC_FRAC_Y, sat);
+            f.mu = mul(f.mu, inv_grow, 30, sat);
+            f.rate_scaled = mul(f.rate_scaled, inv_grow, 30, sat);
+            f.rate = sat32((int64_t)f.rate_scaled + mul(f.mu, closing, PPAFTC_FRAC_Y, sat), sat);
+        }
+    }
+#else
+    (void)e;
+#endif
+    f.rate = min32(f.rate, PPAFTC_RATE_CAP);
+    f.rate_scaled = min32(f.rate_scaled, PPAFTC_RATE_CAP);
+    return f;
+}
+
+/* Step 1: alpha1 (31) Q22, d alpha1/d x1 Q16, s = z1 chi mu Q16, tanh(s / width) Q30,
+ * 1/width Q29, Delta1 Q16 and D1' (33) before the rate limit, Q20. */
+typedef struct {
+    int32_t alpha1;
+    int32_t dalpha_dx1;
+    int32_t s;
+    int32_t th;
+    int32_t inv_width;
+    int32_t delta1;
+    int32_t D1_rate;
+} ppaftc_step1_t;
+
+/* On the enforced funnel f; Delta1 is a one-sample difference of alpha1 with y held, the
+ * previous sample's inputs (D1_hat, y_d, y_d' - c, 1/width) read from the state.  dyd is
+ * already shifted by the integral action. */
+static ppaftc_step1_t ppaftc_step1_virtual_control(const ppaftc_funnel_stage_t *f, int32_t e,
+                                                   int64_t y_step1, int32_t dyd, int32_t ddyd,
+                                                   int32_t D1, const ppaftc_state_t *s, int32_t *sat)
+{
+    ppaftc_step1_t r;
+#if PPAFTC_DRIVE_DEADBANDS
+    int32_t e_law = deadband(e, PPAFTC_ERROR_DEADBAND);
+#else
+    int32_t e_law = e;
+#endif
+    r.dalpha_dx1 = 0;
+    r.s = 0;
+    r.th = 0;
+    r.inv_width = qdiv(ONE_Q30, width_q(D1, f->mu, sat), PPAFTC_FRAC_INVW + PPAFTC_FRAC_MU - 30, sat);
+    r.alpha1 = alpha1_q(e_law, f->mu, f->rate, D1, r.inv_width, dyd, sat, 1, &r.dalpha_dx1, &r.s, &r.th,
+                        f->omega);
+    r.D1_rate = sat32((int64_t)mul(PPAFTC_GAMMA12, mul(r.s, r.th, PPAFTC_FRAC_S + PPAFTC_FRAC_Z1 - PPAFTC_FRAC_MU, sat),
+                                   PPAFTC_GAMMA12_F, sat)
+                      - mul(PPAFTC_GAMMA12_SIGMA12, D1, PPAFTC_GAMMA12_SIGMA12_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, sat),
+                      sat);
+    if (s->k == 0) {
+        r.delta1 = requant(ddyd, PPAFTC_FRAC_Y - PPAFTC_FRAC_S, sat);
+    } else {
+        int32_t e_p = sat32(y_step1 - s->prev_yd, sat);
+        int32_t alpha_p;
+#if PPAFTC_DRIVE_DEADBANDS
+        e_p = deadband(e_p, PPAFTC_ERROR_DEADBAND);
+#endif
+        alpha_p = alpha1_q(e_p, f->mu_prev, f->rate_prev, s->prev_D1_hat, s->prev_inv_width,
+                           s->prev_dyd, sat, 0, 0, 0, 0, f->omega);
+        r.delta1 = mul_wide((int64_t)r.alpha1 - alpha_p, PPAFTC_FS, PPAFTC_FRAC_ALPHA + PPAFTC_FS_F - PPAFTC_FRAC_S, sat);
+    }
+    return r;
+}
+
+#if PPAFTC_ERROR_INTEGRAL
+/* The reference velocity step 1 follows: the integral action shifts y_d' by -c. */
+static int32_t ppaftc_integral_reference(int32_t dyd, int32_t c, int32_t *sat)
+{
+    return sat32((int64_t)dyd - c, sat);
+}
+
+/* The next correction c: c + h gain e within +-limit, held outside the zone, while
+ * widened and when saturated. */
+static int32_t ppaftc_error_integral(int32_t c, int32_t e, int32_t omega, int32_t saturated,
+                                     int32_t *sat)
+{
+    if (!saturated && omega == 0 && e < PPAFTC_INTEGRAL_ZONE && e > -PPAFTC_INTEGRAL_ZONE) {
+        return (int32_t)clamp64((int64_t)c + mul(PPAFTC_INTEGRAL_GAIN_H, e, PPAFTC_INTEGRAL_GAIN_H_F, sat),
+                                -(int64_t)PPAFTC_INTEGRAL_LIMIT, PPAFTC_INTEGRAL_LIMIT);
+    }
+    return c;
+}
+#endif
+
+/* Step 2: z2 Q20, tanh(z2 / m) Q30, beta (50) Q16, the command (52) Q16, and the
+ * regressor tanh(f_s x2_hat) Q30 with theta_hat' phi Q20. */
+typedef struct {
+    int32_t z2;
+    int32_t tz2;
+    int32_t beta;
+    int32_t v;
+    int32_t phi_b;
+    int32_t theta_phi;
+} ppaftc_step2_t;
+
+/* mu and e (z1 = mu e) and the smoothed command v_smooth are read by the flicker
+ * headroom alone. */
+static ppaftc_step2_t ppaftc_step2_command_law(int32_t x2, int32_t th1, int32_t th2, int32_t xi,
+                                               int32_t Xi, const ppaftc_step1_t *s1, int32_t mu,
+                                               int32_t e, int32_t v_smooth, int32_t *sat)
+{
+    ppaftc_step2_t r;
+    int32_t dal2, a;
+    const int32_t dalpha = s1->dalpha_dx1;
+    r.phi_b = tanh_q30(mul(PPAFTC_FRICTION_SLOPE, x2, PPAFTC_FRICTION_SLOPE_F + PPAFTC_FRAC_X2 - PPAFTC_FRAC_TARG, 0));
+    r.theta_phi = sat32((int64_t)mul(th1, x2, PPAFTC_FRAC_THETA, sat)
+                        + mul(th2, r.phi_b, PPAFTC_FRAC_THETA + PPAFTC_FRAC_Z1 - PPAFTC_FRAC_X2, sat), sat);
+    r.z2 = sat32((int64_t)x2 - requant(s1->alpha1, PPAFTC_FRAC_ALPHA - PPAFTC_FRAC_X2, sat), sat);
+    r.tz2 = tanh_q30(mul(PPAFTC_INV_M, r.z2, PPAFTC_INV_M_F + PPAFTC_FRAC_X2 - PPAFTC_FRAC_TARG, 0));
+    dal2 = sat32((int64_t)requant(PPAFTC_HALF_L2SQ, PPAFTC_HALF_L2SQ_F - PPAFTC_FRAC_DAL2, sat)
+                 + mul(dalpha, dalpha, 2 * PPAFTC_FRAC_S - PPAFTC_FRAC_DAL2, sat), sat);
+    r.beta = sat32((int64_t)mul(PPAFTC_C2, r.z2, PPAFTC_C2_F + PPAFTC_FRAC_X2 - PPAFTC_FRAC_BETA, sat)
+                   + requant(s1->s, PPAFTC_FRAC_S - PPAFTC_FRAC_BETA, sat)
+                   - requant(s1->delta1, PPAFTC_FRAC_S - PPAFTC_FRAC_BETA, sat)
+                   + requant(r.theta_phi, PPAFTC_FRAC_X2 - PPAFTC_FRAC_BETA, sat)
+                   - mul(dalpha, x2, PPAFTC_FRAC_S + PPAFTC_FRAC_X2 - PPAFTC_FRAC_BETA, sat)
+                   + mul(r.tz2, Xi, PPAFTC_FRAC_Z1 + PPAFTC_FRAC_THETA - PPAFTC_FRAC_BETA, sat)
+                   + mul(r.z2, dal2, PPAFTC_FRAC_X2 + PPAFTC_FRAC_DAL2 - PPAFTC_FRAC_BETA, sat), sat);
+    {
+        int32_t xb = mul(xi, r.beta, PPAFTC_FRAC_XI, sat);
+        a = sat32(xb < 0 ? -(int64_t)xb : xb, sat);
+    }
+    if (a == 0) {
+        r.v = 0;
+    } else {
+        int32_t c_eta = qdiv(PPAFTC_ETA, a, PPAFTC_FRAC_BETA, 0);
+#if PPAFTC_DRIVE_HEADROOM
+        /* The inner gain bound inner_gain_max f, f = clip(max(k_h (V - |v_smooth|) / V,
+         * |z1| / z_cap), floor, 1): near the rail a one-count flicker must fit in the headroom
+         * left, but near the funnel's edge the whole bound is back.  Its c = a / (G f) would
+         * take a division, so the ratio z2 / hypot(z2, c), homogeneous of degree 0, is taken
+         * of (f z2, f c), where the bound's term is a / G. */
+        int32_t share = headroom_share_q30(v_smooth, mu, e, sat);
+        int64_t c_kappa = rshift_round((int64_t)PPAFTC_INV_KAPPA_GAIN * mul(a, share, 30, sat),
+                                       PPAFTC_INV_KAPPA_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2);
+        int64_t c_flicker = rshift_round((int64_t)PPAFTC_INV_GAIN_MAX * a,
+                                         PPAFTC_INV_GAIN_MAX_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2);
+        int64_t c_gain = c_kappa > c_flicker ? c_kappa : c_flicker;
+        int32_t c_eta_share = mul(share, c_eta, 30, sat);
+        int32_t ratio = hypot_ratio_q30(mul(share, r.z2, 30, sat), c_gain > c_eta_share ? c_gain : c_eta_share);
+#else
+        /* c = a / K in int64: with a small gain bound K it exceeds the x2 format (+-2048) */
+        int64_t c_gain = rshift_round((int64_t)PPAFTC_INV_SECANT_GAIN * a,
+                                      PPAFTC_INV_SECANT_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2);
+        int32_t ratio = hypot_ratio_q30(r.z2, c_gain > c_eta ? c_gain : c_eta);
+        (void)mu;
+        (void)e;
+        (void)v_smooth;
+#endif
+        r.v = -mul(a, ratio, PPAFTC_FRAC_Z1, sat);
+    }
+    return r;
+}
+
+/* The command after its conditioning, Q16; saturated drives the anti-windup now and the
+ * funnel's widening at the next sample. */
+typedef struct {
+    int32_t v;              /* after the slew limit, before the bridge */
+    int32_t v_applied;      /* within +-V and on the PWM step */
+    int32_t saturated;
+} ppaftc_conditioned_t;
+
+#if PPAFTC_DRIVE_SLEW || PPAFTC_DRIVE_LIMIT
+static ppaftc_conditioned_t ppaftc_condition_command(int32_t v_law, int32_t v_prev, int32_t *sat)
+{
+    ppaftc_conditioned_t r;
+    int32_t v = v_law;
+    (void)sat;          /* read by the slew limit and the PWM step alone */
+#if PPAFTC_DRIVE_SLEW
+    /* the slew limit around the previous applied command, before the bridge, so that
+     * |v| > V still counts as saturated */
+    v = clamp32(v, sat32((int64_t)v_prev - PPAFTC_SLEW_STEP, sat),
+                sat32((int64_t)v_prev + PPAFTC_SLEW_STEP, sat));
+#else
+    (void)v_prev;
+#endif
+    r.v = v;
+    r.saturated = 0;
+#if PPAFTC_DRIVE_LIMIT
+    /* the H-bridge's limit, and its PWM step: the observer integrates what it applies */
+    r.saturated = v > PPAFTC_VOLTAGE_LIMIT || v < -PPAFTC_VOLTAGE_LIMIT;
+    v = clamp32(v, -PPAFTC_VOLTAGE_LIMIT, PPAFTC_VOLTAGE_LIMIT);
+#if PPAFTC_DRIVE_PWM
+    v = requant(rshift_round((int64_t)v * PPAFTC_PWM_INV_LSB, PPAFTC_PWM_INV_LSB_F + PPAFTC_FRAC_BETA)
+                * PPAFTC_PWM_LSB, PPAFTC_PWM_LSB_F - PPAFTC_FRAC_BETA, sat);
+#endif
+#endif
+    r.v_applied = v;
+    return r;
+}
+#endif
+
+#if PPAFTC_DELAY_SAMPLES > 0
+/* The command reaching the motor over this period: the oldest one in flight; v joins
+ * the line. */
+static int32_t ppaftc_delay_line(ppaftc_state_t *s, int32_t v)
+{
+    int32_t v_motor = s->v_line0;
+#if PPAFTC_DELAY_SAMPLES == 1
+    s->v_line0 = v;
+#elif PPAFTC_DELAY_SAMPLES == 2
+    s->v_line0 = s->v_line1;
+    s->v_line1 = v;
+#elif PPAFTC_DELAY_SAMPLES == 3
+    s->v_line0 = s->v_line1;
+    s->v_line1 = s->v_line2;
+    s->v_line2 = v;
+#else
+    s->v_line0 = s->v_line1;
+    s->v_line1 = s->v_line2;
+    s->v_line2 = s->v_line3;
+    s->v_line3 = v;
+#endif
+    return v_motor;
+}
+#endif
+
+#if PPAFTC_DRIVE_HEADROOM
+/* The next low-pass of the applied command for the flicker headroom. */
+static int32_t ppaftc_smoothed_command(int32_t v_smooth, int32_t v_applied, int32_t *sat)
+{
+    return sat32((int64_t)v_smooth + mul(PPAFTC_HEADROOM_ALPHA, sat32((int64_t)v_applied - v_smooth, sat),
+                                         PPAFTC_HEADROOM_ALPHA_F, sat), sat);
+}
+#endif
+
+/* The rates of the adaptive estimates, Q20, each limited to adapt_rate_max (and to 0 on
+ * a saturated sample: anti-windup). */
+typedef struct {
+    int32_t theta1_rate;
+    int32_t theta2_rate;
+    int32_t D1_rate;
+    int32_t xi_rate;
+    int32_t Xi_rate;
+} ppaftc_adaptation_t;
+
+/* xi' and Xi' (55), theta' (24) driven by the innovation, and step 1's D1' (33). */
+static ppaftc_adaptation_t ppaftc_adaptation(const ppaftc_step2_t *s2, int32_t D1_rate, int32_t x2,
+                                             int32_t th1, int32_t th2, int32_t xi, int32_t Xi,
+                                             int32_t innov, int32_t saturated, int32_t *sat)
+{
+    ppaftc_adaptation_t r;
+    int32_t zb, Xi_rate, gain, leak1, leak2;
+    int64_t xi_rate64;
+#if PPAFTC_ANTI_WINDUP
+    const int32_t lim = saturated ? 0 : PPAFTC_ADAPT_RATE_MAX;  /* no estimate moves when saturated */
+#else
+    const int32_t lim = PPAFTC_ADAPT_RATE_MAX;
+    (void)saturated;
+#endif
+    zb = mul(s2->z2, s2->beta, PPAFTC_FRAC_X2 + PPAFTC_FRAC_BETA - PPAFTC_FRAC_Z2BETA, sat);
+    /* int64 before the rate limit: gamma2 z2 beta is far beyond it at start-up */
+    xi_rate64 = rshift_round((int64_t)PPAFTC_GAMMA2 * zb, PPAFTC_GAMMA2_F + PPAFTC_FRAC_Z2BETA - PPAFTC_FRAC_MU)
+                - mul(PPAFTC_GAMMA2_SIGMA2, xi, PPAFTC_GAMMA2_SIGMA2_F + PPAFTC_FRAC_XI - PPAFTC_FRAC_MU, sat);
+    Xi_rate = sat32((int64_t)mul(PPAFTC_GAMMA3, mul(s2->z2, s2->tz2, PPAFTC_FRAC_Z1, sat), PPAFTC_GAMMA3_F, sat)
+                    - mul(PPAFTC_GAMMA3_SIGMA3, Xi, PPAFTC_GAMMA3_SIGMA3_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, sat),
+                    sat);
+    gain = mul(PPAFTC_THETA_GAIN, innov, PPAFTC_THETA_GAIN_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_MU, sat);
+    leak1 = mul(PPAFTC_SIGMA0, th1, PPAFTC_SIGMA0_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, sat);
+    leak2 = mul(PPAFTC_SIGMA0, th2, PPAFTC_SIGMA0_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, sat);
+    r.theta1_rate = clamp32(sat32((int64_t)mul(gain, x2, PPAFTC_FRAC_X2, sat) - leak1, sat), -lim, lim);
+    r.theta2_rate = clamp32(sat32((int64_t)mul(gain, s2->phi_b, PPAFTC_FRAC_Z1, sat) - leak2, sat), -lim, lim);
+    r.D1_rate = clamp32(D1_rate, -lim, lim);
+    r.xi_rate = (int32_t)clamp64(xi_rate64, -lim, lim);
+    r.Xi_rate = clamp32(Xi_rate, -lim, lim);
+    return r;
+}
+
+/* The observer's output error y - x1_hat, Q24, zero within +-innovation_deadband. */
+static int32_t ppaftc_innovation(int64_t y, int32_t x1_hat, int32_t *sat)
+{
+    int32_t innov = sat32(y - x1_hat, sat);
+#if PPAFTC_DRIVE_DEADBANDS
+    innov = deadband(innov, PPAFTC_INNOVATION_DEADBAND);
+#endif
+    return innov;
+}
+
+/* (x1_hat' Q20, x2_hat' Q16) of the observer (13), driven by the command reaching the motor. */
+typedef struct {
+    int32_t x1_rate;
+    int32_t x2_rate;
+} ppaftc_observer_t;
+
+static ppaftc_observer_t ppaftc_observer(int32_t x2, int32_t innov, int32_t theta_phi, int32_t v_motor,
+                                         int32_t *sat)
+{
+    ppaftc_observer_t r;
+    r.x1_rate = sat32((int64_t)x2 + mul(PPAFTC_L1, innov, PPAFTC_L1_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_MU, sat), sat);
+    r.x2_rate = sat32((int64_t)mul(PPAFTC_B_NOM, v_motor, PPAFTC_B_NOM_F, sat)
+                      + requant(theta_phi, PPAFTC_FRAC_X2 - PPAFTC_FRAC_BETA, sat)
+                      + mul(PPAFTC_L2, innov, PPAFTC_L2_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_BETA, sat), sat);
+    return r;
+}
+
 void ppaftc_init(ppaftc_state_t *s)
 {
     s->k = 0;
@@ -551,255 +912,94 @@ void ppaftc_init(ppaftc_state_t *s)
     s->config_id = PPAFTC_CONFIG_ID;
 }
 
+/* One sample: the stages in order, then forward Euler and projection onto the bounds. */
 void ppaftc_step(ppaftc_state_t *s, const ppaftc_input_t *in, ppaftc_output_t *out)
 {
     int32_t sat = 0;
-    const int32_t yd = in->yd, ddyd = in->ddyd;
+    const int32_t x1 = s->x1_hat, x2 = s->x2_hat, th1 = s->theta1_hat, th2 = s->theta2_hat;
+    const int32_t D1 = s->D1_hat, xi = s->xi_hat, Xi = s->Xi_hat;
 #if PPAFTC_ERROR_INTEGRAL
-    /* the integral action shifts the reference velocity that alpha1 follows */
-    const int32_t dyd = sat32((int64_t)in->dyd - s->velocity_correction, &sat);
+    const int32_t dyd = ppaftc_integral_reference(in->dyd, s->velocity_correction, &sat);
 #else
     const int32_t dyd = in->dyd;
 #endif
-    const int32_t x1 = s->x1_hat, x2 = s->x2_hat, th1 = s->theta1_hat, th2 = s->theta2_hat;
-    const int32_t D1 = s->D1_hat, xi = s->xi_hat, Xi = s->Xi_hat;
-    int32_t mu, rate, rate_scaled, e, e_law, inv_width, alpha, dalpha = 0, sv = 0, th = 0, D1_rate, delta1;
-    int32_t phi_b, theta_phi, z2, tz2, dal2, beta, a, v, v_unlimited, v_motor, zb, saturated = 0;
-    int32_t xi_rate, Xi_rate, innov, gain, leak1, leak2, th1_rate, th2_rate, x1_rate, x2_rate;
-    int32_t omega = 0, prev_rate = s->prev_rate;
-    int32_t lim = PPAFTC_ADAPT_RATE_MAX;
-    int64_t xi_rate64;
-    /* A quadrature counter reading y says the angle lies in [y, y + count): the law
-     * uses the centre of that interval (PPAFTC_ENCODER_HALF_COUNT is 0 without encoder). */
-    const int64_t y = (int64_t)in->y + PPAFTC_ENCODER_HALF_COUNT;
-#if PPAFTC_ENCODER_INTERPOLATION
-    /* step 1 uses the observer's x1_hat projected onto the counter's interval */
-    const int64_t y_step1 = clamp64(x1, in->y, (int64_t)in->y + PPAFTC_ENCODER_COUNT);
-#else
-    const int64_t y_step1 = y;
-#endif
+    ppaftc_reading_t reading;
+    ppaftc_funnel_stage_t f;
+    ppaftc_step1_t s1;
+    ppaftc_step2_t s2;
+    ppaftc_conditioned_t cmd;
+    ppaftc_adaptation_t ad;
+    ppaftc_observer_t ob;
+    int32_t e, v_motor, innov;
 
-    /* Step 1: alpha1 and the D1 law (31), (33), on the enforced funnel mu_eff. */
-    funnel_q(s->k, &mu, &rate_scaled, &sat);
-    e = sat32(y_step1 - yd, &sat);
-    rate = rate_scaled;
-#if PPAFTC_DRIVE_WIDENING
-    if (s->omega > 0 || s->saturated) {
-        int32_t decay_rate, closing;
-#if PPAFTC_DRIVE_BRAKING
-        /* with the braking curve the widened funnel keeps up with the error too (3.7) */
-        int32_t widen = s->saturated || s->omega > 0;
+    reading = ppaftc_sensor_reading(in->y, x1);
+    e = sat32(reading.y_step1 - in->yd, &sat);
+    f = ppaftc_funnel_stage(s, e, &sat);
+    s1 = ppaftc_step1_virtual_control(&f, e, reading.y_step1, dyd, in->ddyd, D1, s, &sat);
+    s2 = ppaftc_step2_command_law(x2, th1, th2, xi, Xi, &s1, f.mu, e, s->v_smooth, &sat);
+#if PPAFTC_DRIVE_SLEW || PPAFTC_DRIVE_LIMIT
+    cmd = ppaftc_condition_command(s2.v, s->v_prev, &sat);
 #else
-        int32_t widen = s->saturated;
+    cmd.v = s2.v;
+    cmd.v_applied = s2.v;
+    cmd.saturated = 0;
 #endif
-        omega = widening_q(mu, e < 0 ? 0u - (uint32_t)e : (uint32_t)e, s->omega, widen,
-                           &decay_rate, &closing, &sat);
-        if (s->omega > 0) {     /* the previous sample's funnel, closing as it is now */
-            prev_rate = min32(sat32((int64_t)prev_rate + mul(s->prev_mu, decay_rate, PPAFTC_FRAC_Y, &sat), &sat),
-                              PPAFTC_RATE_CAP);
-        }
-        if (omega > 0) {        /* 1/mu_eff = 1/mu + omega */
-            int64_t grow = ((int64_t)1 << (PPAFTC_FRAC_MU + PPAFTC_FRAC_Y)) + (int64_t)mu * omega;
-            int32_t inv_grow = qdiv(ONE_Q30, grow, PPAFTC_FRAC_MU + PPAFTC_FRAC_Y, &sat);
-            mu = mul(mu, inv_grow, 30, &sat);
-            rate_scaled = mul(rate_scaled, inv_grow, 30, &sat);
-            rate = sat32((int64_t)rate_scaled + mul(mu, closing, PPAFTC_FRAC_Y, &sat), &sat);
-        }
-    }
-#endif
-    rate = min32(rate, PPAFTC_RATE_CAP);
-    rate_scaled = min32(rate_scaled, PPAFTC_RATE_CAP);
-#if PPAFTC_DRIVE_DEADBANDS
-    e_law = deadband(e, PPAFTC_ERROR_DEADBAND);
+#if PPAFTC_DELAY_SAMPLES > 0
+    v_motor = ppaftc_delay_line(s, cmd.v_applied);
 #else
-    e_law = e;
+    v_motor = cmd.v_applied;
 #endif
-    inv_width = qdiv(ONE_Q30, width_q(D1, mu, &sat), PPAFTC_FRAC_INVW + PPAFTC_FRAC_MU - 30, &sat);
-    alpha = alpha1_q(e_law, mu, rate, D1, inv_width, dyd, &sat, 1, &dalpha, &sv, &th, omega);
-    D1_rate = sat32((int64_t)mul(PPAFTC_GAMMA12, mul(sv, th, PPAFTC_FRAC_S + PPAFTC_FRAC_Z1 - PPAFTC_FRAC_MU, &sat),
-                                 PPAFTC_GAMMA12_F, &sat)
-                    - mul(PPAFTC_GAMMA12_SIGMA12, D1, PPAFTC_GAMMA12_SIGMA12_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat),
-                    &sat);
-    if (s->k == 0) {
-        delta1 = requant(ddyd, PPAFTC_FRAC_Y - PPAFTC_FRAC_S, &sat);
-    } else {
-        int32_t e_p = sat32(y_step1 - s->prev_yd, &sat);
-        int32_t alpha_p;
-#if PPAFTC_DRIVE_DEADBANDS
-        e_p = deadband(e_p, PPAFTC_ERROR_DEADBAND);
-#endif
-        alpha_p = alpha1_q(e_p, s->prev_mu, prev_rate, s->prev_D1_hat, s->prev_inv_width,
-                           s->prev_dyd, &sat, 0, 0, 0, 0, omega);
-        delta1 = mul_wide((int64_t)alpha - alpha_p, PPAFTC_FS, PPAFTC_FRAC_ALPHA + PPAFTC_FS_F - PPAFTC_FRAC_S, &sat);
-    }
+    innov = ppaftc_innovation(reading.y, x1, &sat);
+    ad = ppaftc_adaptation(&s2, s1.D1_rate, x2, th1, th2, xi, Xi, innov, cmd.saturated, &sat);
+    ob = ppaftc_observer(x2, innov, s2.theta_phi, v_motor, &sat);
 
-    /* Step 2: z2, beta (50), the command (52). */
-    phi_b = tanh_q30(mul(PPAFTC_FRICTION_SLOPE, x2, PPAFTC_FRICTION_SLOPE_F + PPAFTC_FRAC_X2 - PPAFTC_FRAC_TARG, 0));
-    theta_phi = sat32((int64_t)mul(th1, x2, PPAFTC_FRAC_THETA, &sat)
-                      + mul(th2, phi_b, PPAFTC_FRAC_THETA + PPAFTC_FRAC_Z1 - PPAFTC_FRAC_X2, &sat), &sat);
-    z2 = sat32((int64_t)x2 - requant(alpha, PPAFTC_FRAC_ALPHA - PPAFTC_FRAC_X2, &sat), &sat);
-    tz2 = tanh_q30(mul(PPAFTC_INV_M, z2, PPAFTC_INV_M_F + PPAFTC_FRAC_X2 - PPAFTC_FRAC_TARG, 0));
-    dal2 = sat32((int64_t)requant(PPAFTC_HALF_L2SQ, PPAFTC_HALF_L2SQ_F - PPAFTC_FRAC_DAL2, &sat)
-                 + mul(dalpha, dalpha, 2 * PPAFTC_FRAC_S - PPAFTC_FRAC_DAL2, &sat), &sat);
-    beta = sat32((int64_t)mul(PPAFTC_C2, z2, PPAFTC_C2_F + PPAFTC_FRAC_X2 - PPAFTC_FRAC_BETA, &sat)
-                 + requant(sv, PPAFTC_FRAC_S - PPAFTC_FRAC_BETA, &sat)
-                 - requant(delta1, PPAFTC_FRAC_S - PPAFTC_FRAC_BETA, &sat)
-                 + requant(theta_phi, PPAFTC_FRAC_X2 - PPAFTC_FRAC_BETA, &sat)
-                 - mul(dalpha, x2, PPAFTC_FRAC_S + PPAFTC_FRAC_X2 - PPAFTC_FRAC_BETA, &sat)
-                 + mul(tz2, Xi, PPAFTC_FRAC_Z1 + PPAFTC_FRAC_THETA - PPAFTC_FRAC_BETA, &sat)
-                 + mul(z2, dal2, PPAFTC_FRAC_X2 + PPAFTC_FRAC_DAL2 - PPAFTC_FRAC_BETA, &sat), &sat);
-    {
-        int32_t xb = mul(xi, beta, PPAFTC_FRAC_XI, &sat);
-        a = sat32(xb < 0 ? -(int64_t)xb : xb, &sat);
-    }
-    if (a == 0) {
-        v = 0;
-    } else {
-        int32_t c_eta = qdiv(PPAFTC_ETA, a, PPAFTC_FRAC_BETA, 0);
-#if PPAFTC_DRIVE_HEADROOM
-        /* The inner gain bound inner_gain_max f, f = clip(max(k_h (V - |v_smooth|) / V,
-         * |z1| / z_cap), floor, 1): near the rail a one-count flicker must fit in the headroom
-         * left, but near the funnel's edge the whole bound is back.  Its c = a / (G f) would
-         * take a division, so the ratio z2 / hypot(z2, c), homogeneous of degree 0, is taken
-         * of (f z2, f c), where the bound's term is a / G. */
-        int32_t share = headroom_share_q30(s->v_smooth, mu, e, &sat);
-        int64_t c_kappa = rshift_round((int64_t)PPAFTC_INV_KAPPA_GAIN * mul(a, share, 30, &sat),
-                                       PPAFTC_INV_KAPPA_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2);
-        int64_t c_flicker = rshift_round((int64_t)PPAFTC_INV_GAIN_MAX * a,
-                                         PPAFTC_INV_GAIN_MAX_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2);
-        int64_t c_gain = c_kappa > c_flicker ? c_kappa : c_flicker;
-        int32_t c_eta_share = mul(share, c_eta, 30, &sat);
-        int32_t ratio = hypot_ratio_q30(mul(share, z2, 30, &sat), c_gain > c_eta_share ? c_gain : c_eta_share);
-#else
-        /* c = a / K in int64: with a small gain bound K it exceeds the x2 format (+-2048) */
-        int64_t c_gain = rshift_round((int64_t)PPAFTC_INV_SECANT_GAIN * a,
-                                      PPAFTC_INV_SECANT_GAIN_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2);
-        int32_t ratio = hypot_ratio_q30(z2, c_gain > c_eta ? c_gain : c_eta);
-#endif
-        v = -mul(a, ratio, PPAFTC_FRAC_Z1, &sat);
-    }
-#if PPAFTC_DRIVE_SLEW
-    /* the slew limit around the previous applied command, before the bridge, so that
-     * |v| > V still counts as saturated */
-    v = clamp32(v, sat32((int64_t)s->v_prev - PPAFTC_SLEW_STEP, &sat),
-                sat32((int64_t)s->v_prev + PPAFTC_SLEW_STEP, &sat));
-#endif
-    v_unlimited = v;
-#if PPAFTC_DRIVE_LIMIT
-    /* the H-bridge's limit, and its PWM step: the observer integrates what it applies */
-    saturated = v > PPAFTC_VOLTAGE_LIMIT || v < -PPAFTC_VOLTAGE_LIMIT;
-    v = clamp32(v, -PPAFTC_VOLTAGE_LIMIT, PPAFTC_VOLTAGE_LIMIT);
-#if PPAFTC_DRIVE_PWM
-    v = requant(rshift_round((int64_t)v * PPAFTC_PWM_INV_LSB, PPAFTC_PWM_INV_LSB_F + PPAFTC_FRAC_BETA)
-                * PPAFTC_PWM_LSB, PPAFTC_PWM_LSB_F - PPAFTC_FRAC_BETA, &sat);
-#endif
-#if PPAFTC_ANTI_WINDUP
-    if (saturated) {            /* anti-windup: no estimate moves on a saturated sample */
-        lim = 0;
-    }
-#endif
-#endif
-    /* the command reaching the motor over this period: the oldest one in flight */
-#if PPAFTC_DELAY_SAMPLES == 0
-    v_motor = v;
-#else
-    v_motor = s->v_line0;
-#if PPAFTC_DELAY_SAMPLES == 1
-    s->v_line0 = v;
-#elif PPAFTC_DELAY_SAMPLES == 2
-    s->v_line0 = s->v_line1;
-    s->v_line1 = v;
-#elif PPAFTC_DELAY_SAMPLES == 3
-    s->v_line0 = s->v_line1;
-    s->v_line1 = s->v_line2;
-    s->v_line2 = v;
-#else
-    s->v_line0 = s->v_line1;
-    s->v_line1 = s->v_line2;
-    s->v_line2 = s->v_line3;
-    s->v_line3 = v;
-#endif
-#endif
-
-    /* Adaptive laws (55), (24), rate-limited, and the observer (13). */
-    zb = mul(z2, beta, PPAFTC_FRAC_X2 + PPAFTC_FRAC_BETA - PPAFTC_FRAC_Z2BETA, &sat);
-    /* int64 before the rate limit: gamma2 z2 beta is far beyond it at start-up */
-    xi_rate64 = rshift_round((int64_t)PPAFTC_GAMMA2 * zb, PPAFTC_GAMMA2_F + PPAFTC_FRAC_Z2BETA - PPAFTC_FRAC_MU)
-                - mul(PPAFTC_GAMMA2_SIGMA2, xi, PPAFTC_GAMMA2_SIGMA2_F + PPAFTC_FRAC_XI - PPAFTC_FRAC_MU, &sat);
-    Xi_rate = sat32((int64_t)mul(PPAFTC_GAMMA3, mul(z2, tz2, PPAFTC_FRAC_Z1, &sat), PPAFTC_GAMMA3_F, &sat)
-                    - mul(PPAFTC_GAMMA3_SIGMA3, Xi, PPAFTC_GAMMA3_SIGMA3_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat),
-                    &sat);
-    innov = sat32(y - x1, &sat);
-#if PPAFTC_DRIVE_DEADBANDS
-    innov = deadband(innov, PPAFTC_INNOVATION_DEADBAND);
-#endif
-    gain = mul(PPAFTC_THETA_GAIN, innov, PPAFTC_THETA_GAIN_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_MU, &sat);
-    leak1 = mul(PPAFTC_SIGMA0, th1, PPAFTC_SIGMA0_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat);
-    leak2 = mul(PPAFTC_SIGMA0, th2, PPAFTC_SIGMA0_F + PPAFTC_FRAC_THETA - PPAFTC_FRAC_MU, &sat);
-    th1_rate = clamp32(sat32((int64_t)mul(gain, x2, PPAFTC_FRAC_X2, &sat) - leak1, &sat), -lim, lim);
-    th2_rate = clamp32(sat32((int64_t)mul(gain, phi_b, PPAFTC_FRAC_Z1, &sat) - leak2, &sat), -lim, lim);
-    D1_rate = clamp32(D1_rate, -lim, lim);
-    xi_rate = (int32_t)clamp64(xi_rate64, -lim, lim);
-    Xi_rate = clamp32(Xi_rate, -lim, lim);
-    x1_rate = sat32((int64_t)x2 + mul(PPAFTC_L1, innov, PPAFTC_L1_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_MU, &sat), &sat);
-    x2_rate = sat32((int64_t)mul(PPAFTC_B_NOM, v_motor, PPAFTC_B_NOM_F, &sat)
-                    + requant(theta_phi, PPAFTC_FRAC_X2 - PPAFTC_FRAC_BETA, &sat)
-                    + mul(PPAFTC_L2, innov, PPAFTC_L2_F + PPAFTC_FRAC_Y - PPAFTC_FRAC_BETA, &sat), &sat);
-
-    /* Forward Euler and projection onto the bounds. */
     s->k = s->k < INT32_MAX ? s->k + 1 : s->k;
-    s->x1_hat = sat32((int64_t)x1 + mul(PPAFTC_H, x1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_Y, &sat), &sat);
-    s->x2_hat = sat32((int64_t)x2 + mul(PPAFTC_H, x2_rate, PPAFTC_H_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat), &sat);
-    s->theta1_hat = clamp32(sat32((int64_t)th1 + mul(PPAFTC_H, th1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
-                                     -PPAFTC_THETA_BOUND, PPAFTC_THETA_BOUND);
-    s->theta2_hat = clamp32(sat32((int64_t)th2 + mul(PPAFTC_H, th2_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
-                                     -PPAFTC_THETA_BOUND, PPAFTC_THETA_BOUND);
-    s->D1_hat = clamp32(sat32((int64_t)D1 + mul(PPAFTC_H, D1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
-                                 0, PPAFTC_D1_MAX);
-    s->xi_hat = clamp32(sat32((int64_t)xi + mul(PPAFTC_H, xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_XI, &sat), &sat),
-                                 PPAFTC_XI_MIN, PPAFTC_XI_MAX);
-    s->Xi_hat = clamp32(sat32((int64_t)Xi + mul(PPAFTC_H, Xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
-                                 0, PPAFTC_XI_BOUND);
+    s->x1_hat = sat32((int64_t)x1 + mul(PPAFTC_H, ob.x1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_Y, &sat), &sat);
+    s->x2_hat = sat32((int64_t)x2 + mul(PPAFTC_H, ob.x2_rate, PPAFTC_H_F + PPAFTC_FRAC_BETA - PPAFTC_FRAC_X2, &sat), &sat);
+    s->theta1_hat = clamp32(sat32((int64_t)th1 + mul(PPAFTC_H, ad.theta1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
+                            -PPAFTC_THETA_BOUND, PPAFTC_THETA_BOUND);
+    s->theta2_hat = clamp32(sat32((int64_t)th2 + mul(PPAFTC_H, ad.theta2_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
+                            -PPAFTC_THETA_BOUND, PPAFTC_THETA_BOUND);
+    s->D1_hat = clamp32(sat32((int64_t)D1 + mul(PPAFTC_H, ad.D1_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
+                        0, PPAFTC_D1_MAX);
+    s->xi_hat = clamp32(sat32((int64_t)xi + mul(PPAFTC_H, ad.xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_XI, &sat), &sat),
+                        PPAFTC_XI_MIN, PPAFTC_XI_MAX);
+    s->Xi_hat = clamp32(sat32((int64_t)Xi + mul(PPAFTC_H, ad.Xi_rate, PPAFTC_H_F + PPAFTC_FRAC_MU - PPAFTC_FRAC_THETA, &sat), &sat),
+                        0, PPAFTC_XI_BOUND);
 #if PPAFTC_ERROR_INTEGRAL
-    /* c += h gain e, held outside the zone, while widened and when saturated */
-    if (!saturated && omega == 0 && e < PPAFTC_INTEGRAL_ZONE && e > -PPAFTC_INTEGRAL_ZONE) {
-        s->velocity_correction = (int32_t)clamp64(
-            (int64_t)s->velocity_correction + mul(PPAFTC_INTEGRAL_GAIN_H, e, PPAFTC_INTEGRAL_GAIN_H_F, &sat),
-            -(int64_t)PPAFTC_INTEGRAL_LIMIT, PPAFTC_INTEGRAL_LIMIT);
-    }
+    s->velocity_correction = ppaftc_error_integral(s->velocity_correction, e, f.omega, cmd.saturated, &sat);
 #endif
     s->prev_D1_hat = D1;
-    s->prev_yd = yd;
+    s->prev_yd = in->yd;
     s->prev_dyd = dyd;
-    s->prev_mu = mu;
-    s->prev_rate = rate_scaled;
-    s->prev_inv_width = inv_width;
+    s->prev_mu = f.mu;
+    s->prev_rate = f.rate_scaled;
+    s->prev_inv_width = s1.inv_width;
     s->sat_events = (int64_t)s->sat_events + sat > INT32_MAX ? INT32_MAX : s->sat_events + sat;
-    s->z1 = sat32(rshift_round((int64_t)mu * e, PPAFTC_FRAC_MU), 0);
-    s->z2 = z2;
-    s->beta = beta;
-    s->v_unlimited = v_unlimited;
-    s->saturated = saturated;
-    s->omega = omega;
+    s->z1 = sat32(rshift_round((int64_t)f.mu * e, PPAFTC_FRAC_MU), 0);
+    s->z2 = s2.z2;
+    s->beta = s2.beta;
+    s->v_unlimited = cmd.v;
+    s->saturated = cmd.saturated;
+    s->omega = f.omega;
 #if PPAFTC_DRIVE_HEADROOM
-    s->v_smooth = sat32((int64_t)s->v_smooth + mul(PPAFTC_HEADROOM_ALPHA, sat32((int64_t)v - s->v_smooth, &sat),
-                                                   PPAFTC_HEADROOM_ALPHA_F, &sat), &sat);
+    s->v_smooth = ppaftc_smoothed_command(s->v_smooth, cmd.v_applied, &sat);
 #endif
 #if PPAFTC_DRIVE_SLEW
-    s->v_prev = v;
+    s->v_prev = cmd.v_applied;
 #endif
-    out->v = v;
+    out->v = cmd.v_applied;
 #ifdef PPAFTC_DIAGNOSTICS
-    out->mu = mu;
-    out->rate = rate;
-    out->inv_width = inv_width;
-    out->s = sv;
-    out->alpha1 = alpha;
-    out->dalpha_dx1 = dalpha;
-    out->delta1 = delta1;
-    out->z2 = z2;
-    out->beta = beta;
-    out->v_unlimited = v_unlimited;
-    out->omega = omega;
+    out->mu = f.mu;
+    out->rate = f.rate;
+    out->inv_width = s1.inv_width;
+    out->s = s1.s;
+    out->alpha1 = s1.alpha1;
+    out->dalpha_dx1 = s1.dalpha_dx1;
+    out->delta1 = s1.delta1;
+    out->z2 = s2.z2;
+    out->beta = s2.beta;
+    out->v_unlimited = cmd.v;
+    out->omega = f.omega;
 #endif
 }
