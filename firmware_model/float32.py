@@ -32,8 +32,8 @@ from typing import NamedTuple
 import numpy as np
 
 from ppaftc_discrete.arithmetic import Arithmetic, Telemetry
-from ppaftc_discrete.controller import (ControllerConfig, ControllerState, controller_init,
-                                        controller_update)
+from ppaftc_discrete.controller import (STAGES, ControllerConfig, ControllerState,
+                                        controller_init, controller_update)
 from ppaftc_discrete.errors import ParameterError
 
 from .layout import INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS
@@ -105,10 +105,23 @@ OUTPUTS = tuple(CField(f.name, "float", f.doc + " (V)") for f in OUTPUT_FIELDS)
 
 @dataclass(frozen=True)
 class Block:
-    """One traced branch of the step: what it assigns (output and next state) and the
-    names of the law's intermediates (for readable C)."""
+    """One traced branch of the step: what it assigns (output and next state), the
+    names of the law's intermediates (for readable C), and where the law computed each
+    operation (the trace's log: its position and section, e.g. the stage)."""
     assigns: tuple[tuple[str, Node], ...]        # ("out->v", node), ("s->x1_hat", node), ...
     names: dict[int, str]                        # node index -> intermediate's name
+    positions: dict[int, int]                    # node index -> first position in the log
+    sections: dict[int, str | None]              # node index -> section of the law
+
+
+def _block_log(log) -> tuple[dict[int, int], dict[int, str | None]]:
+    positions: dict[int, int] = {}
+    sections: dict[int, str | None] = {}
+    for i, (node, section) in enumerate(log):
+        if node.index not in positions:
+            positions[node.index] = i
+            sections[node.index] = section
+    return positions, sections
 
 
 def _state_of(cfg: ControllerConfig, k, field) -> ControllerState:
@@ -143,6 +156,7 @@ def trace_step(cfg: ControllerConfig) -> tuple[Graph, Block, Block]:
     ref = (g.input("in->yd"), g.input("in->dyd"), g.input("in->ddyd"))
     blocks = []
     for k in (0, g.input("s->k", INT, lower=1.0)):   # (the else branch of k == 0)
+        start = len(g.log)
         out, nxt = controller_update(cfg, _traced_state(g, cfg, k), y, ref, ops)
         assigns = [("out->v", g.node(out.v_applied))]
         for f in fields(ControllerState):
@@ -157,7 +171,7 @@ def trace_step(cfg: ControllerConfig) -> tuple[Graph, Block, Block]:
             value = getattr(out, f.name)
             if isinstance(value, Node) and value.op not in ("const", "input"):
                 names.setdefault(value.index, f.name)
-        blocks.append(Block(tuple(assigns), names))
+        blocks.append(Block(tuple(assigns), names, *_block_log(g.log[start:])))
     return g, blocks[0], blocks[1]
 
 
@@ -222,8 +236,16 @@ def _expression(node: Node, ref) -> str:
 _RENAMED = {"s": "s_chi", "v": "v_law"}
 
 
+def _section_comment(section: str | None) -> str:
+    """A stage as the fixed kernel names its function; another section by its function."""
+    return f"/* stage ppaftc_{section} */" if section in STAGES else f"/* {section} */"
+
+
 def _block_lines(block: Block, indent: str) -> list[str]:
-    order = reachable([node for _, node in block.assigns])
+    """The block's C: the law's operations in the order the law computed them, a comment
+    where each section (a stage of the law, or the composition) begins."""
+    order = sorted(reachable([node for _, node in block.assigns]),
+                   key=lambda n: block.positions.get(n.index, -1))
     local: dict[int, str] = {}
     used_names: set[str] = set()
 
@@ -237,9 +259,15 @@ def _block_lines(block: Block, indent: str) -> list[str]:
         return text
 
     lines = []
+    section = None
     for node in order:
         if node.op in ("const", "input"):
             continue
+        if any(a.op not in ("const", "input") and a.index not in local for a in node.args):
+            raise ParameterError("the float32 trace logged an operation before its operands")
+        if block.sections.get(node.index) != section or not lines:
+            section = block.sections.get(node.index)
+            lines.append(f"{indent}{_section_comment(section)}")
         name = _RENAMED.get(block.names.get(node.index), block.names.get(node.index))
         if name is None or name in used_names:
             name = f"t{node.index}"

@@ -11,15 +11,22 @@ module knows nothing of C.
 A branch of the law on a traced value (``if x > 0``, ``max(a, b)``) cannot be
 traced and raises :class:`TraceError`: the law writes such choices with
 ``ops.where`` (which is also what lets it run over numpy arrays).
+
+Every operation is also logged with the part of the law that asked for it (``section``):
+the function of the controller module that the composition (``evaluate_law``,
+``controller_update``) called, such as ``funnel_stage``, or the composition itself.  A
+trace's log is in the law's own order, so the emitter writes the step stage by stage.
 """
 from __future__ import annotations
 
 import math
 import operator
+import sys
 
 import numpy as np
 from typing import Any, Callable
 
+from ppaftc_discrete import controller
 from ppaftc_discrete.ops import Ops
 
 # kinds of value: a float, a boolean (a comparison), an integer (the sample counter)
@@ -164,6 +171,9 @@ class Graph:
         # (rounding is monotonic, so bounds propagate through + and * of non-negative
         # values); it removes guards that cannot act, such as max(t, 0) of t = k h
         self.lower: dict[int, float] = {}
+        # every operation the law asked for, in its order, with the section that asked
+        # (a node computed again is logged again: each trace has its own order)
+        self.log: list[tuple[Node, str | None]] = []
 
     def _make(self, op: str, args: tuple, kind: str, cls=Node) -> Node:
         # constants by their exact bits (0.0 and -0.0 differ for copysign)
@@ -219,7 +229,9 @@ class Graph:
         if kind is None:
             kinds = {a.kind for a in (args[1:] if op == "where" else args)}
             kind = FLOAT if FLOAT in kinds else INT if INT in kinds else BOOL
-        return self._make(op, args, kind)
+        node = self._make(op, args, kind)
+        self.log.append((node, law_section(sys._getframe(1))))
+        return node
 
     def ops(self) -> Ops:
         """The ``Ops`` that record into this graph (time-only terms are traced too)."""
@@ -229,6 +241,21 @@ class Graph:
                    fn("maximum"), fn("clip"), fn("copysign"), _untraceable("sin"),
                    _untraceable("cos"), _untraceable("mod"), fn("minimum"), fn("round"),
                    fn("isfinite"), fn("floor"))
+
+
+def law_section(frame) -> str | None:
+    """The part of the law running in ``frame`` and its callers: the outermost function of
+    the controller module below the composition (a stage such as ``funnel_stage``, or a
+    helper the composition calls itself), else the composition's function, else None."""
+    called = None
+    while frame is not None:
+        if frame.f_globals.get("__name__") == controller.__name__:
+            name = frame.f_code.co_name
+            if name in controller.COMPOSITION:
+                return called or name
+            called = name
+        frame = frame.f_back
+    return called
 
 
 def _untraceable(name: str):

@@ -375,7 +375,12 @@ def controller_init(cfg: ControllerConfig, n: int | None = None) -> ControllerSt
 # Each stage takes its inputs explicitly and returns a small result; evaluate_law is their
 # composition and controller_update advances the state from it.  The C kernel has one
 # static function per stage of the same name (prefix ppaftc_), a drive's stage that the
-# configuration does not use compiled out.
+# configuration does not use compiled out; the float32 kernel's step has one section per
+# function that the composition calls (firmware_model/trace.py tags each operation).
+
+STAGES = ("sensor_reading", "funnel_stage", "step1_virtual_control", "step2_command_law",
+          "condition_command", "adaptation", "observer")
+COMPOSITION = ("evaluate_law", "controller_update")
 
 
 @dataclass(frozen=True, slots=True)

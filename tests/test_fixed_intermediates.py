@@ -1,10 +1,12 @@
-"""Every named intermediate of the fixed-point kernel against its float64 twin.
+"""Every named intermediate of the fixed-point kernel against its float64 twin, stage by
+stage of the law (controller.py and ppaftc_kernel.c have one function per stage).
 
 At each step of the seven cases (the first 2 s of every run, 1 kHz) the kernel's
 state is read back as floats (exactly: each field is a dyadic number) and the
 float law (``controller_update``) is evaluated from that state with the same
-quantised inputs; the kernel's diagnostic outputs must then agree with the
-float law's intermediates within the error its formats allow.  The tolerance
+quantised inputs; the kernel's diagnostic outputs, and for the adaptation and
+the observer the estimates they advance, must then agree with the float law's
+within the error its formats allow.  The tolerance
 of each is its own rounding (a few LSB of its format) plus what it inherits,
 to first order, from the intermediates it is computed from and from the
 documented approximations of the primitives (docs/fixed-point.md): tanh table
@@ -98,9 +100,47 @@ def tolerances(cfg, st: ControllerState, out, v_raw: float) -> dict[str, float]:
     return tol
 
 
-FMTS = {"mu": "mu", "rate": "mu", "inv_width": "invw", "s": "s", "alpha1": "alpha",
-        "dalpha_dx1": "s", "delta1": "s", "z2": "x2", "beta": "beta", "v_unlimited": "beta",
-        "omega": "y"}
+# what each stage of the law outputs, compared here, and the kernel's format of each
+STAGES = {
+    "funnel_stage": {"mu": "mu", "rate": "mu", "omega": "y"},
+    "step1_virtual_control": {"inv_width": "invw", "s": "s", "alpha1": "alpha",
+                              "dalpha_dx1": "s", "delta1": "s"},
+    "step2_command_law": {"z2": "x2", "beta": "beta"},
+    "condition_command": {"v_unlimited": "beta"},
+    # through the estimates they advance by one forward-Euler step
+    "adaptation": {"theta1_hat": "theta", "theta2_hat": "theta", "D1_hat": "theta",
+                   "xi_hat": "xi", "Xi_hat": "theta"},
+    "observer": {"x1_hat": "y", "x2_hat": "x2"},
+}
+FMTS = {name: fmt for outputs in STAGES.values() for name, fmt in outputs.items()}
+ESTIMATES = (*STAGES["adaptation"], *STAGES["observer"])
+
+
+def estimate_tolerances(cfg, st: ControllerState, out, tol: dict, exact_motor_command: bool
+                        ) -> dict[str, float]:
+    """First-order error bound of each estimate one step on: h times the error of its rate
+    (from those of the intermediates it is formed of) plus the rounding of the step; the
+    projection onto the bounds and the rate limit never enlarge an error."""
+    h = 1.0 / cfg.fs_hz
+    innov = 2 * lsb("y")            # the counter's half count and y, each rounded once
+    rate_lsb = 4 * lsb("mu")
+    e = abs(out.z1) / max(out.mu, 1e-300)
+    theta_gain = 2.0 * cfg.gamma0 * abs(cfg.p21)
+    th_err = TANH_ERR + tol["s"] / out.width + abs(out.s) * tol["inv_width"]
+    rates = {
+        "theta1_hat": theta_gain * innov * abs(st.x2_hat) + rate_lsb,
+        "theta2_hat": theta_gain * (innov + TANH_ERR * abs(e)) + rate_lsb,
+        "D1_hat": cfg.gamma12 * (tol["s"] + abs(out.s) * th_err) + rate_lsb,
+        "xi_hat": cfg.gamma2 * (tol["z2"] * abs(out.beta) + abs(out.z2) * tol["beta"]
+                                + 2 * lsb("z2beta")) + rate_lsb,
+        "Xi_hat": cfg.gamma3 * (tol["z2"] * (1.0 + abs(out.z2) / cfg.m)
+                                + TANH_ERR * abs(out.z2)) + rate_lsb,
+        "x1_hat": cfg.L1 * innov + rate_lsb,
+        "x2_hat": (cfg.input_gain_nominal * (0.0 if exact_motor_command
+                                             else tol["v_unlimited"] + cfg.pwm_lsb)
+                   + TANH_ERR * abs(st.theta2_hat) + cfg.L2 * innov + 8 * lsb("beta")),
+    }
+    return {name: 2 * lsb(FMTS[name]) + h * err for name, err in rates.items()}
 
 
 def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, float], dict]:
@@ -140,22 +180,39 @@ def compare_intermediates(scenario, drive_overrides=None) -> tuple[dict[str, flo
             dataclasses.replace(cfg, command_slew_time=None), st, y, ref)[0].v
         tol = tolerances(cfg, st, out, v_raw)
         for name, value in floats.items():
-            err = abs(getattr(diag, name) * lsb(FMTS[name]) - value)
-            assert math.isfinite(value) and err <= tol[name], (name, row[0], value, err, tol[name])
-            worst[name] = max(worst.get(name, 0.0), err / tol[name])
+            compare(worst, name, row[0], getattr(diag, name), value, tol[name])
         # the saturation flag and the applied command follow the float law's
         # wherever v is not within its own tolerance of the limit
-        if cfg.voltage_limit is not None and abs(abs(out.v) - cfg.voltage_limit) > tol["v_unlimited"]:
+        near_limit = cfg.voltage_limit is not None and \
+            abs(abs(out.v) - cfg.voltage_limit) <= tol["v_unlimited"]
+        if cfg.voltage_limit is not None and not near_limit:
             assert bool(c.saturated) == bool(out.saturated), row[0]
             assert abs(diag.v * lsb("beta") - out.v_applied) <= tol["v_unlimited"], row[0]
+        if not near_limit:      # (else the anti-windup may freeze one law and not the other)
+            est_tol = estimate_tolerances(cfg, st, out, tol, exact_motor_command=bool(st.v_line))
+            for name in ESTIMATES:
+                compare(worst, name, row[0], getattr(c, name), getattr(nxt, name), est_tol[name])
     return worst, seen
+
+
+def compare(worst: dict, name: str, step: int, kernel_value: int, value: float, tol: float) -> None:
+    """The kernel's ``name`` (an integer in its format) within ``tol`` of the float law's."""
+    err = abs(kernel_value * lsb(FMTS[name]) - value)
+    assert math.isfinite(value) and err <= tol, (name, step, value, err, tol)
+    worst[name] = max(worst.get(name, 0.0), err / tol)
+
+
+def assert_every_stage_compared(worst: dict) -> None:
+    missing = {stage: sorted(set(outputs) - set(worst)) for stage, outputs in STAGES.items()
+               if set(outputs) - set(worst)}
+    assert not missing, missing
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", range(1, 8))
 def test_each_intermediate_within_its_error_bound(case):
     worst, _ = compare_intermediates(load_case(case))
-    assert set(worst) == set(FMTS)      # every intermediate was compared
+    assert_every_stage_compared(worst)
 
 
 # the physical drive of the issue's goals: the widening, anti-windup, encoder centring,
@@ -167,7 +224,7 @@ DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
 @pytest.mark.parametrize("case", [1, 5])
 def test_each_drive_law_intermediate_within_its_error_bound(case):
     worst, seen = compare_intermediates(load_case(case), DRIVE)
-    assert set(worst) == set(FMTS)
+    assert_every_stage_compared(worst)
     assert min(seen.values()) > 0, seen      # the drive law ran: saturated, widened, integrating
 
 
@@ -177,4 +234,5 @@ def test_a_coarse_encoder_keeps_the_command_law_within_its_error_bound():
     once saturated it there, which tripled the gain (38 % of the steady samples on the rail
     where float had 1 %).  c is an int64 since."""
     worst, seen = compare_intermediates(load_case(1), {**DRIVE, "encoder_cpr": 1024})
-    assert set(worst) == set(FMTS) and seen["saturated"] > 0
+    assert_every_stage_compared(worst)
+    assert seen["saturated"] > 0
