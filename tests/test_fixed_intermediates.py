@@ -14,6 +14,7 @@ documented approximations of the primitives (docs/fixed-point.md): tanh table
 """
 import dataclasses
 import math
+import re
 
 import pytest
 
@@ -236,3 +237,22 @@ def test_a_coarse_encoder_keeps_the_command_law_within_its_error_bound():
     worst, seen = compare_intermediates(load_case(1), {**DRIVE, "encoder_cpr": 1024})
     assert_every_stage_compared(worst)
     assert seen["saturated"] > 0
+
+
+def test_the_stages_of_the_law_are_the_stages_of_both_kernels():
+    """controller.STAGES, in their order: functions of the float law, static functions
+    ppaftc_<stage> of the integer kernel, and sections of each branch of the float32
+    kernel's step."""
+    from firmware_model.export import kernel_source
+    from firmware_model.float32 import kernel_texts
+    from ppaftc_discrete import controller
+    assert all(callable(getattr(controller, name)) for name in controller.STAGES)
+    source = kernel_source()
+    defined = [re.search(rf"^static \w+ ppaftc_{name}\(", source, re.M) for name in controller.STAGES]
+    assert all(defined), dict(zip(controller.STAGES, defined))
+    assert [m.start() for m in defined] == sorted(m.start() for m in defined)
+    cfg = load_case(1).runs[0].with_drive(DRIVE).controller(FS)
+    step = kernel_texts(cfg)["ppaftc_kernel.c"].split("void ppaftc_step(", 1)[1]
+    for branch in step.split("} else {"):
+        sections = re.findall(r"/\* stage ppaftc_(\w+) \*/", branch)
+        assert sections == list(controller.STAGES), sections
