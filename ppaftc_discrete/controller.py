@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
@@ -372,7 +372,8 @@ def controller_init(cfg: ControllerConfig, n: int | None = None) -> ControllerSt
 #   sensor_reading -> funnel_stage -> step1_virtual_control -> step2_command_law
 #   -> condition_command -> adaptation -> observer
 #
-# Each stage takes its inputs explicitly and returns a small result; evaluate_law is their
+# Each stage takes its inputs explicitly and returns a small result (a NamedTuple: a frozen
+# dataclass costs a third more Python time per step); evaluate_law is their
 # composition and controller_update advances the state from it.  The C kernel has one
 # static function per stage of the same name (prefix ppaftc_), a drive's stage that the
 # configuration does not use compiled out; the float32 kernel's step has one section per
@@ -383,8 +384,7 @@ STAGES = ("sensor_reading", "funnel_stage", "step1_virtual_control", "step2_comm
 COMPOSITION = ("evaluate_law", "controller_update")
 
 
-@dataclass(frozen=True, slots=True)
-class Reading:
+class Reading(NamedTuple):
     """What the law makes of the measurement y."""
     y: Any          # the reading the observer is corrected towards (the count's centre)
     y_step1: Any    # the angle step 1 uses (the centre, or x1_hat projected onto the count)
@@ -419,7 +419,7 @@ def funnel_widening(cfg: ControllerConfig, h: float, mu: float, abs_e, omega_pre
     Unsaturated, omega decays exponentially plus a constant rate, so that it
     reaches 0 (the prescribed funnel) in finite time.  After a saturated
     sample, omega is raised just enough that mu_eff |e| <= widening_z_cap."""
-    closing = widening_decay_rate(cfg, omega_prev)
+    closing = cfg.widening_decay * omega_prev + cfg.widening_return_rate    # -omega'
     decayed = ops.maximum(omega_prev - h * closing, 0.0)
     zc = cfg.widening_z_cap
     need = ops.maximum(mu * abs_e - zc, 0.0) / (zc * ops.time.maximum(mu, 1e-12))
@@ -427,13 +427,7 @@ def funnel_widening(cfg: ControllerConfig, h: float, mu: float, abs_e, omega_pre
     return omega, ops.where((omega > 0.0) & (omega <= decayed), closing, 0.0)
 
 
-def widening_decay_rate(cfg: ControllerConfig, omega):
-    """-omega' of a decaying widening: decay omega + return rate (rad/s)."""
-    return cfg.widening_decay * omega + cfg.widening_return_rate
-
-
-@dataclass(frozen=True, slots=True)
-class FunnelStage:
+class FunnelStage(NamedTuple):
     """The funnel step 1 enforces at this sample, and at the previous one (for Delta1)."""
     mu: Any                     # mu_eff (= the prescribed mu while omega = 0)
     rate: Any                   # mu_eff'/mu_eff as the law uses it (capped at start-up)
@@ -473,10 +467,12 @@ def funnel_stage(cfg: ControllerConfig, t: float, h: float, e, widening: tuple, 
     if not discrete or first_sample:
         return FunnelStage(mu, rate, omega, dmu, ddmu, rate_capped)
     # the previous sample's funnel as it enforced it (omega_prev), closing as it is now
+    # (-omega' of funnel_widening)
     t_prev = t - h
+    closing_prev = cfg.widening_decay * omega_prev + cfg.widening_return_rate
     mu_prev, rate_prev = effective_funnel(
         funnel(cfg.funnel, t_prev, tops)[0], funnel_log_rate(cfg.funnel, t_prev, tops),
-        omega_prev, ops.where(omega_prev > 0.0, widening_decay_rate(cfg, omega_prev), 0.0))
+        omega_prev, ops.where(omega_prev > 0.0, closing_prev, 0.0))
     rate_prev = ops.minimum(rate_prev, cfg.startup_rate_max)
     return FunnelStage(mu, rate, omega, dmu, ddmu, rate_capped, mu_prev, rate_prev)
 
@@ -540,27 +536,23 @@ def _alpha1(cfg: ControllerConfig, e, mu: float, rate: float, D1, width, dyd: fl
     dalpha_de = (-cfg.c1 * (1.0 - 3.0 * z1 * z1) - rate
                  - D1 * (1.0 - th * th) * ds_de / width)
     if cfg.braking_fraction is not None:
-        alpha, dalpha_de = _braking_curve(cfg, e, alpha, dalpha_de, dyd, omega, ops)
+        # the braking curve: |alpha1 - y_d'| <= v_b = sqrt(2 a_b |e|) fade, the speed from
+        # which the error can still be stopped at a_b, faded out as omega -> 0 (v_b ->
+        # infinity).  alpha1 - y_d' has the sign of -e (e = 0 gives alpha1 = y_d', never
+        # clipped).  Inline: a call costs the step about 1 % of its Python time.
+        a_b = cfg.braking_accel
+        widened = omega > 0.0
+        fade = 1.0 + cfg.braking_release / ops.where(widened, omega, 1.0)
+        root = ops.sqrt(2.0 * a_b * ops.abs(e))
+        v_b = root * fade
+        feedback = alpha - dyd
+        clipped = widened & (ops.abs(feedback) > v_b)
+        alpha = ops.where(clipped, dyd + ops.clip(feedback, -v_b, v_b), alpha)
+        # on the curve d alpha1 / d e = -a_b fade / root, infinite at e = 0: never
+        # steeper than the law's own slope, which the inner loop is built for
+        slope = -a_b * fade / ops.maximum(root, 1e-300)
+        dalpha_de = ops.where(clipped, ops.maximum(slope, dalpha_de), dalpha_de)
     return alpha, dalpha_de, s, th
-
-
-def _braking_curve(cfg: ControllerConfig, e, alpha, dalpha_de, dyd, omega, ops: Ops):
-    """(alpha1, d alpha1/d e) held on |alpha1 - y_d'| <= v_b = sqrt(2 a_b |e|) fade: the
-    speed from which the error can still be stopped at a_b, faded out as omega -> 0
-    (v_b -> infinity).  alpha1 - y_d' has the sign of -e (e = 0 gives alpha1 = y_d',
-    never clipped)."""
-    a_b = cfg.braking_accel
-    widened = omega > 0.0
-    fade = 1.0 + cfg.braking_release / ops.where(widened, omega, 1.0)
-    root = ops.sqrt(2.0 * a_b * ops.abs(e))
-    v_b = root * fade
-    feedback = alpha - dyd
-    clipped = widened & (ops.abs(feedback) > v_b)
-    alpha = ops.where(clipped, dyd + ops.clip(feedback, -v_b, v_b), alpha)
-    # on the curve d alpha1 / d e = -a_b fade / root, infinite at e = 0: never
-    # steeper than the law's own slope, which the inner loop is built for
-    slope = -a_b * fade / ops.maximum(root, 1e-300)
-    return alpha, ops.where(clipped, ops.maximum(slope, dalpha_de), dalpha_de)
 
 
 def _literal_delta1(cfg: ControllerConfig, e: float, mu: float, dmu: float, ddmu: float,
@@ -590,8 +582,7 @@ def _literal_delta1(cfg: ControllerConfig, e: float, mu: float, dmu: float, ddmu
     return dA_de * (-dyd) + dA_dmu * dmu + dA_ddmu * ddmu + dA_dD1 * D1_rate + ddyd
 
 
-@dataclass(frozen=True, slots=True)
-class Step1:
+class Step1(NamedTuple):
     """Step 1's virtual control alpha1 (31), its known rate Delta1 and the D1 law (33)."""
     alpha1: Any
     dalpha_dx1: Any
@@ -666,8 +657,7 @@ def _inner_gain_bound(cfg: ControllerConfig, v_smooth, z1, ops: Ops):
     return cfg.inner_gain_max * ops.clip(share, cfg.flicker_headroom_floor, 1.0)
 
 
-@dataclass(frozen=True, slots=True)
-class Step2:
+class Step2(NamedTuple):
     """Step 2: z2, beta (50) and the smooth-sign command (52)."""
     z2: Any
     tz2: Any                    # tanh(z2 / m)
@@ -706,8 +696,7 @@ def step2_command_law(cfg: ControllerConfig, x2_hat, theta_hat: tuple, xi_hat, X
 
 # --- stage 4: command conditioning (slew limit, voltage limit, PWM step) ---------------
 
-@dataclass(frozen=True, slots=True)
-class Conditioned:
+class Conditioned(NamedTuple):
     """The command after its conditioning.  ``saturated`` drives the anti-windup now and
     the funnel's widening at the next sample."""
     v: Any                      # after the slew limit, before the bridge
@@ -738,8 +727,7 @@ def smoothed_command(cfg: ControllerConfig, h: float, v_smooth, v_applied):
 
 # --- stage 5: adaptation (55), (24), rate-limited, with anti-windup --------------------
 
-@dataclass(frozen=True, slots=True)
-class Adaptation:
+class Adaptation(NamedTuple):
     """The rates of the adaptive estimates."""
     theta1_rate: Any
     theta2_rate: Any
