@@ -31,10 +31,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ppaftc_discrete.arithmetic import Arithmetic, Telemetry
-from ppaftc_discrete.controller import (STAGES, ControllerConfig, ControllerState,
+from ppaftc.discrete.arithmetic import Arithmetic, Telemetry
+from ppaftc.discrete.controller import (STAGES, ControllerConfig, ControllerState,
                                         controller_init, controller_update)
-from ppaftc_discrete.errors import ParameterError
+from ppaftc.discrete.errors import ParameterError
 
 from .layout import INPUT_FIELDS, OUTPUT_FIELDS, STATE_FIELDS
 from .trace import BOOL, FLOAT, FLT_MIN, INT, Graph, Node, float32_value, reachable

@@ -26,8 +26,8 @@ import sys
 import numpy as np
 from typing import Any, Callable
 
-from ppaftc_discrete import controller
-from ppaftc_discrete.ops import Ops
+from ppaftc.discrete import controller
+from ppaftc.discrete.ops import Ops
 
 # kinds of value: a float, a boolean (a comparison), an integer (the sample counter)
 FLOAT, BOOL, INT = "f", "b", "i"

@@ -243,9 +243,9 @@ def test_the_stages_of_the_law_are_the_stages_of_both_kernels():
     """controller.STAGES, in their order: functions of the float law, static functions
     ppaftc_<stage> of the integer kernel, and sections of each branch of the float32
     kernel's step."""
-    from firmware_model.export import kernel_source
-    from firmware_model.float32 import kernel_texts
-    from ppaftc_discrete import controller
+    from ppaftc.firmware.export import kernel_source
+    from ppaftc.firmware.float32 import kernel_texts
+    from ppaftc.discrete import controller
     assert all(callable(getattr(controller, name)) for name in controller.STAGES)
     source = kernel_source()
     defined = [re.search(rf"^static \w+ ppaftc_{name}\(", source, re.M) for name in controller.STAGES]
