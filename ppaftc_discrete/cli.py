@@ -6,6 +6,7 @@ stderr, never a traceback, and is found before any work starts.
 from __future__ import annotations
 
 import argparse
+import functools
 from importlib.metadata import entry_points
 import sys
 from pathlib import Path
@@ -283,9 +284,16 @@ def _extension_registrars():
     return [ep.load() for ep in sorted(entry_points(group="ppaftc.commands"), key=lambda e: e.name)]
 
 
+@functools.cache
+def _parser() -> argparse.ArgumentParser:
+    """The parser main() uses, built once per process: building it scans the installed
+    entry points and creates some forty subparsers (about 0.1 s), and parsing leaves
+    it unchanged."""
+    return build_parser()
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = _parser().parse_args(argv)
     prog = " ".join(filter(None, ("ppaftc", args.command, getattr(args, "hil_command", None))))
     try:
         return args.handler(args)

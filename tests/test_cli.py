@@ -4,7 +4,7 @@ import subprocess
 import sys
 
 import pytest
-from clitools import assert_refused_in_one_line
+from clitools import assert_refused_in_one_line, assert_rendered_png
 
 from ppaftc_discrete.cli import main
 
@@ -39,7 +39,7 @@ def test_table_output_and_plot(capsys, tmp_path):
     plot = tmp_path / "run.png"
     code, out, _ = run_cli(capsys, "simulate", "--case", "7", "--duration", "1", "--plot", str(plot))
     assert "form A" in out and "inside" in out
-    assert plot.stat().st_size > 10_000
+    assert_rendered_png(plot)
 
 
 @pytest.mark.parametrize("argv, fragment", [
@@ -57,7 +57,7 @@ def test_bad_input_gives_one_line_and_exit_2(capsys, argv, fragment):
 
 
 
-@pytest.mark.parametrize("body, fragment", [
+BAD_SCENARIOS = [
     ("duration_s = 'long'\n", "duration_s"),
     ("[[run]]\nx0 = [0.1]\n", "x0"),
     ("[[run]]\ncontroler = { c1 = 3 }\n", "unknown key(s) controler"),
@@ -65,8 +65,19 @@ def test_bad_input_gives_one_line_and_exit_2(capsys, argv, fragment):
     ("[[run]]\nfunnel = { epsilon = 2.0 }\n", "epsilon"),
     ("[[run]]\ndead_zone = { slope = -1 }\n", "slope"),
     ("this is not toml = = \n", "not valid TOML"),
-])
-def test_bad_scenario_files_are_reported_in_one_line(tmp_path, body, fragment):
+]
+
+
+@pytest.mark.parametrize("body, fragment", BAD_SCENARIOS)
+def test_bad_scenario_files_are_reported_in_one_line(capsys, tmp_path, body, fragment):
+    path = tmp_path / "bad.toml"
+    path.write_text(body)
+    assert_refused_in_one_line(capsys, ["simulate", "--scenario", str(path)], fragment)
+
+
+def test_the_installed_command_reports_a_bad_scenario_in_one_line(tmp_path):
+    """The same from outside, once: stderr of a real process is that one line."""
+    body, fragment = BAD_SCENARIOS[3]
     path = tmp_path / "bad.toml"
     path.write_text(body)
     proc = subprocess.run([sys.executable, "-m", "ppaftc_discrete.cli", "simulate", "--scenario",
@@ -77,15 +88,18 @@ def test_bad_scenario_files_are_reported_in_one_line(tmp_path, body, fragment):
     assert "Traceback" not in proc.stderr
 
 
-def test_help_explains_every_option():
-    proc = subprocess.run([sys.executable, "-m", "ppaftc_discrete.cli", "simulate", "--help"],
-                          capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0
+def help_text(capsys, *argv: str) -> str:
+    with pytest.raises(SystemExit) as info:
+        main(list(argv))
+    assert info.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_help_explains_every_option(capsys):
+    out = help_text(capsys, "simulate", "--help")
     for option in ("--case", "--scenario", "--fs", "--x0", "--law", "--json", "--plot"):
-        assert option in proc.stdout
-    assert "Exit codes" in subprocess.run(
-        [sys.executable, "-m", "ppaftc_discrete.cli", "--help"], capture_output=True, text=True,
-        timeout=60).stdout
+        assert option in out
+    assert "Exit codes" in help_text(capsys, "--help")
 
 
 @pytest.mark.parametrize("argv", [["--duration", "1e9"], ["--fs", "0.01", "--duration", "1e6"], ["--fs", "1e12"]])

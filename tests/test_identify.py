@@ -215,9 +215,17 @@ def test_cli_fits_a_csv_and_writes_a_scenario_the_tools_accept(record, tmp_path,
     report = json.loads(capsys.readouterr().out)
     assert report["estimates"]["input_gain"]["value"] == pytest.approx(2.0, rel=0.03)
     assert set(report["estimates"]) >= set(PHYSICAL)
-    assert main(["simulate", "--scenario", str(out), "--duration", "0.3", "--no-progress"]) \
-        in (0, 1)
-    assert main(["feasibility", "--scenario", str(out)]) in (0, 1)
+    # the identified motor behind its drive: the paper's controller keeps the funnel in
+    # simulation (max mu|e| 0.57 here) and feasibility verifies it at 24 V (margin 0.43)
+    assert main(["simulate", "--scenario", str(out), "--duration", "1", "--json",
+                 "--no-progress"]) == 0
+    sim = json.loads(capsys.readouterr().out)
+    assert sim["runs"][0]["drive"]["voltage_limit"] == 24.0 and sim["inside_funnel"]
+    assert main(["feasibility", "--scenario", str(out), "--duration", "1", "--interior", "0",
+                 "--search-sims", "0", "--json", "--no-progress"]) == 0
+    feasible = json.loads(capsys.readouterr().out)
+    assert feasible["verdict"] == "verified"
+    assert feasible["runs"][0]["necessary"]["holds"]
 
 
 def write_can_log(path, record, count_rad, foreign=False):

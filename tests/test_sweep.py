@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from clitools import assert_refused_in_one_line
+from clitools import assert_refused_in_one_line, assert_rendered_png
 
 from ppaftc_discrete import vectorized
 from ppaftc_discrete.cli import main
@@ -171,7 +171,7 @@ def test_sweep_json_and_exit_code(capsys, tmp_path):
     assert code == (0 if report["violations"] == 0 else 1)
     assert {"violation_rate", "settling_time_s", "worst", "wall_s", "diverged"} <= set(report)
     assert len(list(tmp_path.glob("worst*.toml"))) == 2
-    assert (tmp_path / "s.png").stat().st_size > 5000
+    assert_rendered_png(tmp_path / "s.png")
     assert all(math.isfinite(w["metrics"]["iae"]) for w in report["worst"])
 
 
