@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, example, given, settings
 from hypothesis import strategies as st
 
 from ppaftc_discrete.errors import ParameterError
@@ -43,21 +43,33 @@ def test_a_chirp_sweeps_up_to_its_bandwidth():
     assert 8 <= crossings <= 11                       # 5 Hz over 1 s: 10 crossings
 
 
-def run_against(plant_accel, experiment, n: int, limit=24.0):
-    """The experiment against a unit-inertia integrator chain x'' = plant_accel(v, x2)
-    (Euler at 10 kHz): the commands, the angles and the final state."""
+def run_against(gain: float, damping: float, experiment, n: int, limit=24.0):
+    """The experiment against a unit-inertia motor x'' = gain v - damping x2, the command
+    held over each period and the period solved exactly: the commands, the angles and
+    the final state."""
+    h = 1.0 / FS
+    decay = math.exp(-damping * h)
+    rise = (1.0 - decay) / damping                  # integral of exp(-damping t) over h
     state = experiment.init(FS, limit)
     x1 = x2 = 0.0
     vs, ys = np.empty(n), np.empty(n)
     for k in range(n):
         v, state = experiment.step(state, k, x1)
         vs[k], ys[k] = v, x1
-        for _ in range(10):
-            x1, x2 = x1 + 1e-4 * x2, x2 + 1e-4 * plant_accel(v, x2)
+        top = gain * v / damping                    # the speed the held command tends to
+        x1, x2 = x1 + rise * x2 + top * (h - rise), decay * x2 + top * (1.0 - decay)
     return vs, ys, state
 
 
-@settings(max_examples=examples(20), deadline=None)
+# The random examples rarely leave twice the range (4 % of them did): the explicit ones
+# run every branch on each run: the end reached for each signal after braking, never
+# leaving the range, and braking without an abort.
+@settings(max_examples=examples(4), deadline=None)
+@example(amplitude=24.0, gain=50.0, damping=0.1, signal="prbs", angle_range=0.2)
+@example(amplitude=24.0, gain=50.0, damping=0.1, signal="chirp", angle_range=0.2)
+@example(amplitude=24.0, gain=50.0, damping=0.1, signal="multisine", angle_range=0.2)
+@example(amplitude=12.0, gain=20.0, damping=1.0, signal="chirp", angle_range=0.5)
+@example(amplitude=6.0, gain=5.0, damping=5.0, signal="prbs", angle_range=1.0)
 @given(amplitude=st.floats(1.0, 24.0), gain=st.floats(0.5, 50.0), damping=st.floats(0.1, 20.0),
        signal=st.sampled_from(SIGNALS), angle_range=st.floats(0.2, 3.0))
 def test_the_command_stays_within_the_limit_and_the_guard_holds(amplitude, gain, damping,
@@ -66,13 +78,14 @@ def test_the_command_stays_within_the_limit_and_the_guard_holds(amplitude, gain,
     (its sign opposes the motion); past twice the range the experiment ends: it brakes
     while the motor moves outward, then commands 0 V to the end."""
     exp = RangeGuard(VoltageExcitation(amplitude, 3.0, angle_range, signal, 5.0), angle_range)
-    vs, ys, state = run_against(lambda v, x2: gain * v - damping * x2, exp, 3000)
+    vs, ys, state = run_against(gain, damping, exp, 3000)
     assert np.all(np.abs(vs) <= 24.0)
     speed = np.r_[np.zeros(5), (ys[5:] - ys[:-5]) * FS / 5]
     outward = ys * speed > 0
     end = 3000 if state.aborted_at is None else state.aborted_at
     brake = (np.abs(ys) > angle_range) & outward
     assert np.all(vs[:end][brake[:end]] == -24.0 * np.sign(speed[:end][brake[:end]]))
+    event("ran to the end" if state.aborted_at is None else "aborted")
     if state.aborted_at is None:
         assert np.max(np.abs(ys)) <= ABORT_RANGES * angle_range
     else:
@@ -85,7 +98,7 @@ def test_the_command_stays_within_the_limit_and_the_guard_holds(amplitude, gain,
 
 def test_inside_the_range_the_command_is_the_signal_around_the_p_loop():
     exp = VoltageExcitation(6.0, 1.0, 1e3, "multisine", 5.0)      # a range never left
-    vs, ys, _ = run_against(lambda v, x2: 2.0 * v - 1.0 * x2, RangeGuard(exp, 1e3), 1000)
+    vs, ys, _ = run_against(2.0, 1.0, RangeGuard(exp, 1e3), 1000)
     s = excitation_signal("multisine", 1000, FS, 5.0)
     assert vs == pytest.approx(np.clip(6.0 * s - exp.kp * ys, -24.0, 24.0), abs=1e-12)
     assert exp.kp == pytest.approx(2 * 6.0 / 1e3)
@@ -117,11 +130,12 @@ def test_an_experiment_out_of_reach_of_the_drive_is_refused():
 
 
 def test_the_voltage_experiment_identifies_a_motor():
-    """In process, behind 24 V, 4096 counts, one sample of delay and 1 mrad of noise:
-    k psi/J and D/J within 2 %, f_c/J and the break points within 10 %, the bias
-    within 0.05 V (measured: below 0.005 %, 0.02 %, 0.02 %, 0.01 %, 0.02 %, 0.0001 V)."""
+    """In process, behind 24 V, 4096 counts, one sample of delay and 1 mrad of noise, an
+    8 s record: k psi/J and D/J within 2 %, f_c/J and the break points within 10 %, the
+    bias within 0.05 V (measured: 0.002 %, 0.005 %, 0.007 %, 0.005 %, 0.02 %, 0.0003 V;
+    12 s gave the same, 4 s misses the break points)."""
     exp = RangeGuard(VoltageExcitation(12.0, 12.0, 3.0, "prbs", 5.0), 3.0)
-    record = simulated_record(MOTOR, DRIVE, exp, 12.0, FS, 1e-3, seed=4)
+    record = simulated_record(MOTOR, DRIVE, exp, 8.0, FS, 1e-3, seed=4)
     fit = identify(record, DRIVE)
     truth = true_parameters(MOTOR)
     for name, tolerance in (("input_gain", 0.02), ("damping", 0.02), ("coulomb", 0.10),
