@@ -36,7 +36,6 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 from scipy.linalg import expm, solve_discrete_are
-from scipy.signal import place_poles
 
 from ..errors import ParameterError
 from ..plant import nominal_input_gain
@@ -93,6 +92,9 @@ def _discretise(cfg: MPCConfig, h: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_plan(cfg: MPCConfig, fs_hz: float) -> MPCPlan:
+    # imported here: scipy.signal takes about a second to import, and every command
+    # line imports this module (for the choices of campaign --controllers)
+    from scipy.signal import place_poles
     h = 1.0 / fs_hz
     a, b = _discretise(cfg, h)
     c = np.array([[1.0, 0.0, 0.0]])
