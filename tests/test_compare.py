@@ -39,14 +39,36 @@ def test_compare_case2_ranks_the_controllers_as_the_docs_state(capsys):
     assert by["ppaftc"]["peak_command"] > 1e4
 
 
-@pytest.mark.parametrize("case", ["2", "1"])   # case 1 has two runs: the worst is plotted
-def test_compare_table_and_plot(capsys, tmp_path, case):
+def test_compare_table_and_plot(capsys, tmp_path):
     plot = tmp_path / "cmp.png"
-    code = main(["compare", "--case", case, "--duration", "0.5", "--plot", str(plot)])
+    code = main(["compare", "--case", "2", "--duration", "0.5", "--plot", str(plot)])
     out = capsys.readouterr().out
     assert code == 0
     for name in ("ppaftc", "nussbaum", "pid", "mpc", "smc", "settle s", "IAE", "inside"):
         assert name in out
+    assert_rendered_png(plot)
+
+
+def test_from_case_1s_other_start_every_baseline_leaves_the_funnel(capsys, tmp_path):
+    """docs/case2-comparison.md, "From the other start of case 1": from x0 = (0.5, 0.1)
+    every controller stays inside; from (-0.5, -0.1) PPAFTC stays inside (max mu|e|
+    0.269) and every baseline leaves it during start-up: PID, MPC and SMC at 1.23, the
+    Nussbaum controller by more.  Half a second holds the start-up; the worst run of
+    each controller is plotted."""
+    plot = tmp_path / "cmp.png"
+    code = main(["compare", "--case", "1", "--duration", "0.5", "--json", "--no-progress",
+                 "--plot", str(plot)])
+    rows = {r["controller"]: r for r in json.loads(capsys.readouterr().out)}
+    assert code == 0 and list(rows) == ["ppaftc", "nussbaum", "pid", "mpc", "smc"]
+    for r in rows.values():
+        first, other = r["runs"]
+        assert first["x0"] == [0.5, 0.1] and other["x0"] == [-0.5, -0.1]
+        assert first["inside_funnel"], r["controller"]
+        assert other["inside_funnel"] is (r["controller"] == "ppaftc"), r["controller"]
+    assert rows["ppaftc"]["runs"][1]["max_funnel_ratio"] == pytest.approx(0.269, abs=5e-4)
+    for name in ("pid", "mpc", "smc"):
+        assert rows[name]["runs"][1]["max_funnel_ratio"] == pytest.approx(1.23, abs=5e-3), name
+    assert rows["nussbaum"]["runs"][1]["max_funnel_ratio"] > 1.23
     assert_rendered_png(plot)
 
 

@@ -20,7 +20,7 @@ from ppaftc_discrete.controller import ControllerConfig
 from ppaftc_discrete.errors import ParameterError
 from ppaftc_discrete.funnel import FunnelConfig
 from ppaftc_discrete.scenario import load_case
-from tools import needs
+from tools import needs, require
 from profiles import examples
 
 DRIVE = {"voltage_limit": 24.0, "encoder_cpr": 4096, "delay_samples": 1}
@@ -156,18 +156,19 @@ def test_the_literal_law_is_refused_in_one_line():
         f32.trace_step(ControllerConfig(law="literal"))
 
 
-# Every float32 in [2^-12, 12] (bit patterns, in C: about 1.3e8 values, a second or two);
-# below 2^-12 tanh(x) = x to within x^3/3 < 3e-11, checked on a sparse grid.
+# The floats of [2^-12, 12] by bit pattern, every `step`-th one (in C: about 1.3e8 values
+# for step 1, a few seconds); below 2^-12 tanh(x) = x to within x^3/3 < 3e-11, checked
+# on a sparse grid.
 TANH_SWEEP = r"""
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
 #include "ppaftc_kernel.c"
 float shim_tanhf(float x) { return ppaftc_tanhf(x); }
-double shim_sweep(uint32_t lo, uint32_t hi, uint32_t *worst_bits)
+double shim_sweep(uint32_t lo, uint32_t hi, uint32_t step, uint32_t *worst_bits)
 {
     double worst = 0.0;
-    for (uint32_t b = lo; b < hi; b++) {
+    for (uint32_t b = lo; b < hi; b += step) {
         float x;
         memcpy(&x, &b, sizeof x);
         const double err = fabs((double)ppaftc_tanhf(x) - tanh((double)x));
@@ -185,26 +186,41 @@ def float_bits(x: float) -> int:
     return int(np.array(x, dtype=np.float32).view(np.uint32))
 
 
-@needs_cc
-def test_the_rational_tanh_is_within_its_stated_error_on_every_float(tmp_path):
-    cfg = ControllerConfig()
-    f32.write_float32_files(tmp_path, cfg)
-    shim = tmp_path / "shim.c"
+@pytest.fixture(scope="module")
+def tanh_shim(tmp_path_factory):
+    """The generated kernel's ppaftc_tanhf and a sweep of its error, built once."""
+    require("cc")
+    where = tmp_path_factory.mktemp("tanh")
+    f32.write_float32_files(where, ControllerConfig())
+    shim = where / "shim.c"
     shim.write_text(TANH_SWEEP)
-    lib = tmp_path / "libshim.so"
+    lib = where / "libshim.so"
     subprocess.run([host_compiler(), *f32.HOST_FLAGS, "-o", str(lib), str(shim), "-lm"], check=True)
     so = ctypes.CDLL(str(lib))
-    fn = so.shim_tanhf
-    fn.restype, fn.argtypes = ctypes.c_float, [ctypes.c_float]
-    sweep = so.shim_sweep
-    sweep.restype = ctypes.c_double
-    sweep.argtypes = [ctypes.c_uint32, ctypes.c_uint32, ctypes.POINTER(ctypes.c_uint32)]
+    so.shim_tanhf.restype, so.shim_tanhf.argtypes = ctypes.c_float, [ctypes.c_float]
+    so.shim_sweep.restype = ctypes.c_double
+    so.shim_sweep.argtypes = [ctypes.c_uint32, ctypes.c_uint32, ctypes.c_uint32,
+                              ctypes.POINTER(ctypes.c_uint32)]
+    return so
+
+
+def tanh_error(so, step: int) -> float:
+    """The largest error over every ``step``-th float of [2^-12, 12], checked within the
+    stated bound."""
     worst_bits = ctypes.c_uint32(0)
-    worst = sweep(float_bits(2.0 ** -12), float_bits(12.0) + 1, ctypes.byref(worst_bits))
+    worst = so.shim_sweep(float_bits(2.0 ** -12), float_bits(12.0) + 1, step,
+                          ctypes.byref(worst_bits))
     at = float(np.array(worst_bits.value, dtype=np.uint32).view(np.float32))
     assert worst <= f32.TANH_MAX_ERROR, f"{worst:.3g} at x = {at!r}"
-    # and the stated bound is no looser than 10 % above what the sweep measures
-    assert worst > 0.9 * f32.TANH_MAX_ERROR
+    return worst
+
+
+@needs_cc
+def test_the_rational_tanh_is_within_its_stated_error(tanh_shim):
+    """Every 101st float of [2^-12, 12] (1.3 million; the slow tier sweeps them all), the
+    tiny ones, saturation and oddness."""
+    tanh_error(tanh_shim, 101)
+    fn = tanh_shim.shim_tanhf
     tiny = np.geomspace(1e-30, 2.0 ** -12, 400).astype(np.float32)
     got = np.array([fn(float(x)) for x in tiny])
     assert np.max(np.abs(got - np.tanh(tiny.astype(np.float64)))) <= f32.TANH_MAX_ERROR
@@ -212,6 +228,13 @@ def test_the_rational_tanh_is_within_its_stated_error_on_every_float(tmp_path):
     got = np.array([fn(float(x)) for x in xs])
     assert np.all(np.abs(got) <= 1.0) and fn(20.0) == 1.0 and fn(-20.0) == -1.0
     assert np.array_equal(got, -got[::-1])      # odd
+
+
+@needs_cc
+@pytest.mark.slow
+def test_the_rational_tanh_is_within_its_stated_error_on_every_float(tanh_shim):
+    """... and the stated bound is no looser than 10 % above the largest error."""
+    assert tanh_error(tanh_shim, 1) > 0.9 * f32.TANH_MAX_ERROR
 
 
 @needs_arm
