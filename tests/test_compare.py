@@ -17,8 +17,8 @@ NUMBERS = ("max_funnel_ratio", "settling_time_s", "steady_max_abs_error", "iae",
 @pytest.mark.slow
 def test_compare_case2_ranks_the_controllers_as_the_docs_state(capsys):
     """docs/case2-comparison.md, "Result": every controller inside the funnel; PPAFTC
-    settles first with the lowest IAE, at a start-up command far past the baselines'
-    100 V; SMC has the lowest steady error."""
+    settles first with the lowest IAE and the lowest max mu|e|, at a start-up command far
+    past the baselines' 100 V; SMC has the lowest steady error."""
     code = main(["compare", "--case", "2", "--json", "--no-progress"])
     rows = json.loads(capsys.readouterr().out)
     assert code == 0
@@ -37,6 +37,9 @@ def test_compare_case2_ranks_the_controllers_as_the_docs_state(capsys):
     assert min(rows, key=lambda r: r["steady_max_abs_error"])["controller"] == "smc"
     assert all(b["peak_command"] <= 100.0 + 1e-9 for b in baselines)
     assert by["ppaftc"]["peak_command"] > 1e4
+    # "its largest mu|e| is 0.14; every baseline reaches about 0.64"
+    assert by["ppaftc"]["max_funnel_ratio"] < 0.15
+    assert all(0.64 <= b["max_funnel_ratio"] <= 0.65 for b in baselines)
 
 
 def test_compare_table_and_plot(capsys, tmp_path):
@@ -149,16 +152,31 @@ def test_retuning_for_a_drive_picks_the_cheapest_grid_point_under_that_drive():
 
 
 @pytest.mark.slow
-def test_compare_with_a_voltage_limit_retunes_every_baseline(capsys):
-    code = main(["compare", "--case", "2", "--duration", "1", "--voltage-limit", "24", "--json",
-                 "--no-progress"])
+def test_compare_at_24_v_ranks_the_controllers_as_the_docs_state(capsys):
+    """docs/case2-comparison.md, "Under the same physical drive", +-24 V (1 kHz, 20 s):
+    every baseline re-tuned on its grid for the drive; PPAFTC second of five on IAE
+    (MPC 0.0929 < PPAFTC 0.0999 < SMC 0.1030 < PID 0.1046 < Nussbaum 0.1086); max mu|e|
+    a tie at the rail (0.98160936) that SMC alone exceeds, leaving the funnel;
+    PPAFTC's effective funnel kept with mu_eff|e| <= 0.90."""
+    code = main(["compare", "--case", "2", "--voltage-limit", "24", "--json", "--no-progress"])
     rows = json.loads(capsys.readouterr().out)
     assert code == 0
     assert [r["controller"] for r in rows] == ["ppaftc", "nussbaum", "pid", "mpc", "smc"]
+    by = {r["controller"]: r for r in rows}
     for r in rows:
-        assert r["peak_command"] <= 24.0
+        assert r["peak_command"] <= 24.0 and not r["diverged"]
         if r["controller"] != "ppaftc":
             assert r["tuning"]["v_max"] == 24.0 and r["tuning"]["grid_points"] > 20
+    ranked = sorted(rows, key=lambda r: r["iae"])
+    assert [r["controller"] for r in ranked] == ["mpc", "ppaftc", "smc", "pid", "nussbaum"]
+    assert by["ppaftc"]["iae"] == pytest.approx(0.0999, abs=5e-5)
+    assert by["mpc"]["iae"] == pytest.approx(0.0929, abs=5e-5)
+    assert [r["inside_funnel"] for r in rows] == [True, True, True, True, False]
+    for name in ("ppaftc", "nussbaum", "pid"):
+        assert by[name]["max_funnel_ratio"] == pytest.approx(0.98160936, abs=1e-8), name
+    assert by["smc"]["max_funnel_ratio"] > 1.0
+    assert by["ppaftc"]["inside_effective_funnel"]
+    assert by["ppaftc"]["max_effective_funnel_ratio"] <= 0.90 + 5e-4
 
 
 @pytest.mark.parametrize("argv, fragment", [
