@@ -4,14 +4,16 @@ import pytest
 from ppaftc_discrete.cli import main
 
 
-def assert_refused_in_one_line(capsys, argv: list[str], fragment: str) -> None:
-    """``ppaftc ARGV`` exits 2 with one line on stderr that contains ``fragment``
-    and no traceback (parse errors exit through SystemExit, later ones return 2)."""
+def assert_refused_in_one_line(capsys, argv: list[str], fragment: str, code: int = 2) -> str:
+    """``ppaftc ARGV`` exits ``code`` (2: bad input) with one line on stderr that
+    contains ``fragment`` and no traceback (parse errors exit through SystemExit, later
+    ones return the code); that line."""
     with pytest.raises(SystemExit) as info:
         raise SystemExit(main(argv))
-    assert info.value.code == 2
+    assert info.value.code == code
     err = capsys.readouterr().err
     assert fragment in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    return err.strip()
 
 
 def assert_rendered_png(path, min_drawn: float = 0.06) -> None:

@@ -21,6 +21,7 @@ from ppaftc_discrete.scenario import load_case
 from ppaftc_discrete.simulate import simulate
 from test_hil_process import (CLI, PROTO, assert_reproduces_simulate, child_pids,  # noqa: F401
                               hub, key, lockstep_record)
+from clitools import assert_refused_in_one_line
 from tools import needs
 
 needs_tools = needs("arm-qemu")
@@ -160,13 +161,12 @@ def test_qemu_dying_mid_run_is_reported_and_the_emulator_drives_zero(hub, tmp_pa
 
 
 @needs_tools
-def test_qemu_failing_to_start_is_one_line_and_exit_3(tmp_path):
-    r = subprocess.run([*PPAFTC, "simulate", "--case", "1", "--duration", "0.1", "--arith",
-                        "qemu-m4", "--no-progress"], capture_output=True, text=True,
-                       env=dict(os.environ, QEMU="false"), timeout=300)
-    assert r.returncode == 3, r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
-    assert "did not open its request FIFO" in r.stderr and "exited with status 1" in r.stderr
+def test_qemu_failing_to_start_is_one_line_and_exit_3(monkeypatch, capsys):
+    monkeypatch.setenv("QEMU", "false")
+    line = assert_refused_in_one_line(capsys, ["simulate", "--case", "1", "--duration", "0.1",
+                                               "--arith", "qemu-m4", "--no-progress"],
+                                      "did not open its request FIFO", code=3)
+    assert "exited with status 1" in line
 
 
 @needs_tools
@@ -186,15 +186,13 @@ def test_qemu_failing_to_start_ends_hil_run_before_the_first_period(hub, tmp_pat
 
 
 @pytest.mark.parametrize("command", [["simulate"], ["hil", "run", "--no-auth"]])
-def test_missing_tools_name_the_debian_packages(command, tmp_path):
+def test_missing_tools_name_the_debian_packages(command, tmp_path, monkeypatch, capsys):
     """Without the ARM tools on PATH: one line naming the packages, exit 2, nothing started."""
-    r = subprocess.run([*PPAFTC, *command, "--case", "1", "--arith", "qemu-m4",
-                        *(["--out", str(tmp_path)] if command[0] == "hil" else [])],
-                       capture_output=True, text=True, env=dict(os.environ, PATH=str(tmp_path)),
-                       timeout=120)
-    assert r.returncode == 2, r.stderr
-    line = r.stderr.strip()
-    assert len(line.splitlines()) == 1 and "Traceback" not in line
-    assert "the qemu-m4 arithmetic is not available: missing Debian package(s)" in line
+    monkeypatch.setenv("PATH", str(tmp_path))
+    line = assert_refused_in_one_line(
+        capsys, [*command, "--case", "1", "--arith", "qemu-m4",
+                 *(["--out", str(tmp_path)] if command[0] == "hil" else [])],
+        "the qemu-m4 arithmetic is not available: missing Debian package(s)")
     for package in ("gcc-arm-none-eabi", "binutils-arm-none-eabi", "qemu-system-arm"):
         assert package in line
+    assert list(tmp_path.iterdir()) == []           # no output folder, no log: nothing ran
