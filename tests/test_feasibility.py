@@ -27,6 +27,7 @@ from ppaftc_discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfi
 from ppaftc_discrete.reference import MoveReference, ReferenceConfig, SinesReference
 from ppaftc_discrete.runner import run_scenario
 from ppaftc_discrete.scenario import RunSpec, Scenario, load_case, parse_scenario
+from profiles import examples
 
 FS = 1000.0
 
@@ -240,10 +241,11 @@ def test_verified_means_every_sampled_fault_keeps_the_funnel_in_the_scalar_loop(
     assert max(ratios) == pytest.approx(row["verification"]["max_funnel_ratio"], rel=1e-3)
 
 
-@settings(suppress_health_check=[HealthCheck.too_slow])
-@given(motor=MOTORS, fault=FAULTS, dz=DEAD_ZONES, ref=REFERENCES, drive=DRIVES, x0=STARTS,
-       ts=st.floats(0.5, 1.5))
-def test_verdicts_agree_with_the_scalar_loop(motor, fault, dz, ref, drive, x0, ts):
+VERDICT_INPUTS = dict(motor=MOTORS, fault=FAULTS, dz=DEAD_ZONES, ref=REFERENCES, drive=DRIVES,
+                      x0=STARTS, ts=st.floats(0.5, 1.5))
+
+
+def assert_verdicts_agree_with_the_scalar_loop(motor, fault, dz, ref, drive, x0, ts):
     """verified => simulate of every sampled fault keeps the prescribed funnel;
     impossible => the closed loop with the plant of the envelope it names leaves it."""
     duration = 1.0
@@ -264,6 +266,21 @@ def test_verdicts_agree_with_the_scalar_loop(motor, fault, dz, ref, drive, x0, t
         event(f"lp {'holds' if lp['holds'] else 'fails'}")
         assert scalar_ratios(spec, [named], duration)[0] >= lp["lower_bound"] / (
             1.0 + feasibility.LP_TOLERANCE)
+
+
+# An example costs one to three seconds (the envelope simulated twice, the LP where it
+# runs): the fast tier draws a quarter of the profile's count, the slow tier the count.
+@settings(max_examples=examples(1 / 4), suppress_health_check=[HealthCheck.too_slow])
+@given(**VERDICT_INPUTS)
+def test_verdicts_agree_with_the_scalar_loop(**drawn):
+    assert_verdicts_agree_with_the_scalar_loop(**drawn)
+
+
+@pytest.mark.slow
+@settings(max_examples=examples(1), suppress_health_check=[HealthCheck.too_slow])
+@given(**VERDICT_INPUTS)
+def test_verdicts_agree_with_the_scalar_loop_over_more_plants(**drawn):
+    assert_verdicts_agree_with_the_scalar_loop(**drawn)
 
 
 # ------------------------------------------------------------------ design

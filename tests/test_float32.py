@@ -83,13 +83,12 @@ def test_golden_steps_of_every_case_replay_within_the_tolerance():
                 assert res.outside == 0, (case, run, drive, res)
 
 
-@needs_cc
-@settings(max_examples=examples(1))
-@given(limit=st.floats(12.0, 48.0), cpr=st.integers(1024, 65536), delay=st.integers(0, 1),
-       fs=st.sampled_from([1000.0, 4000.0]), case=st.sampled_from([1, 3, 5]),
-       integral=st.booleans())
-def test_the_generator_follows_the_law_over_the_drive_envelope(limit, cpr, delay, fs, case,
-                                                               integral):
+ENVELOPE = dict(limit=st.floats(12.0, 48.0), cpr=st.integers(1024, 65536),
+                delay=st.integers(0, 1), fs=st.sampled_from([1000.0, 4000.0]),
+                case=st.sampled_from([1, 3, 5]), integral=st.booleans())
+
+
+def assert_the_generator_follows_the_law(limit, cpr, delay, fs, case, integral):
     """Within the tolerance over the run, or, where the law itself amplifies its rounding
     beyond it (a fine encoder raises the gain bound, and the anti-windup and the widening
     switch on |v| > V: at 31 V, 51,073 counts and 4 kHz the run's commands drifted 3.3 V
@@ -101,6 +100,23 @@ def test_the_generator_follows_the_law_over_the_drive_envelope(limit, cpr, delay
     if res.outside:
         stepwise = f32.replay_stepwise(cfg, f32.kernel_for(cfg), rows)
         assert stepwise.outside == 0, (cfg, res, stepwise)
+
+
+# An example compiles its own kernel (the drive's constants are in the source): the fast
+# tier draws a quarter of the profile's count, the slow tier the count.
+@needs_cc
+@settings(max_examples=examples(1 / 4))
+@given(**ENVELOPE)
+def test_the_generator_follows_the_law_over_the_drive_envelope(**drawn):
+    assert_the_generator_follows_the_law(**drawn)
+
+
+@needs_cc
+@pytest.mark.slow
+@settings(max_examples=examples(1))
+@given(**ENVELOPE)
+def test_the_generator_follows_the_law_over_more_of_the_drive_envelope(**drawn):
+    assert_the_generator_follows_the_law(**drawn)
 
 
 @needs_cc

@@ -108,7 +108,7 @@ def test_vectorised_metrics_do_not_depend_on_the_block_size():
     ctrl = ControllerConfig(fs_hz=1000.0, **controller_fields(DRIVE))
     scenarios = draw_scenarios(2, seed=8)
     args = (ctrl, [s.plant for s in scenarios], ReferenceConfig(),
-            np.array([s.x0 for s in scenarios]), 1.2)
+            np.array([s.x0 for s in scenarios]), 0.6)     # six blocks of 97 and a part
     one = vectorized.simulate(*args, drive=DRIVE, metrics_block=1).metrics
     odd = vectorized.simulate(*args, drive=DRIVE, metrics_block=97).metrics
     for a, b in zip(one, odd):
