@@ -3,7 +3,9 @@ PPAFTC_HYPOTHESIS_PROFILE=thorough (loaded by conftest.py before any test module
 
 A property test whose examples cost more or less than most scales the profile's
 count with ``examples(ratio)`` instead of pinning a number, so that 'thorough'
-runs more of every property test."""
+runs more of every property test.  One whose examples take seconds draws a share of
+the count in the fast tier and has a twin marked slow that draws the whole count
+(the feasibility verdicts, the float32 generator's drive envelope)."""
 import os
 
 from hypothesis import HealthCheck, settings
