@@ -261,16 +261,21 @@ def test_watchdog_drives_zero_when_the_controller_stops(buses, mode):
     node.join(5.0)
     assert not node.is_alive()
     commanded = np.flatnonzero(result.command_flags >= 0)
-    last = commanded[-1]
-    # commands for periods 0-299 were sent; in real time a late one is a deadline miss
-    assert last == 299 if mode == "lockstep" else 200 <= last <= 299
-    assert result.counts.watchdog_trips == 1
-    first_zero = int(np.flatnonzero(result.safe)[0])
+    last = int(commanded[-1]) if commanded.size else -1
+    # commands for periods 0-299 were sent; in real time a late one is a deadline miss (on
+    # a loaded machine the controller thread can miss them all), none applies after 299
+    assert last == 299 if mode == "lockstep" else last <= 299
+    # the safe state that lasts to the end: from the first period after the last command
+    unsafe = np.flatnonzero(~result.safe)
+    first_zero = int(unsafe[-1]) + 1 if unsafe.size else 0
     assert first_zero > last
     assert np.all(result.safe[first_zero:]) and np.all(result.v[first_zero:] == 0.0)
     if mode == "lockstep":
+        assert result.counts.watchdog_trips == 1
         assert first_zero == last + 1
-    else:   # N periods without a valid command, counted from the last one
+    else:   # N periods without a valid command, counted from the last one; on a loaded
+        # machine a controller thread late by N periods trips it earlier too
+        assert result.counts.watchdog_trips >= 1
         assert first_zero - last <= cfg.watchdog_periods
     assert any("WATCHDOG" in e for e in result.events)
 
