@@ -290,8 +290,9 @@ def test_malformed_invocation_is_refused_in_one_line_before_any_work(
 @pytest.mark.parametrize("argv", [["simulate", "--case", "7", "--duration", "0.05", "--fs", "200"],
                                   ["simulate", "--case", "1", "--duration", "0.05", "--json"]])
 def test_valid_input_still_runs(argv):
+    """Both keep the funnel over their 50 ms: exit 0."""
     code, err = invoke(argv)
-    assert code in (0, 1) and "error" not in err
+    assert code == 0 and "error" not in err, (code, err)
 
 
 def test_export_of_a_valid_rate_still_writes_every_constant(tmp_path):
