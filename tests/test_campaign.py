@@ -157,10 +157,11 @@ def test_sweep_with_a_results_folder_reports_as_the_sweep(capsys, tmp_path):
     from ppaftc_discrete.cli import main
     argv = [*SWEEP, "--results", str(tmp_path / "r"), "--chunk", "4", "--worst", "2",
             "--out", str(tmp_path / "w"), "--json"]
-    assert main(argv) in (0, 1)
+    chunked_code = main(argv)
     chunked = json.loads(capsys.readouterr().out)
-    assert main([*SWEEP, "--worst", "2", "--out", str(tmp_path / "w2"), "--json"]) in (0, 1)
+    whole_code = main([*SWEEP, "--worst", "2", "--out", str(tmp_path / "w2"), "--json"])
     whole = json.loads(capsys.readouterr().out)
+    assert chunked_code == whole_code == (0 if whole["violations"] == 0 else 1)
     assert chunked["chunks"] == 3 and chunked["chunks_run"] == 3
     for key in ("violations", "prescribed_violations", "diverged", "settling_histogram"):
         assert chunked[key] == whole[key], key

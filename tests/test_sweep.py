@@ -203,7 +203,7 @@ def test_fixed_sweep_runs_vectorised_and_its_worst_cases_replay(capsys, tmp_path
     code = main(["sweep", "--n", "6", "--fs", "1000", "--duration", "1", "--arith", "fixed",
                  "--worst", "2", "--out", str(tmp_path), "--json", "--no-progress"])
     report = json.loads(capsys.readouterr().out)
-    assert code in (0, 1)
+    assert code == (0 if report["violations"] == 0 else 1)
     assert report["arith"] == "fixed" and report["mode"] == "vectorized"
     assert len(report["worst"]) == 2
     for entry in report["worst"]:
