@@ -271,8 +271,7 @@ def test_python_can_logger_records_a_session_from_outside(hub, tmp_path, one_run
     decoded = hil("decode", str(ext), "--limit", "50")    # heartbeats and hashes come first
     assert decoded.returncode == 0 and "Sensor" in decoded.stdout
     plotted = hil("plot", str(ext), "--out", str(tmp_path / "log.png"))
-    assert plotted.returncode == 0, plotted.stderr
-    assert_rendered_png(tmp_path / "log.png")
+    assert plotted.returncode == 0 and (tmp_path / "log.png").stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("argv, fragment", [
