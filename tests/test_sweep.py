@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from clitools import assert_refused_in_one_line
+from clitools import assert_refused_in_one_line, assert_rendered_png
 
 from ppaftc.discrete import vectorized
 from ppaftc.discrete.cli import main
@@ -108,7 +108,7 @@ def test_vectorised_metrics_do_not_depend_on_the_block_size():
     ctrl = ControllerConfig(fs_hz=1000.0, **controller_fields(DRIVE))
     scenarios = draw_scenarios(2, seed=8)
     args = (ctrl, [s.plant for s in scenarios], ReferenceConfig(),
-            np.array([s.x0 for s in scenarios]), 1.2)
+            np.array([s.x0 for s in scenarios]), 0.6)     # six blocks of 97 and a part
     one = vectorized.simulate(*args, drive=DRIVE, metrics_block=1).metrics
     odd = vectorized.simulate(*args, drive=DRIVE, metrics_block=97).metrics
     for a, b in zip(one, odd):
@@ -171,7 +171,7 @@ def test_sweep_json_and_exit_code(capsys, tmp_path):
     assert code == (0 if report["violations"] == 0 else 1)
     assert {"violation_rate", "settling_time_s", "worst", "wall_s", "diverged"} <= set(report)
     assert len(list(tmp_path.glob("worst*.toml"))) == 2
-    assert (tmp_path / "s.png").stat().st_size > 5000
+    assert_rendered_png(tmp_path / "s.png")
     assert all(math.isfinite(w["metrics"]["iae"]) for w in report["worst"])
 
 
@@ -203,7 +203,7 @@ def test_fixed_sweep_runs_vectorised_and_its_worst_cases_replay(capsys, tmp_path
     code = main(["sweep", "--n", "6", "--fs", "1000", "--duration", "1", "--arith", "fixed",
                  "--worst", "2", "--out", str(tmp_path), "--json", "--no-progress"])
     report = json.loads(capsys.readouterr().out)
-    assert code in (0, 1)
+    assert code == (0 if report["violations"] == 0 else 1)
     assert report["arith"] == "fixed" and report["mode"] == "vectorized"
     assert len(report["worst"]) == 2
     for entry in report["worst"]:
