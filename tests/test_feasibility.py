@@ -24,9 +24,9 @@ from ppaftc.discrete.feasibility import (check_run, envelope_samples, necessary_
 from ppaftc.discrete.funnel import FunnelConfig
 from ppaftc.discrete.plant import (DeadZoneConfig, DisturbanceConfig, FaultConfig, MotorConfig,
                                    PlantConfig)
-from ppaftc_discrete.reference import MoveReference, ReferenceConfig, SinesReference
-from ppaftc_discrete.runner import run_scenario
-from ppaftc_discrete.scenario import RunSpec, Scenario, load_case, parse_scenario
+from ppaftc.discrete.reference import MoveReference, ReferenceConfig, SinesReference
+from ppaftc.discrete.runner import run_scenario
+from ppaftc.discrete.scenario import RunSpec, Scenario, load_case, parse_scenario
 from profiles import examples
 
 FS = 1000.0

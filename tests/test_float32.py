@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from firmware_model import float32 as f32
-from firmware_model import qemu
-from firmware_model.ckernel import host_compiler
-from ppaftc_discrete.cli import main
-from ppaftc_discrete.controller import ControllerConfig
-from ppaftc_discrete.errors import ParameterError
-from ppaftc_discrete.funnel import FunnelConfig
-from ppaftc_discrete.scenario import load_case
+from ppaftc.firmware import float32 as f32
+from ppaftc.firmware import qemu
+from ppaftc.firmware.ckernel import host_compiler
+from ppaftc.discrete.cli import main
+from ppaftc.discrete.controller import ControllerConfig
+from ppaftc.discrete.errors import ParameterError
+from ppaftc.discrete.funnel import FunnelConfig
+from ppaftc.discrete.scenario import load_case
 from tools import needs, require
 from profiles import examples
 
