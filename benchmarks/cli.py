@@ -10,7 +10,7 @@ from ppaftc.discrete.cliargs import (EXIT_OK, Parser, add_json_argument, add_no_
 
 DESCRIPTION = """
 Measure, one after another in this process: the wall time of one controller
-step (PPAFTC float, fixed point where firmware_model is installed, and each
+step (PPAFTC float, fixed point where a C compiler is present, and each
 baseline) in the case-1 loop at 1 kHz; the throughput of the vectorised sweep;
 the same closed loop one scenario at a time, with the project's RK4 loop and
 with scipy's solve_ivp (RK45, default tolerances, one call per control period),

@@ -35,10 +35,10 @@ def controller_step_rows(fs_hz: float, duration_s: float) -> list[Row]:
     try:
         fixed = get_arithmetic("fixed")
     except ParameterError:
-        rows.append(("PPAFTC fixed-point controller step (firmware_model)", None, "us"))
+        rows.append(("PPAFTC fixed-point controller step (the C kernel)", None, "us"))
     else:
         tr = simulate(ctrl, spec.plant, spec.reference, spec.x0, duration_s, arithmetic=fixed)
-        rows.append(("PPAFTC fixed-point controller step (firmware_model)", tr.step_us, "us"))
+        rows.append(("PPAFTC fixed-point controller step (the C kernel)", tr.step_us, "us"))
     for name in BASELINES:
         tr = simulate(ctrl, spec.plant, spec.reference, spec.x0, duration_s,
                       arithmetic=baseline_arithmetic(name))
