@@ -279,7 +279,7 @@ def _add_verification_arguments(p, search_sims: int) -> None:
 
 
 def _extension_registrars():
-    """Subcommands of the other parts (campaigns, firmware export, HIL, benchmarks), as
+    """Subcommands of the other parts (campaigns, firmware export, HIL, identification), as
     registered under the entry point group ``ppaftc.commands`` of the installed package."""
     return [ep.load() for ep in sorted(entry_points(group="ppaftc.commands"), key=lambda e: e.name)]
 

@@ -1,4 +1,7 @@
 """What the command-line tests share."""
+import select
+import time
+
 import pytest
 
 from ppaftc.discrete.cli import main
@@ -26,3 +29,18 @@ def assert_rendered_png(path, min_drawn: float = 0.06) -> None:
     assert pixels.shape[0] > 300 and pixels.shape[1] > 300, pixels.shape
     assert drawn >= min_drawn, f"{path}: only {drawn:.1%} of the pixels are drawn"
 
+
+
+def wait_for_line(stream, fragment: str, timeout: float = 60.0) -> str:
+    """The first line of a child's pipe ``stream`` holding ``fragment``, read while the
+    child runs: an event to wait for, with a generous bound, instead of a sleep."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([stream], [], [], 0.5)
+        if ready:
+            line = stream.readline()
+            if fragment in line:
+                return line
+            if not line:
+                break
+    raise AssertionError(f"no line with {fragment!r}")

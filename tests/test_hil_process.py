@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from ppaftc.hil.nodes import load_emulator_result
 from ppaftc.discrete.arithmetic import FLOAT
 from ppaftc.discrete.scenario import load_case
 from ppaftc.discrete.simulate import simulate
-from clitools import assert_rendered_png
+from clitools import assert_rendered_png, wait_for_line
 from tools import NAMESPACE_SETUP, needs
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow,
@@ -243,19 +242,6 @@ def test_ctrl_c_ends_both_processes_and_keeps_the_log(hub, tmp_path, one_run):
     assert sum(1 for _, name, _ in frames if name == "Sensor") > 100
 
 
-def wait_for_line(proc: subprocess.Popen, text: str, timeout_s: float) -> bool:
-    """Whether ``proc`` prints a line containing ``text`` within ``timeout_s``; its
-    stdout is drained from then on, so that it never blocks on a full pipe."""
-    found = threading.Event()
-
-    def read():
-        for line in proc.stdout:
-            if text in line:
-                found.set()
-    threading.Thread(target=read, daemon=True).start()
-    return found.wait(timeout_s)
-
-
 def wait_until_stable(path, quiet_s=1.5, timeout_s=60.0):
     """Until the file has not grown for ``quiet_s``."""
     size, since = -1, time.monotonic()
@@ -275,7 +261,7 @@ def test_python_can_logger_records_a_session_from_outside(hub, tmp_path, one_run
                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
     # the run starts once the logger is on the bus (it says so), not after a guessed sleep
-    assert wait_for_line(logger, "Connected to", timeout_s=60.0), "can.logger did not connect"
+    wait_for_line(logger.stdout, "Connected to")
     r = hil("run", "--scenario", one_run, "--duration", "0.5", "--out", str(tmp_path), *hub)
     assert r.returncode == 0, r.stderr
     wait_until_stable(ext)                          # a logger on a busy machine lags behind

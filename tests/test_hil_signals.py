@@ -3,7 +3,6 @@ keeps the log and the results, a crashed child is exit 3, the channel is
 printed while the run goes on, nodes with different configurations refuse to
 run, --no-auth says so.  Skipped without python-can-remote."""
 import json
-import select
 import signal
 import subprocess
 import sys
@@ -14,6 +13,7 @@ import can
 import pytest
 
 from ppaftc.hil.bus import hub_channel, start_hub, stop_process
+from clitools import wait_for_line
 from tools import needs
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow,   # HIL processes
@@ -34,20 +34,6 @@ def launch(tmp_path, one_run, *extra):
                              "--log", str(tmp_path / "run.asc"), "--out", str(tmp_path),
                              "--no-progress", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def wait_for_line(proc, fragment, timeout=60.0):
-    """The first stderr line holding ``fragment``, read while the process runs."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stderr], [], [], 0.5)
-        if ready:
-            line = proc.stderr.readline()
-            if fragment in line:
-                return line
-            if not line:
-                break
-    raise AssertionError(f"no line with {fragment!r}")
 
 
 def wait_for_plant_time(log: Path, seconds: float, timeout=90.0):
@@ -73,7 +59,7 @@ def children(pid: int) -> dict[int, str]:
 
 def test_sigterm_keeps_a_complete_log_and_interrupted_results(tmp_path, one_run):
     proc = launch(tmp_path, one_run)
-    line = wait_for_line(proc, "hil run: bus ")        # printed as soon as the bus is up
+    line = wait_for_line(proc.stderr, "hil run: bus ")        # printed as soon as the bus is up
     assert "ws://127.0.0.1:" in line and proc.poll() is None
     wait_for_plant_time(tmp_path / "run.asc", 2.0)
     proc.send_signal(signal.SIGTERM)
